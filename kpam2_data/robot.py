@@ -1,0 +1,30 @@
+"""The robot description shared by the simulator and the controller: the Franka Panda of
+``example-robot-data`` with primitive collision shapes. Nothing is fetched at run time."""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
+FINGER_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")
+HAND_FRAME = "panda_hand"
+# A comfortable configuration above the table in front of the robot (rad).
+Q_HOME = (0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.785398)
+FINGER_OPENING = 0.02  # m per finger, holding the peg
+
+
+@lru_cache(maxsize=1)
+def example_robot_data_share() -> Path:
+    """The ``share`` folder that the example-robot-data wheel installs under ``cmeel.prefix``."""
+    import sysconfig
+
+    for key in ("purelib", "platlib"):
+        candidate = Path(sysconfig.get_paths()[key]) / "cmeel.prefix" / "share"
+        if (candidate / "example-robot-data").is_dir():
+            return candidate
+    raise FileNotFoundError("example-robot-data is not installed: run the README's setup command")
+
+
+def panda_urdf_path() -> Path:
+    return example_robot_data_share() / "example-robot-data" / "robots" / "panda_description" / "urdf" / "panda_collision.urdf"

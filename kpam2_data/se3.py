@@ -1,0 +1,170 @@
+"""The one place for SE(3) math in kpam2.
+
+Conventions used everywhere in the project:
+- Quaternions are ``[x, y, z, w]`` (the ROS / geometry_msgs order), unit norm.
+- A pose ``T_a_b`` is a 4x4 homogeneous matrix: the pose of frame ``b`` expressed in frame ``a``,
+  so ``p_a = T_a_b @ p_b``. ``T_a_c = T_a_b @ T_b_c``.
+- Twists and wrenches are 6-vectors ``[linear; angular]``: ``[vx, vy, vz, wx, wy, wz]`` and
+  ``[fx, fy, fz, tx, ty, tz]`` (the Pinocchio and ROS order; DART's own is the reverse).
+- Units: metres, radians, seconds, newtons, newton-metres.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+_EPS = 1e-12
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def so3_exp(rotvec: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a rotation vector (axis * angle)."""
+    rotvec = np.asarray(rotvec, dtype=float)
+    theta = float(np.linalg.norm(rotvec))
+    K = skew(rotvec)
+    if theta < 1e-8:
+        return np.eye(3) + K + 0.5 * K @ K
+    return np.eye(3) + np.sin(theta) / theta * K + (1.0 - np.cos(theta)) / theta**2 * K @ K
+
+
+def so3_log(R: np.ndarray) -> np.ndarray:
+    """Rotation vector of a rotation matrix, angle in [0, pi]."""
+    cos_theta = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
+    theta = float(np.arccos(cos_theta))
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if theta < 1e-6:
+        return 0.5 * w
+    if np.pi - theta < 1e-4:
+        # Near pi the antisymmetric part vanishes: take the axis from the symmetric part.
+        B = (R + np.eye(3)) / 2.0
+        axis = np.sqrt(np.clip(np.diag(B), 0.0, None))
+        i = int(np.argmax(axis))
+        axis = B[:, i] / max(np.sqrt(B[i, i]), _EPS)
+        if np.dot(axis, w) < 0:
+            axis = -axis
+        return theta * axis / np.linalg.norm(axis)
+    return theta / (2.0 * np.sin(theta)) * w
+
+
+def quat_to_rot(q: np.ndarray) -> np.ndarray:
+    x, y, z, w = np.asarray(q, dtype=float) / np.linalg.norm(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def rot_to_quat(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion [x, y, z, w] with w >= 0."""
+    m = np.asarray(R, dtype=float)
+    t = np.trace(m)
+    if t > 0:
+        s = 2.0 * np.sqrt(t + 1.0)
+        q = np.array([(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s])
+    else:
+        i = int(np.argmax(np.diag(m)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = 2.0 * np.sqrt(max(1.0 + m[i, i] - m[j, j] - m[k, k], _EPS))
+        q = np.zeros(4)
+        q[i] = 0.25 * s
+        q[j] = (m[j, i] + m[i, j]) / s
+        q[k] = (m[k, i] + m[i, k]) / s
+        q[3] = (m[k, j] - m[j, k]) / s
+    q /= np.linalg.norm(q)
+    return q if q[3] >= 0 else -q
+
+
+def rot_to_6d(R: np.ndarray) -> np.ndarray:
+    """Continuous rotation encoding: the first two columns of R (Zhou et al. 2019)."""
+    return np.concatenate([R[:, 0], R[:, 1]])
+
+
+def rot_from_6d(d6: np.ndarray) -> np.ndarray:
+    a, b = np.asarray(d6[:3], dtype=float), np.asarray(d6[3:6], dtype=float)
+    x = a / np.linalg.norm(a)
+    b = b - np.dot(x, b) * x
+    y = b / np.linalg.norm(b)
+    return np.stack([x, y, np.cross(x, y)], axis=1)
+
+
+def rot_z(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def make_T(R: np.ndarray | None = None, p: np.ndarray | None = None) -> np.ndarray:
+    T = np.eye(4)
+    if R is not None:
+        T[:3, :3] = R
+    if p is not None:
+        T[:3, 3] = p
+    return T
+
+
+def T_from_pos_quat(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    return make_T(quat_to_rot(q), p)
+
+
+def T_to_pos_quat(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return T[:3, 3].copy(), rot_to_quat(T[:3, :3])
+
+
+def T_inv(T: np.ndarray) -> np.ndarray:
+    R, p = T[:3, :3], T[:3, 3]
+    Ti = np.eye(4)
+    Ti[:3, :3] = R.T
+    Ti[:3, 3] = -R.T @ p
+    return Ti
+
+
+def transform_point(T: np.ndarray, p: np.ndarray) -> np.ndarray:
+    return T[:3, :3] @ p + T[:3, 3]
+
+
+def se3_log(T: np.ndarray) -> np.ndarray:
+    """Pose error as [translation; rotation vector] (not the screw log: the two parts are decoupled)."""
+    return np.concatenate([T[:3, 3], so3_log(T[:3, :3])])
+
+
+def twist_adjoint(T_a_b: np.ndarray) -> np.ndarray:
+    """6x6 map of a twist [v; w] of frame b, expressed in b, to the same rigid motion expressed in a
+    with reference point at a's origin."""
+    R, p = T_a_b[:3, :3], T_a_b[:3, 3]
+    Ad = np.zeros((6, 6))
+    Ad[:3, :3] = R
+    Ad[:3, 3:] = skew(p) @ R
+    Ad[3:, 3:] = R
+    return Ad
+
+
+def transform_twist(T_a_b: np.ndarray, twist_b: np.ndarray) -> np.ndarray:
+    return twist_adjoint(T_a_b) @ twist_b
+
+
+def transform_wrench(T_a_b: np.ndarray, wrench_b: np.ndarray) -> np.ndarray:
+    """A wrench [f; tau] acting at b's origin, expressed in b, re-expressed in a about a's origin."""
+    R, p = T_a_b[:3, :3], T_a_b[:3, 3]
+    f = R @ wrench_b[:3]
+    tau = R @ wrench_b[3:] + np.cross(p, f)
+    return np.concatenate([f, tau])
+
+
+def rotate_6(R: np.ndarray, v6: np.ndarray) -> np.ndarray:
+    """Re-express a twist or wrench in a rotated frame without moving its reference point."""
+    return np.concatenate([R @ v6[:3], R @ v6[3:]])
+
+
+def random_unit_vector(rng: np.random.Generator) -> np.ndarray:
+    v = rng.normal(size=3)
+    return v / np.linalg.norm(v)
+
+
+def random_rotation_of_angle(rng: np.random.Generator, angle: float) -> np.ndarray:
+    """A rotation by exactly ``angle`` radians about a uniformly random axis."""
+    return so3_exp(random_unit_vector(rng) * angle)

@@ -1,0 +1,31 @@
+"""Force/torque at a keypoint (paper Sec. III-C).
+
+``wrench_at_keypoint`` is the "virtual sensor": a wrist F/T reading moved to the oriented keypoint so
+that it no longer depends on the grasp pose or on the object's unrelated geometry.
+``estimate_wrench_from_joint_torques`` is eq. (1): the keypoint wrench that best explains the
+external joint torques.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from kpam2_data import se3
+
+
+def wrench_at_keypoint(T_sensor_keypoint: np.ndarray, wrench_sensor: np.ndarray) -> np.ndarray:
+    """Wrench measured at the sensor (expressed in the sensor frame, about its origin), as the same
+    physical wrench about the keypoint origin, expressed in the keypoint frame."""
+    return se3.transform_wrench(se3.T_inv(T_sensor_keypoint), wrench_sensor)
+
+
+def estimate_wrench_from_joint_torques(J_keypoint: np.ndarray, tau_external: np.ndarray, damping: float = 1e-6) -> np.ndarray:
+    """Eq. (1): argmin_f |J^T f - tau_external|^2 (gravity already removed from tau_external).
+
+    ``J_keypoint`` maps joint velocity to the keypoint twist [v; w]; the returned wrench [f; tau] is the
+    one applied *by the robot* at the keypoint, expressed in the same frame as the Jacobian rows. A tiny
+    damping keeps the solve defined near singular configurations.
+    """
+    J = np.asarray(J_keypoint, dtype=float)
+    A = J @ J.T + damping * np.eye(J.shape[0])
+    return np.linalg.solve(A, J @ np.asarray(tau_external, dtype=float))

@@ -1,0 +1,252 @@
+"""The kPAM 2.0 peg-hole agent (paper Sec. V-A), entirely in keypoint space.
+
+Input: ``p_peg_end``, ``p_hole_top`` and the virtual-sensor wrench at ``p_peg_end``, all in the
+nominal frame (the initial perceived ``p_hole_top``). Output: the twist of ``p_peg_end``.
+It follows the peg-hole framework of Tang et al. (2015, Fig. 7): a search on contact, then insertion
+under compliance, with periodic switching between closed-loop (compliant) and feed-forward motion.
+The same code runs for every category and instance; it never sees the peg's size.
+
+Strategy, each step a phase:
+1. ``approach``: tilt the peg so its lowest point (a corner, or the rim of a round peg) points along
+   ``d`` in the hole's plane, and go above a spot well outside the believed opening, on the -d side.
+2. ``touch``: guarded descent until the filtered contact force passes ``touch_force``.
+3. ``measure``: press lightly and read where the contact is from the wrench at the keypoint
+   (tau = r x f): that is the lowest point relative to p_peg_end. It absorbs the peg's own
+   perception error, since the keypoint is tracked with that same error.
+4. ``slide``: slide the lowest point along +d on the surface through the believed centre, pressing
+   lightly. When it crosses the opening it dips in and is stopped by the far wall: a stall. Crossing
+   without a stall means the line missed the opening: ``return`` and try the next parallel line.
+5. ``lock``: push along d and down under force control, so the point settles into the hole's corner
+   (or against a round wall).
+6. ``straighten``: rotate upright about the contact point, still pushing into the corner.
+7. ``insert``: push down under compliance in every other direction (translation and rotation), with
+   periodic feed-forward pushes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from kpam2_data import se3
+from kpam2_data.state import AgentOutput, KeypointObservation
+from policies.agents.base import register_agent
+
+
+@dataclass(frozen=True)
+class Kpam2Config:
+    rate_hz: float = 100.0
+    tilt_deg: float = 8.0
+    corner_direction_deg: float = 225.0  # d, in the nominal x-y plane
+    approach_height: float = 0.02  # m above the believed hole top
+    touch_distance: float = 0.045  # m from the believed centre, on the -d side, where the search begins
+    expected_error: float = 0.012  # m: how far past the believed centre a slide goes before it counts as a miss
+    pass_spacing: float = 0.003  # m between parallel search lines
+    max_passes: int = 9
+    touch_speed: float = 0.008  # m/s
+    touch_force: float = 2.0  # N
+    press_force: float = 3.0  # N, normal force while searching (the friction pyramid stops slides at much more)
+    slide_speed: float = 0.01  # m/s
+    stall_force: float = 3.5  # N of lateral resistance that means "a wall"
+    dip_depth: float = 0.00012  # m below the surface: a stall there is the hole's wall, above it a bump
+    hop_height: float = 0.0006  # m: lift over a bump in the surface
+    hop_length: float = 0.0015  # m
+    lock_force: float = 3.0  # N into the hole's corner
+    lock_time: float = 0.4  # s
+    straighten_rate_deg: float = 4.0  # deg/s
+    insert_force: float = 6.0  # N
+    admittance: float = 0.004  # m/s per N of force error
+    rot_admittance: float = 0.8  # rad/s per N m of torque error
+    position_gain: float = 4.0  # 1/s
+    rotation_gain: float = 3.0  # 1/s
+    max_speed: float = 0.03  # m/s
+    max_rot_speed: float = 0.5  # rad/s
+    filter_time: float = 0.03  # s, low-pass on the wrench before any threshold
+    measure_time: float = 0.3  # s
+    switch_period: float = 0.5  # s: closed-loop, then feed-forward for feedforward_time
+    feedforward_time: float = 0.1  # s
+    feedforward_speed: float = 0.004  # m/s down
+
+
+def _clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
+    n = float(np.linalg.norm(v))
+    return v if n <= limit else v * (limit / n)
+
+
+class Kpam2Agent:
+    name = "kpam2"
+
+    def __init__(self, config: Kpam2Config):
+        self.config = config
+        self.rate_hz = config.rate_hz
+        a = np.deg2rad(config.corner_direction_deg)
+        self.d = np.array([np.cos(a), np.sin(a), 0.0])  # lowest-point direction
+        self.n = np.array([-self.d[1], self.d[0], 0.0])  # across the search lines
+        self.u = np.cross([0.0, 0.0, 1.0], self.d)  # tilt axis: rotating +tilt about it lowers the d side
+        self.R_tilt = se3.so3_exp(self.u * np.deg2rad(config.tilt_deg))
+
+    # --- interface --------------------------------------------------------------------------------
+    def reset(self, obs: KeypointObservation) -> None:
+        self.phase = "approach"
+        self.phase_start = obs.t
+        self.f_filtered = np.zeros(6)
+        self.r_contact = None  # lowest point relative to p_peg_end (nominal axes)
+        self.z_contact = None
+        self.pass_index = 0
+        self.samples: list[np.ndarray] = []
+        self.tilt = np.deg2rad(self.config.tilt_deg)
+        self.last_t = obs.t
+        self.hopping = False
+        self.hop_target = None
+
+    def config_dict(self) -> dict:
+        return asdict(self.config)
+
+    def act(self, obs: KeypointObservation) -> AgentOutput:
+        c = self.config
+        dt = max(obs.t - self.last_t, 1.0 / self.rate_hz)
+        self.last_t = obs.t
+        alpha = dt / (c.filter_time + dt)
+        self.f_filtered = self.f_filtered + alpha * (obs.wrench - self.f_filtered)
+        twist = getattr(self, f"_{self.phase}")(obs)
+        twist[:3] = _clip_norm(twist[:3], c.max_speed)
+        twist[3:] = _clip_norm(twist[3:], c.max_rot_speed)
+        return AgentOutput(twist, self.phase)
+
+    # --- helpers ----------------------------------------------------------------------------------
+    def _goto(self, phase: str, obs: KeypointObservation) -> None:
+        self.phase, self.phase_start = phase, obs.t
+        self.samples = []
+
+    def _elapsed(self, obs) -> float:
+        return obs.t - self.phase_start
+
+    def _servo(self, obs, p_target, R_target) -> np.ndarray:
+        c = self.config
+        v = c.position_gain * (p_target - obs.p_peg_end.position)
+        w = c.rotation_gain * se3.so3_log(R_target @ obs.p_peg_end.rotation.T)
+        return np.concatenate([v, w])
+
+    def _lowest_point(self, obs) -> np.ndarray:
+        return obs.p_peg_end.position + self.r_contact
+
+    def _line_start(self) -> np.ndarray:
+        """Where the lowest point begins a slide: outside the opening on the -d side, on line k."""
+        k = self.pass_index
+        offset = self.config.pass_spacing * ((k + 1) // 2) * (1 if k % 2 else -1) if k else 0.0
+        back = abs(float(self.r_contact @ self.d)) + self.config.expected_error
+        return -back * self.d + offset * self.n
+
+    def _press_z(self, force: float) -> float:
+        return self.config.admittance * (self.f_filtered[2] - force)
+
+    # --- phases -----------------------------------------------------------------------------------
+    def _approach(self, obs):
+        c = self.config
+        if self.r_contact is None:
+            target = -c.touch_distance * self.d
+        else:
+            target = self._line_start() - self.r_contact
+        target = target + np.array([0.0, 0.0, c.approach_height if self.z_contact is None else self.z_contact + 0.003])
+        twist = self._servo(obs, target, self.R_tilt)
+        if np.linalg.norm(target - obs.p_peg_end.position) < 1e-3 and np.linalg.norm(twist[3:]) < c.rotation_gain * 0.01:
+            self._goto("touch", obs)
+        return twist
+
+    def _touch(self, obs):
+        c = self.config
+        twist = self._servo(obs, obs.p_peg_end.position, self.R_tilt)
+        twist[2] = -c.touch_speed
+        if self.f_filtered[2] > c.touch_force:
+            if not self.hopping:
+                self.z_contact = float(obs.p_peg_end.position[2])
+            self.hopping = False
+            self._goto("measure" if self.r_contact is None else "slide", obs)
+        return twist
+
+    def _measure(self, obs):
+        c = self.config
+        twist = self._servo(obs, obs.p_peg_end.position, self.R_tilt)
+        twist[:2] = 0.0
+        twist[2] = self._press_z(c.press_force)
+        if self._elapsed(obs) > 0.1:
+            self.samples.append(obs.wrench.copy())
+        if self._elapsed(obs) > c.measure_time:
+            f = np.mean(self.samples, axis=0)
+            fz = max(f[2], 1e-3)
+            self.r_contact = np.array([-f[4] / fz, f[3] / fz, 0.0])
+            self._goto("slide", obs)
+        return twist
+
+    def _slide(self, obs):
+        c = self.config
+        low = self._lowest_point(obs)
+        start = self._line_start()
+        twist = self._servo(obs, obs.p_peg_end.position, self.R_tilt)
+        twist[:3] = c.slide_speed * self.d + c.position_gain * float((start - low) @ self.n) * self.n
+        twist[2] = self._press_z(c.press_force)
+        resisting = -float(self.f_filtered[:3] @ self.d)
+        if resisting > c.stall_force and self._elapsed(obs) > 0.2:
+            if obs.p_peg_end.position[2] < self.z_contact - c.dip_depth:
+                self._goto("lock", obs)
+            else:  # stopped on the surface itself (an edge in the fixture's top, debris): hop over it
+                self.hopping = True
+                self.hop_target = obs.p_peg_end.position + c.hop_length * self.d + [0.0, 0.0, c.hop_height]
+                self._goto("hop", obs)
+        elif float(low @ self.d) > abs(float(self.r_contact @ self.d)) + c.expected_error:
+            self.pass_index = (self.pass_index + 1) % c.max_passes
+            self._goto("approach", obs)
+        return twist
+
+    def _hop(self, obs):
+        twist = self._servo(obs, self.hop_target, self.R_tilt)
+        if np.linalg.norm(self.hop_target - obs.p_peg_end.position) < 2e-4:
+            self._goto("touch", obs)
+        return twist
+
+    def _corner_push(self, obs, lateral_force: float, down_force: float) -> np.ndarray:
+        c = self.config
+        f_des = np.concatenate([-lateral_force * self.d[:2], [down_force]])
+        return c.admittance * (self.f_filtered[:3] - f_des)
+
+    def _lock(self, obs):
+        c = self.config
+        twist = self._servo(obs, obs.p_peg_end.position, self.R_tilt)
+        twist[:3] = self._corner_push(obs, c.lock_force, c.press_force)
+        if self._elapsed(obs) > c.lock_time:
+            self._goto("straighten", obs)
+        return twist
+
+    def _straighten(self, obs):
+        c = self.config
+        self.tilt = max(0.0, np.deg2rad(c.tilt_deg) - np.deg2rad(c.straighten_rate_deg) * self._elapsed(obs))
+        R_target = se3.so3_exp(self.u * self.tilt)
+        twist = self._servo(obs, obs.p_peg_end.position, R_target)
+        # Rotate about the contact point, so the lowest point stays where it is.
+        r = self._lowest_point(obs) - obs.p_peg_end.position
+        twist[:3] = -np.cross(twist[3:], r) + self._corner_push(obs, c.lock_force, c.press_force)
+        if self.tilt <= 0.0 and np.linalg.norm(se3.so3_log(obs.p_peg_end.rotation)) < np.deg2rad(0.3):
+            self._goto("insert", obs)
+        return twist
+
+    def _insert(self, obs):
+        c = self.config
+        t = self._elapsed(obs) % c.switch_period
+        if t > c.switch_period - c.feedforward_time:
+            # Feed-forward ("indirect") segment: a plain push, no feedback.
+            return np.array([0.0, 0.0, -c.feedforward_speed, 0.0, 0.0, 0.0])
+        twist = np.zeros(6)
+        twist[:3] = self._corner_push(obs, 0.5, c.insert_force)
+        w_upright = c.rotation_gain * se3.so3_log(obs.p_peg_end.rotation.T)
+        twist[3:] = c.rot_admittance * self.f_filtered[3:] + 0.3 * w_upright
+        stuck_on_top = self._elapsed(obs) > 3.0 and obs.p_peg_end.position[2] > self.z_contact - 0.001
+        if obs.p_peg_end.position[2] > self.z_contact + 0.004 or stuck_on_top:
+            self.pass_index = (self.pass_index + 1) % c.max_passes
+            self._goto("approach", obs)
+        return twist
+
+
+@register_agent("kpam2", Kpam2Config)
+def _make(config: Kpam2Config, spec: str) -> Kpam2Agent:
+    return Kpam2Agent(config)

@@ -1,0 +1,106 @@
+"""The joint-space controller (paper Sec. III-E), in Pinocchio only, so it runs unchanged on a real arm.
+
+The grasped peg is treated as part of the robot ("static w.r.t. the gripper"): the oriented keypoint
+``p_peg_end`` becomes a Pinocchio frame on the last joint, so its Jacobian is the robot's own.
+Jacobians are LOCAL_WORLD_ALIGNED: the rows give the keypoint's linear and angular velocity
+[v; w] at the keypoint, in world axes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from kpam2_data import se3
+from kpam2_data.robot import ARM_JOINTS, FINGER_JOINTS, FINGER_OPENING, HAND_FRAME, panda_urdf_path
+
+KEYPOINT_FRAME = "p_peg_end"
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    dls_damping: float = 0.02  # lambda of eq. (2), in the units of J (m, rad)
+    max_joint_velocity: float = 1.0  # rad/s, per joint; commands are scaled down uniformly beyond it
+
+
+def load_arm_model() -> pin.Model:
+    """The Panda of example-robot-data with the fingers locked: 7 dofs, panda_joint1..7."""
+    full = pin.buildModelFromUrdf(str(panda_urdf_path()))
+    lock = [full.getJointId(j) for j in FINGER_JOINTS]
+    q_ref = pin.neutral(full)
+    for j in lock:
+        q_ref[full.joints[j].idx_q] = FINGER_OPENING
+    model = pin.buildReducedModel(full, lock, q_ref)
+    assert tuple(model.names[1:]) == ARM_JOINTS, model.names
+    return model
+
+
+class JointSpaceController:
+    def __init__(self, T_hand_keypoint: np.ndarray, payload_mass: float = 0.0,
+                 T_hand_payload_com: np.ndarray | None = None, config: ControllerConfig = ControllerConfig()):
+        self.config = config
+        self.model = load_arm_model()
+        hand = self.model.getFrameId(HAND_FRAME)
+        parent_joint = self.model.frames[hand].parentJoint
+        T_joint_hand = self.model.frames[hand].placement
+        if payload_mass > 0:
+            com = np.zeros(3) if T_hand_payload_com is None else T_hand_payload_com[:3, 3]
+            com_in_joint = T_joint_hand.act(com)
+            inertia = pin.Inertia(payload_mass, com_in_joint, np.eye(3) * 1e-6)
+            self.model.appendBodyToJoint(parent_joint, inertia, pin.SE3.Identity())
+        placement = T_joint_hand * pin.SE3(T_hand_keypoint[:3, :3], T_hand_keypoint[:3, 3])
+        self.keypoint_frame = self.model.addFrame(
+            pin.Frame(KEYPOINT_FRAME, parent_joint, placement, pin.FrameType.OP_FRAME))
+        self.hand_frame = hand
+        self.data = self.model.createData()
+        self.q_lower = self.model.lowerPositionLimit.copy()
+        self.q_upper = self.model.upperPositionLimit.copy()
+
+    # --- kinematics -------------------------------------------------------------------------------
+    def update(self, q: np.ndarray) -> None:
+        """Forward kinematics and the keypoint Jacobian at q; call once per control tick."""
+        pin.computeJointJacobians(self.model, self.data, q)
+        pin.updateFramePlacements(self.model, self.data)
+
+    def keypoint_in_world(self) -> np.ndarray:
+        return self.data.oMf[self.keypoint_frame].homogeneous
+
+    def hand_in_world(self) -> np.ndarray:
+        return self.data.oMf[self.hand_frame].homogeneous
+
+    def keypoint_jacobian(self) -> np.ndarray:
+        return pin.getFrameJacobian(self.model, self.data, self.keypoint_frame, pin.LOCAL_WORLD_ALIGNED)
+
+    def gravity(self, q: np.ndarray) -> np.ndarray:
+        return pin.computeGeneralizedGravity(self.model, self.data, q)
+
+    # --- eq. (2), (3), (1) ------------------------------------------------------------------------
+    def twist_to_joint_velocity(self, J: np.ndarray, twist_world: np.ndarray) -> np.ndarray:
+        """Eq. (2): argmin |J qd - v|^2 + lambda^2 |qd|^2, solved in closed form (damped least squares)."""
+        lam2 = self.config.dls_damping**2
+        qd = J.T @ np.linalg.solve(J @ J.T + lam2 * np.eye(6), twist_world)
+        peak = np.max(np.abs(qd))
+        if peak > self.config.max_joint_velocity:
+            qd *= self.config.max_joint_velocity / peak
+        return qd
+
+    def wrench_to_torque(self, J: np.ndarray, wrench_world: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """Eq. (3): tau = J^T F + g."""
+        return J.T @ wrench_world + self.gravity(q)
+
+    def ik(self, q0: np.ndarray, T_world_target: np.ndarray, iters: int = 200, tol: float = 1e-6) -> tuple[np.ndarray, bool]:
+        """Closed-loop IK of the keypoint frame to a target pose (the kinematic pick-and-place pre-step)."""
+        q = q0.copy()
+        target = pin.SE3(T_world_target[:3, :3], T_world_target[:3, 3])
+        for _ in range(iters):
+            self.update(q)
+            current = self.data.oMf[self.keypoint_frame]
+            err = np.concatenate([target.translation - current.translation,
+                                  se3.so3_log(target.rotation @ current.rotation.T)])
+            if np.linalg.norm(err) < tol:
+                return q, True
+            dq = self.twist_to_joint_velocity(self.keypoint_jacobian(), err)
+            q = np.clip(q + dq, self.q_lower, self.q_upper)
+        return q, False

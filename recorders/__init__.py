@@ -1,0 +1,1 @@
+"""recorders: the trial loop wiring simulator, perception, agent and controller; one MCAP per trial."""

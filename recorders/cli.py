@@ -1,0 +1,228 @@
+"""``kpam2-record``: run a batch of simulated trials and write one MCAP file per trial.
+
+    kpam2-record --task peg_hole --category printed --agent kpam2 --trials 20 --seed 0 --out runs/a
+
+Trial ``i`` of a batch draws everything from the generator seeded with (seed, i), so a batch can be
+split, resumed or run on several workers and still give the same files. Finished trials are final
+files ``<out>/<task>_<category>_<agent>_s<seed>_<i>.mcap``; a trial in progress is a ``.part`` file,
+so a crash or a kill loses at most the trials that were running. Re-running the same command skips
+finished trials and redoes unfinished ones.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import re
+import sys
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import replace
+from pathlib import Path
+
+EXIT_USAGE = 2
+
+
+class UsageError(Exception):
+    pass
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="kpam2-record", description="Record simulated kPAM 2.0 trials to MCAP.")
+    p.add_argument("--task", default="peg_hole", help="task (peg_hole)")
+    p.add_argument("--category", default="printed", help="object category from the objects file (built in: printed, lego, usb)")
+    p.add_argument("--agent", default="kpam2", help="agent: kpam2 or open_loop")
+    p.add_argument("--agent-option", action="append", default=[], metavar="KEY=VALUE",
+                   help="set a field of the agent's config, e.g. tilt_deg=6 (repeatable)")
+    p.add_argument("--trials", type=int, default=10, help="number of trials in the batch")
+    p.add_argument("--seed", type=int, default=0, help="batch seed")
+    p.add_argument("--out", required=True, help="output folder for the .mcap files")
+    p.add_argument("--objects", default=None, help="YAML file of object categories (default: the built-in one)")
+    p.add_argument("--split", choices=("train", "heldout"), default=None, help="draw only instances of this split")
+    p.add_argument("--perception-error", type=float, default=5.0, metavar="MM",
+                   help="keypoint detection error in millimetres (default 5)")
+    p.add_argument("--two-step", action="store_true", help="second, closer look: detection error --two-step-error")
+    p.add_argument("--two-step-error", type=float, default=2.0, metavar="MM", help="error of the second look (default 2)")
+    p.add_argument("--no-sensor-noise", action="store_true", help="noise-free sensors (for debugging only)")
+    p.add_argument("--time-limit", type=float, default=40.0, metavar="S", help="sim seconds per trial (default 40)")
+    p.add_argument("--workers", type=int, default=1, help="parallel worker processes")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p
+
+
+def _parse_option(text: str):
+    import yaml
+
+    if "=" not in text:
+        raise UsageError(f"--agent-option '{text}' is not KEY=VALUE")
+    key, value = text.split("=", 1)
+    try:
+        return key.strip(), yaml.safe_load(value)
+    except yaml.YAMLError:
+        raise UsageError(f"--agent-option '{text}': cannot read the value") from None
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9]+", "-", text).strip("-") or "agent"
+
+
+def build_config(args):
+    """Validate the command line; every problem is a UsageError with one line."""
+    from policies.agents import AgentError, make_agent
+    from recorders.trial import TASKS, TrialConfig
+    from sim_dart.objects import ObjectsError, load_categories
+    from sim_dart.perception import PerceptionConfig
+    from sim_dart.sensors import SensorNoise
+
+    if args.task not in TASKS:
+        raise UsageError(f"unknown task '{args.task}' (known: {', '.join(TASKS)})")
+    try:
+        categories = load_categories(args.objects)
+    except ObjectsError as err:
+        raise UsageError(str(err)) from None
+    if args.category not in categories:
+        raise UsageError(f"unknown category '{args.category}' (known: {', '.join(categories)})")
+    options = dict(_parse_option(o) for o in args.agent_option)
+    try:
+        make_agent(args.agent, options)
+    except (AgentError, TypeError) as err:
+        raise UsageError(str(err)) from None
+    for name, value, lo in (("--trials", args.trials, 1), ("--workers", args.workers, 1)):
+        if value < lo:
+            raise UsageError(f"{name} must be at least {lo}")
+    for name, value in (("--perception-error", args.perception_error), ("--two-step-error", args.two_step_error),
+                        ("--time-limit", args.time_limit)):
+        if not math.isfinite(value) or value < 0:
+            raise UsageError(f"{name} must be a non-negative number")
+    if args.time_limit <= 0:
+        raise UsageError("--time-limit must be positive")
+    instances = categories[args.category]
+    if args.split and not any(i.split == args.split for i in instances):
+        raise UsageError(f"category '{args.category}' has no '{args.split}' instances")
+    config = TrialConfig(
+        task=args.task, category=args.category, agent=args.agent, agent_options=options,
+        perception=PerceptionConfig(error=args.perception_error / 1000.0, two_step=args.two_step,
+                                    two_step_error=args.two_step_error / 1000.0),
+        sensor_noise=SensorNoise.off() if args.no_sensor_noise else SensorNoise(),
+        split=args.split, time_limit=args.time_limit)
+    return config, instances
+
+
+def _prepare_out(out: str) -> Path:
+    path = Path(out)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / ".kpam2-write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as err:
+        raise UsageError(f"cannot write to output folder {out}: {err.strerror or err}") from None
+    return path
+
+
+def trial_path(out: Path, config, seed: int, index: int) -> Path:
+    return out / f"{config.task}_{config.category}_{_slug(config.agent)}_s{seed}_{index:04d}.mcap"
+
+
+def run_one(config, instances, seed: int, index: int, path: str) -> dict:
+    """One trial into one file. Never raises: a broken trial is reported and its file marked."""
+    from kpam2_data import __version__
+    from recorders.mcap_recorder import McapRecorder
+    from recorders.trial import run_trial
+
+    recorder = McapRecorder(Path(path), {"package_version": __version__})
+    try:
+        result = run_trial(config, instances, seed, index, recorder)
+    except Exception as err:  # a trial that breaks must not take the batch with it
+        detail = f"{type(err).__name__}: {err}".splitlines()[0]
+        if recorder.writer is not None:
+            recorder.finish({"success": False, "reason": "sim_fault", "insertion_depth": 0.0, "duration": 0.0, "detail": detail})
+            return {"index": index, "success": False, "reason": "sim_fault", "detail": detail}
+        return {"index": index, "success": False, "reason": "setup_error", "detail": detail}
+    return {"index": index, **result}
+
+
+def summarize(out: Path) -> str:
+    """#failure/#trial (rate) per task, category and agent over every trial file in the folder."""
+    from kpam2_data.mcap_format import TrialFileError, read_trial_info
+
+    rows: dict[tuple, list] = {}
+    incomplete = 0
+    for f in sorted(out.glob("*.mcap")):
+        try:
+            info = read_trial_info(f)
+        except TrialFileError:
+            incomplete += 1
+            continue
+        if info.status == "incomplete":
+            incomplete += 1
+            continue
+        key = (info.trial.get("task"), info.trial.get("category"), info.trial.get("agent"))
+        rows.setdefault(key, []).append(info.outcome)
+    lines = ["| task | category | agent | #failure/#trial (rate) | failure reasons |", "|---|---|---|---|---|"]
+    for (task, cat, agent), outcomes in sorted(rows.items()):
+        fails = [o for o in outcomes if not o.get("success")]
+        reasons: dict[str, int] = {}
+        for o in fails:
+            reasons[o.get("reason", "?")] = reasons.get(o.get("reason", "?"), 0) + 1
+        why = ", ".join(f"{k} {v}" for k, v in sorted(reasons.items())) or "-"
+        lines.append(f"| {task} | {cat} | {agent} | {len(fails)}/{len(outcomes)} ({len(fails) / len(outcomes):.0%}) | {why} |")
+    if incomplete:
+        lines.append(f"({incomplete} incomplete or unreadable file(s) not counted)")
+    return "\n".join(lines)
+
+
+def record(args) -> int:
+    config, instances = build_config(args)
+    out = _prepare_out(args.out)
+    todo = []
+    for i in range(args.trials):
+        path = trial_path(out, config, args.seed, i)
+        if path.exists():
+            continue  # finished earlier: resume without duplicating
+        part = Path(str(path) + ".part")
+        if part.exists():
+            part.unlink()  # left by a killed run: redo it
+        todo.append((i, path))
+    from tqdm import tqdm
+
+    results = []
+    bar = tqdm(total=len(todo), desc=f"{config.category}/{config.agent}", unit="trial", disable=args.quiet or not todo)
+    if args.workers == 1 or len(todo) <= 1:
+        for i, path in todo:
+            results.append(run_one(config, instances, args.seed, i, str(path)))
+            bar.update(1)
+    else:
+        import multiprocessing
+
+        with ProcessPoolExecutor(max_workers=args.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = [pool.submit(run_one, config, instances, args.seed, i, str(path)) for i, path in todo]
+            for fut in as_completed(futures):
+                results.append(fut.result())
+                bar.update(1)
+    bar.close()
+    ok = sum(1 for r in results if r.get("success"))
+    setup_errors = [r for r in results if r.get("reason") == "setup_error"]
+    skipped = args.trials - len(todo)
+    print(f"kpam2-record: {len(results)} trial(s) run ({ok} succeeded, {len(results) - ok} failed)"
+          f"{f', {skipped} already recorded' if skipped else ''} -> {out}")
+    for r in setup_errors:
+        print(f"  trial {r['index']}: not run: {r['detail']}")
+    print(summarize(out))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        return record(args)
+    except UsageError as err:
+        print(f"kpam2-record: error: {err}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("kpam2-record: interrupted; finished trials are kept, re-run the same command to resume", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

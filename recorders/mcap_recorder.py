@@ -1,0 +1,55 @@
+"""Records a trial into one MCAP file (``kpam2_data.mcap_format``) at the agent rate.
+
+Every agent tick writes: joint states, external joint torques, the raw wrist wrench, the keypoint
+wrench the agent saw and the eq. (1) estimate, the commanded keypoint twist, the keypoint-frame state
+vector, /tf with true and perceived keypoint frames, and the phase when it changes.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from kpam2_data.mcap_format import TrialWriter
+from kpam2_data.robot import ARM_JOINTS
+from kpam2_data.state import STATE_NAMES
+from recorders.trial import Recorder
+
+
+class McapRecorder(Recorder):
+    def __init__(self, path: Path, extra_metadata: dict | None = None):
+        self.path = Path(path)
+        self.extra = extra_metadata or {}
+        self.writer: TrialWriter | None = None
+
+    def start(self, trial_meta: dict) -> None:
+        self.meta = trial_meta
+        self.writer = TrialWriter(self.path, {**trial_meta, **self.extra})
+        self.T_world_nominal = None
+
+    def agent_tick(self, tick: dict) -> None:
+        w, t, r = self.writer, tick["t"], tick["reading"]
+        w.joint_state(t, ARM_JOINTS, r.q, r.qd, r.tau)
+        w.external_torque(t, ARM_JOINTS, r.tau_ext)
+        w.wrench("/wrist_wrench", t, "ft_sensor", r.wrench_wrist)
+        w.wrench("/keypoint_wrench", t, "nominal", tick["wrench_keypoint"])
+        w.wrench("/wrench_estimate", t, "world", tick["wrench_estimate"])
+        w.twist("/action/keypoint_twist", t, "nominal", tick["action"].twist)
+        w.keypoint_state(t, STATE_NAMES, tick["obs"].state_vector())
+        w.tf(t, [
+            ("world", "nominal", tick["T_world_nominal"]),
+            ("world", "panda_hand", tick["T_world_hand"]),
+            ("world", "p_peg_end", tick["T_world_peg_true"]),
+            ("world", "p_peg_end_perceived", tick["T_world_kp"]),
+            ("world", "p_hole_top", tick["T_world_hole"]),
+            ("world", "p_hole_top_perceived", tick["T_world_hole_perceived"]),
+        ])
+        w.phase(t, tick["action"].phase)
+
+    def finish(self, outcome: dict) -> None:
+        self.writer.finish({k: outcome[k] for k in ("success", "reason", "insertion_depth", "duration", "detail")})
+        self.writer = None
+
+    def abort(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+            self.writer = None

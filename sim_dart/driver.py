@@ -1,0 +1,83 @@
+"""The simulated robot's own joint servo: what a real arm's firmware does with the commands it accepts.
+
+The arm takes joint-velocity commands (paper Sec. III-E: "if the robot driver accepts joint velocity
+commands, we can send qd_desired to the robot directly") and tracks them with a joint impedance servo
+at the physics rate, as the Panda's 1 kHz joint impedance controller does: the reference integrates
+the command, tau = K (q_ref - q) + D (qd_cmd - qd) + g(q). Its finite stiffness is the arm's own
+compliance in contact. K and D are DART joint springs and dampers, integrated implicitly: explicit
+damping of the light wrist joints at 1 kHz is unstable; D qd_cmd and g are applied as joint forces. Gravity comes from DART here because this is the simulated hardware, not kpam2's
+controller (which uses Pinocchio). It is refreshed at ``gravity_every`` steps: it changes slowly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim_dart.world import PegHoleWorld
+
+# Franka's example joint impedance gains (franka_ros), N m/rad and N m s/rad.
+JOINT_STIFFNESS = (600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0)
+JOINT_DAMPING = (50.0, 50.0, 50.0, 20.0, 20.0, 20.0, 10.0)
+
+
+@dataclass
+class DriverConfig:
+    stiffness: tuple = JOINT_STIFFNESS
+    damping: tuple = JOINT_DAMPING
+    gravity_every: int = 10  # steps between gravity refreshes (and the force write)
+    max_reference_lag: float = 0.05  # rad: the reference never runs further than this from q
+
+
+class JointVelocityDriver:
+    def __init__(self, sim: PegHoleWorld, config: DriverConfig = DriverConfig()):
+        self.sim = sim
+        self.K = np.array(config.stiffness)
+        self.D = np.array(config.damping)
+        self.config = config
+        self.dofs = sim.arm_dofs
+        self.dt = sim.world.getTimeStep()
+        self.q_ref = sim.arm_positions().copy()
+        self.qd_cmd = np.zeros(len(self.dofs))
+        self.forces = np.zeros(sim.robot.getNumDofs())
+        self._gravity = np.zeros(len(self.dofs))
+        self._steps = 0
+        self.joints = [sim.robot.getDof(int(i)).getJoint() if hasattr(sim.robot.getDof(int(i)), "getJoint")
+                       else sim.robot.getJoint(sim.robot.getDof(int(i)).getName()) for i in self.dofs]
+        for joint, k, d, q in zip(self.joints, self.K, self.D, self.q_ref):
+            joint.setSpringStiffness(0, float(k))
+            joint.setDampingCoefficient(0, float(d))
+            joint.setRestPosition(0, float(q))
+
+    def hold(self) -> None:
+        """Stop: hold the current position."""
+        self.qd_cmd = np.zeros(len(self.dofs))
+        self.q_ref = self.sim.arm_positions().copy()
+
+    def apply(self) -> None:
+        """Compute and set the joint torques for the next physics step."""
+        robot = self.sim.robot
+        if self._steps % self.config.gravity_every == 0:
+            self.q = robot.getPositions()[self.dofs]
+            self._gravity = robot.getGravityForces()[self.dofs]
+            self.forces[self.dofs] = self.D * self.qd_cmd + self._gravity
+        robot.setForces(self.forces)  # DART clears joint forces after every step
+        self._steps += 1
+        self.q_ref += self.qd_cmd * self.dt
+        for joint, q_ref in zip(self.joints, self.q_ref.tolist()):
+            joint.setRestPosition(0, q_ref)
+
+    def command(self, qd: np.ndarray) -> None:
+        self.qd_cmd = np.asarray(qd, dtype=float)
+        q = self.sim.robot.getPositions()[self.dofs]
+        lag = self.config.max_reference_lag
+        np.clip(self.q_ref, q - lag, q + lag, out=self.q_ref)
+        self.forces[self.dofs] = self.D * self.qd_cmd + self._gravity
+
+    @property
+    def tau_cmd(self) -> np.ndarray:
+        """What the motors deliver, for the torque sensors (the spring-damper part evaluated explicitly)."""
+        robot = self.sim.robot
+        q, qd = robot.getPositions()[self.dofs], robot.getVelocities()[self.dofs]
+        return self.K * (self.q_ref - q) - self.D * qd + self.D * self.qd_cmd + self._gravity

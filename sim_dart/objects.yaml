@@ -1,0 +1,44 @@
+# Object categories for peg-hole insertion (paper Sec. V-A). Units: metres, kg/m^3.
+# A category holds what its instances share; each instance sets its own cross-section and lengths.
+# shape: square (side), round (diameter), rect (x, y).
+# clearance is the total play (hole size minus peg size); chamfer is the 45-degree lead-in at the rim.
+# perceive_peg: false means the peg is pre-fixed in the hand with a known pose (USB), so only the hole
+# is perceived. split marks instances used for training (train) or kept out of it (heldout).
+categories:
+  printed:
+    friction: 0.4
+    density: 1240.0         # PLA
+    clearance: 0.0002
+    chamfer: 0.0
+    perceive_peg: true
+    instances:
+      - {id: square_15, shape: square, side: 0.015, length: 0.070, depth: 0.025, split: train}
+      - {id: square_20, shape: square, side: 0.020, length: 0.080, depth: 0.030, split: train}
+      - {id: square_28, shape: square, side: 0.028, length: 0.100, depth: 0.035, split: heldout}
+      - {id: round_12, shape: round, diameter: 0.012, length: 0.070, depth: 0.025, split: train}
+      - {id: round_20, shape: round, diameter: 0.020, length: 0.090, depth: 0.030, split: train}
+      - {id: round_30, shape: round, diameter: 0.030, length: 0.110, depth: 0.035, split: heldout}
+  lego:
+    friction: 0.35
+    density: 1050.0         # ABS
+    clearance: 0.00005
+    chamfer: 0.002
+    perceive_peg: true
+    instances:
+      - {id: brick_1x1, shape: square, side: 0.0078, length: 0.050, depth: 0.012, chamfer: 0.0015, split: train}
+      - {id: brick_2x2, shape: square, side: 0.0158, length: 0.060, depth: 0.017, split: train}
+      - {id: brick_2x4, shape: rect, x: 0.0318, y: 0.0158, length: 0.070, depth: 0.017, split: train}
+      - {id: brick_3x3, shape: square, side: 0.0238, length: 0.070, depth: 0.020, chamfer: 0.0025, split: heldout}
+      - {id: brick_4x4, shape: square, side: 0.0318, length: 0.080, depth: 0.020, chamfer: 0.003, split: heldout}
+  usb:
+    friction: 0.3
+    density: 2000.0
+    clearance: 0.0001
+    chamfer: 0.0005
+    perceive_peg: false
+    instances:
+      - {id: usb_a, shape: rect, x: 0.0120, y: 0.0045, length: 0.045, depth: 0.012, split: train}
+      - {id: usb_c, shape: rect, x: 0.0083, y: 0.0025, length: 0.040, depth: 0.007, chamfer: 0.0003, split: train}
+      - {id: micro_usb, shape: rect, x: 0.0069, y: 0.0018, length: 0.040, depth: 0.006, chamfer: 0.0003, split: train}
+      - {id: usb_a_long, shape: rect, x: 0.0120, y: 0.0045, length: 0.070, depth: 0.015, split: heldout}
+      - {id: hdmi, shape: rect, x: 0.0140, y: 0.0045, length: 0.055, depth: 0.010, split: heldout}

@@ -1,0 +1,82 @@
+"""Sensors as a real arm has them, each with noise and a per-trial bias drawn from the trial's generator.
+
+- joint encoders: positions (rad) and velocities (rad/s)
+- joint torque sensors: measured joint torques (N m), and the external torque estimate the arm reports
+  (N m; in simulation the generalized constraint forces on the arm joints, i.e. J^T F_contact)
+- a wrist 6-axis F/T sensor between the hand and the tool: the wrench the tool exerts on the hand, tool
+  weight included, expressed in the ``ft_sensor`` frame (= the ``panda_hand`` frame) about its origin,
+  [fx, fy, fz, tx, ty, tz] in N and N m.
+Defaults are of the order of a Panda's encoders and torque sensors and an ATI Mini45.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from kpam2_data import se3
+from sim_dart.world import PegHoleWorld
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    joint_position_std: float = 1e-5  # rad
+    joint_velocity_std: float = 1e-3  # rad/s
+    joint_torque_std: float = 0.05  # N m
+    joint_torque_bias: float = 0.2  # N m, max |bias| per joint
+    force_std: float = 0.1  # N
+    torque_std: float = 0.005  # N m
+    force_bias: float = 1.0  # N, max |bias| per axis
+    torque_bias: float = 0.05  # N m, max |bias| per axis
+
+    @classmethod
+    def off(cls) -> "SensorNoise":
+        return cls(*(0.0 for _ in range(8)))
+
+
+@dataclass
+class Reading:
+    q: np.ndarray
+    qd: np.ndarray
+    tau: np.ndarray
+    tau_ext: np.ndarray
+    wrench_wrist: np.ndarray
+
+
+class Sensors:
+    def __init__(self, sim: PegHoleWorld, noise: SensorNoise, rng: np.random.Generator):
+        self.sim, self.noise, self.rng = sim, noise, rng
+        n = len(sim.arm_dofs)
+        self.tau_bias = rng.uniform(-1, 1, n) * noise.joint_torque_bias
+        self.tau_ext_bias = rng.uniform(-1, 1, n) * noise.joint_torque_bias
+        self.wrench_bias = np.concatenate([rng.uniform(-1, 1, 3) * noise.force_bias, rng.uniform(-1, 1, 3) * noise.torque_bias])
+        self.wrench_std = np.array([noise.force_std] * 3 + [noise.torque_std] * 3)
+        self.T_hand_peg = sim.T_hand_peg
+
+    def true_wrist_wrench(self) -> np.ndarray:
+        # DART's body force is [torque; force] that the hand applies to the peg, in the peg frame. The
+        # sensor reads the opposite (tool on hand), moved to the sensor (hand) frame.
+        f = self.sim.peg.getBodyForce()
+        wrench_peg = -np.concatenate([f[3:], f[:3]])
+        return se3.transform_wrench(self.T_hand_peg, wrench_peg)
+
+    def true_external_torque(self) -> np.ndarray:
+        return self.sim.robot.getConstraintForces()[self.sim.arm_dofs]
+
+    def read(self, tau_cmd: np.ndarray) -> Reading:
+        n, rng, robot, dofs = self.noise, self.rng, self.sim.robot, self.sim.arm_dofs
+        k = len(dofs)
+        q = robot.getPositions()[dofs] + rng.normal(0.0, n.joint_position_std, k)
+        qd = robot.getVelocities()[dofs] + rng.normal(0.0, n.joint_velocity_std, k)
+        tau_ext_true = self.true_external_torque()
+        tau = tau_cmd + tau_ext_true + self.tau_bias + rng.normal(0.0, n.joint_torque_std, k)
+        tau_ext = tau_ext_true + self.tau_ext_bias + rng.normal(0.0, n.joint_torque_std, k)
+        wrench = self.true_wrist_wrench() + self.wrench_bias + rng.normal(0.0, 1.0, 6) * self.wrench_std
+        return Reading(q, qd, tau, tau_ext, wrench)
+
+
+def joint_positions(sensors: Sensors) -> np.ndarray:
+    """The encoder reading alone, for the 1 kHz control loop."""
+    sim = sensors.sim
+    return sim.robot.getPositions()[sim.arm_dofs] + sensors.rng.normal(0.0, sensors.noise.joint_position_std, len(sim.arm_dofs))

@@ -1,0 +1,240 @@
+"""kpam2_data.mcap_format: real files in tmp_path, read back with rosbags AnyReader, the mcap reader
+and our own readers; broken, truncated and unfinished files."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from rosbags.highlevel import AnyReader
+
+from kpam2_data import mcap_format as mf
+from kpam2_data import se3
+
+JOINTS = [f"panda_joint{i}" for i in range(1, 8)]
+TRIAL = {"trial_id": "peg-0007", "seed": 7, "task": {"name": "peg_in_hole", "clearance_m": 0.0005}, "tags": ["a", "b"]}
+OUTCOME = {"success": True, "reason": "inserted", "insertion_depth": 0.021, "duration": 0.5, "detail": "ok"}
+STATE_NAMES = ["p_peg_end.x", "p_peg_end.y", "p_peg_end.z", "fz"]
+FRAMES = ["p_peg_end", "p_peg_end_perceived", "p_hole_top", "p_hole_top_perceived"]
+
+
+def _pose(i: int, k: int) -> np.ndarray:
+    rng = np.random.default_rng(1000 * k + i)
+    return se3.make_T(se3.random_rotation_of_angle(rng, 0.1 + 0.3 * k), rng.normal(size=3) * 0.1)
+
+
+def write_trial(path, n: int = 300, finish: bool = True, outcome: dict | None = None) -> mf.TrialWriter:
+    """n steps at 1 kHz with a message on every topic each step (phase changes every 100 steps)."""
+    w = mf.TrialWriter(path, TRIAL)
+    for i in range(n):
+        t = i * 1e-3
+        q = np.linspace(0.0, 1.0, 7) + 1e-3 * i
+        w.joint_state(t, JOINTS, q, -q, 2 * q)
+        w.external_torque(t, JOINTS, 0.5 * q)
+        w.wrench("/wrist_wrench", t, "ft_sensor", [i, 1, 2, 3, 4, 5])
+        w.wrench("/keypoint_wrench", t, "nominal", [0, i, 0, 0, 0, 1])
+        w.wrench("/wrench_estimate", t, None, [0, 0, -i, 0, 0, 0])
+        w.twist("/action/keypoint_twist", t, "nominal", [0, 0, -0.01, 0, 0, 0.001 * i])
+        w.tf(t, [("world", c, _pose(i, k)) for k, c in enumerate(FRAMES)] + [("world", "nominal", np.eye(4))])
+        w.keypoint_state(t, STATE_NAMES, [0.1, 0.2, 0.3, float(i)])
+        w.phase(t, ["approach", "search", "insert"][min(i // 100, 2)], detail=f"step {i}")
+    if finish:
+        w.finish(dict(OUTCOME if outcome is None else outcome))
+    return w
+
+
+ALL_TOPICS_COUNT = {t: 300 for t in mf.TOPICS} | {"/agent/phase": 3, "/trial/outcome": 1}
+
+
+@pytest.fixture(scope="module")
+def trial_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("trial") / "trial.mcap"
+    write_trial(path)
+    return path
+
+
+def test_finish_renames_part(trial_file):
+    assert trial_file.exists()
+    assert not trial_file.with_name(trial_file.name + ".part").exists()
+
+
+def test_anyreader_reads_everything(trial_file):
+    with AnyReader([trial_file]) as reader:
+        conns = {c.topic: c for c in reader.connections}
+        assert set(conns) == set(mf.TOPICS)
+        for topic, (msgtype, _frame, _desc) in mf.TOPICS.items():
+            assert conns[topic].msgtype == msgtype
+            assert conns[topic].msgcount == ALL_TOPICS_COUNT[topic], topic
+
+        seen = set()
+        for conn, ts_ns, raw in reader.messages():
+            if conn.topic in seen:
+                continue
+            msg = reader.deserialize(raw, conn.msgtype)
+            if conn.topic == "/joint_states" and ts_ns == 5_000_000:
+                seen.add(conn.topic)
+                assert list(msg.name) == JOINTS
+                np.testing.assert_allclose(msg.position, np.linspace(0.0, 1.0, 7) + 5e-3)
+                np.testing.assert_allclose(msg.effort, 2 * msg.position)
+                assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (0, 5_000_000)
+            elif conn.topic == "/tf":
+                seen.add(conn.topic)
+                assert [x.child_frame_id for x in msg.transforms] == [*FRAMES, "nominal"]
+                assert msg.transforms[0].header.frame_id == "world"
+                tr = msg.transforms[2].transform
+                T = se3.T_from_pos_quat(
+                    np.array([tr.translation.x, tr.translation.y, tr.translation.z]),
+                    np.array([tr.rotation.x, tr.rotation.y, tr.rotation.z, tr.rotation.w]),
+                )
+                np.testing.assert_allclose(T, _pose(0, 2), atol=1e-12)
+            elif conn.topic == "/agent/state" and ts_ns == 42_000_000:
+                seen.add(conn.topic)
+                assert list(msg.names) == STATE_NAMES
+                np.testing.assert_allclose(msg.values, [0.1, 0.2, 0.3, 42.0])
+            elif conn.topic == "/wrench_estimate":
+                seen.add(conn.topic)
+                assert msg.header.frame_id == "world"  # None -> the topic's default frame
+            elif conn.topic == "/trial/outcome":
+                seen.add(conn.topic)
+                assert ts_ns == 500_000_000
+                assert (msg.success, msg.reason, msg.insertion_depth, msg.detail) == (True, "inserted", 0.021, "ok")
+        assert seen == {"/joint_states", "/tf", "/agent/state", "/wrench_estimate", "/trial/outcome"}
+
+
+def test_mcap_reader_metadata_and_header(trial_file):
+    with open(trial_file, "rb") as f:
+        reader = make_reader(f)
+        header = reader.get_header()
+        assert header.profile == "ros2"
+        assert header.library == mf.LIBRARY
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        summary = reader.get_summary()
+    assert set(meta) == {"kpam2.trial", "kpam2.outcome"}
+    assert meta["kpam2.trial"]["schema_version"] == "1"
+    assert json.loads(meta["kpam2.trial"]["task"]) == TRIAL["task"]
+    assert json.loads(meta["kpam2.outcome"]["success"]) is True
+    assert {s.encoding for s in summary.schemas.values()} == {"ros2msg"}
+    assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
+    assert all(c.compression == "zstd" for c in summary.chunk_indexes)
+
+
+def test_read_trial_info_complete(trial_file):
+    info = mf.read_trial_info(trial_file)
+    assert info.status == "success"
+    assert info.trial == TRIAL
+    assert info.outcome == OUTCOME
+    assert info.duration == 0.5
+    assert info.message_counts == ALL_TOPICS_COUNT
+    assert info.schema_version == "1" and info.complete_file
+
+
+def test_read_messages(trial_file):
+    msgs = list(mf.read_messages(trial_file))
+    assert len(msgs) == sum(ALL_TOPICS_COUNT.values())
+    times = [t for _, t, _ in msgs]
+    assert times == sorted(times)
+    phases = [(t, m.phase, m.detail) for topic, t, m in msgs if topic == "/agent/phase"]
+    assert phases == [(0.0, "approach", "step 0"), (0.1, "search", "step 100"), (0.2, "insert", "step 200")]
+    ext = [m for topic, _, m in mf.read_messages(trial_file, topics=["/joint_torque_external"])]
+    assert len(ext) == 300 and len(ext[0].position) == 0 and len(ext[0].effort) == 7
+    assert isinstance(ext[0], mf.typestore().types["sensor_msgs/msg/JointState"])
+
+
+def test_failed_outcome(tmp_path):
+    path = tmp_path / "f.mcap"
+    write_trial(path, n=20, outcome=dict(OUTCOME, success=False, reason="timeout", duration=0.02))
+    info = mf.read_trial_info(path)
+    assert info.status == "failed" and info.outcome["reason"] == "timeout"
+
+
+def test_close_without_finish_leaves_incomplete_part(tmp_path):
+    path = tmp_path / "c.mcap"
+    with mf.TrialWriter(path, TRIAL) as w:
+        w.joint_state(0.0, JOINTS, np.zeros(7), np.zeros(7), np.zeros(7))
+        w.phase(0.0, "approach")
+    part = tmp_path / "c.mcap.part"
+    assert not path.exists() and part.exists()
+    info = mf.read_trial_info(part)
+    assert info.status == "incomplete" and info.outcome is None
+    assert info.trial == TRIAL
+    assert info.message_counts["/joint_states"] == 1
+    with pytest.raises(ValueError):
+        w.joint_state(0.1, JOINTS, np.zeros(7), np.zeros(7), np.zeros(7))
+
+
+def test_killed_writer(tmp_path):
+    """A copy of the .part while the writer is still open is what a SIGKILL leaves (no footer)."""
+    path = tmp_path / "k.mcap"
+    w = write_trial(path, n=1500, finish=False)
+    killed = tmp_path / "killed.mcap.part"
+    shutil.copyfile(tmp_path / "k.mcap.part", killed)
+    w.close()
+    info = mf.read_trial_info(killed)
+    assert info.status == "incomplete" and not info.complete_file
+    assert info.trial == TRIAL
+    assert 0 < info.message_counts["/joint_states"] < 1500
+
+
+def test_truncated_file(tmp_path):
+    full = tmp_path / "full.mcap"
+    write_trial(full, n=1500, outcome=dict(OUTCOME, duration=1.5))
+    data = full.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+
+    info = mf.read_trial_info(cut)
+    assert info.status == "incomplete" and info.outcome is None
+    assert info.trial == TRIAL
+    counts = info.message_counts
+    assert 0 < counts["/joint_states"] < 1500 and counts["/tf"] > 0
+    assert 0 < info.duration < 1.5
+
+    msgs = list(mf.read_messages(cut))  # no exception at the torn chunk
+    assert len(msgs) == sum(counts.values())
+    assert msgs[0][0] == "/joint_states" and msgs[0][1] == 0.0
+    js = [m for topic, _, m in mf.read_messages(cut, topics="/joint_states")]
+    assert len(js) == counts["/joint_states"]
+    np.testing.assert_allclose(js[-1].position, np.linspace(0.0, 1.0, 7) + 1e-3 * (len(js) - 1))
+
+
+@pytest.mark.parametrize(
+    "content",
+    [b"", np.random.default_rng(0).bytes(5000), b"time,fx\n0.0,1.0\n" * 50, b"\x89MCAP0\r\n" + b"\xff" * 100],
+    ids=["empty", "garbage", "text", "magic-then-garbage"],
+)
+def test_bad_files_raise_trial_file_error(tmp_path, content):
+    path = tmp_path / "bad.mcap"
+    path.write_bytes(content)
+    with pytest.raises(mf.TrialFileError) as err:
+        mf.read_trial_info(path)
+    assert str(path) in str(err.value) and "\n" not in str(err.value)
+    with pytest.raises(mf.TrialFileError):
+        list(mf.read_messages(path))
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(mf.TrialFileError, match="no such file"):
+        mf.read_trial_info(tmp_path / "nope.mcap")
+
+
+def test_deterministic_bytes(tmp_path):
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    write_trial(a, n=200)
+    write_trial(b, n=200)
+    assert a.read_bytes() == b.read_bytes()
+
+
+def test_bad_arguments(tmp_path):
+    w = mf.TrialWriter(tmp_path / "x.mcap", {})
+    with pytest.raises(ValueError):
+        w.wrench("/action/keypoint_twist", 0.0, "nominal", np.zeros(6))
+    with pytest.raises(ValueError):
+        w.twist("/action/keypoint_twist", 0.0, "nominal", np.zeros(5))
+    with pytest.raises(ValueError):
+        w.joint_state(-1.0, JOINTS, np.zeros(7), np.zeros(7), np.zeros(7))
+    with pytest.raises(ValueError):
+        w.finish({"success": True})
+    w.close()

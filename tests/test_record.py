@@ -1,0 +1,116 @@
+"""End-to-end recording with real DART trials, read back with rosbags and the mcap reader."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+from rosbags.highlevel import AnyReader
+
+from kpam2_data.mcap_format import TOPICS, read_trial_info
+from recorders.cli import main
+
+SHORT = ["--task", "peg_hole", "--time-limit", "1.5", "--quiet"]
+
+
+def _record(out: Path, *extra: str) -> int:
+    return main([*SHORT, "--out", str(out), *extra])
+
+
+@pytest.mark.slow
+def test_record_reads_back_with_rosbags_and_mcap(tmp_path):
+    out = tmp_path / "runs"
+    assert _record(out, "--category", "printed", "--agent", "kpam2", "--trials", "2", "--seed", "3") == 0
+    files = sorted(out.glob("*.mcap"))
+    assert [f.name for f in files] == ["peg_hole_printed_kpam2_s3_0000.mcap", "peg_hole_printed_kpam2_s3_0001.mcap"]
+    with AnyReader([files[0]]) as reader:
+        topics = {c.topic: c.msgtype for c in reader.connections}
+        assert topics == {t: v[0] for t, v in TOPICS.items()}
+        frames = set()
+        n_joint = 0
+        for conn, _, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            if conn.topic == "/tf":
+                frames |= {tf.child_frame_id for tf in msg.transforms}
+            if conn.topic == "/joint_states":
+                n_joint += 1
+                assert list(msg.name) == [f"panda_joint{i}" for i in range(1, 8)]
+        assert {"p_peg_end", "p_peg_end_perceived", "p_hole_top", "p_hole_top_perceived", "nominal"} <= frames
+        assert n_joint >= 150  # 1.5 s at 100 Hz
+    with open(files[0], "rb") as f:
+        metadata = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+    assert {"kpam2.trial", "kpam2.outcome"} <= set(metadata)
+    info = read_trial_info(files[0])
+    assert info.status in ("success", "failed")
+    for key in ("task", "category", "instance", "grasp_pose", "hole_pose", "hole_detection_error_m", "seed",
+                "agent", "agent_config", "config", "package_version"):
+        assert key in info.trial, key
+    assert info.trial["category"] == "printed" and info.trial["seed"] == 3
+    assert abs(info.trial["config"]["perception"]["error"] - 0.005) < 1e-12
+
+
+@pytest.mark.slow
+def test_same_seed_same_log_and_resume(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert _record(a, "--category", "lego", "--agent", "open_loop", "--trials", "1", "--seed", "7") == 0
+    assert _record(b, "--category", "lego", "--agent", "open_loop", "--trials", "1", "--seed", "7") == 0
+    fa, fb = next(a.glob("*.mcap")), next(b.glob("*.mcap"))
+    assert fa.read_bytes() == fb.read_bytes()
+    # Resume: a finished trial is kept, a killed one (.part) is redone, nothing is duplicated.
+    before = fa.stat().st_mtime_ns
+    part = a / "peg_hole_lego_open-loop_s7_0001.mcap.part"
+    part.write_bytes(b"half a trial")
+    assert _record(a, "--category", "lego", "--agent", "open_loop", "--trials", "2", "--seed", "7") == 0
+    assert fa.stat().st_mtime_ns == before
+    assert not part.exists()
+    assert sorted(p.name for p in a.iterdir()) == ["peg_hole_lego_open-loop_s7_0000.mcap", "peg_hole_lego_open-loop_s7_0001.mcap"]
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--task", "wipe"], "unknown task 'wipe'"),
+    (["--category", "nope"], "unknown category 'nope'"),
+    (["--agent", "nope"], "unknown agent 'nope'"),
+    (["--objects", "/nonexistent/objects.yaml"], "cannot read objects file"),
+    (["--trials", "0"], "--trials must be at least 1"),
+    (["--perception-error", "nan"], "--perception-error must be"),
+])
+def test_bad_input_is_one_line_and_exit_2(tmp_path, args, message):
+    proc = subprocess.run([sys.executable, "-m", "recorders.cli", "--out", str(tmp_path / "o"), *args],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and message in lines[0], proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_bad_objects_file_and_unwritable_out(tmp_path):
+    bad = tmp_path / "objects.yaml"
+    bad.write_text("categories:\n  mine:\n    instances:\n      - {id: a, shape: hexagon, side: 0.01, length: 0.05, depth: 0.02}\n")
+    proc = subprocess.run([sys.executable, "-m", "recorders.cli", "--objects", str(bad), "--category", "mine",
+                           "--out", str(tmp_path / "o")], capture_output=True, text=True)
+    assert proc.returncode == 2 and "'shape' must be one of" in proc.stderr and "Traceback" not in proc.stderr
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    proc = subprocess.run([sys.executable, "-m", "recorders.cli", "--out", str(blocker / "sub")], capture_output=True, text=True)
+    assert proc.returncode == 2 and "cannot write to output folder" in proc.stderr
+
+
+def test_user_objects_file_extends_categories(tmp_path):
+    from sim_dart.objects import BUILTIN_OBJECTS, load_categories
+
+    mine = tmp_path / "objects.yaml"
+    mine.write_text(BUILTIN_OBJECTS.read_text() + """
+  hex_keys:
+    friction: 0.3
+    clearance: 0.0003
+    instances:
+      - {id: rect_a, shape: rect, x: 0.010, y: 0.006, length: 0.06, depth: 0.02}
+""")
+    cats = load_categories(mine)
+    assert set(cats) == {"printed", "lego", "usb", "hex_keys"}
+    assert cats["hex_keys"][0].geometry["hole_x"] == pytest.approx(0.0103)
+    for name in ("printed", "lego", "usb"):
+        assert len(load_categories()[name]) >= 4
