@@ -65,6 +65,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from kpam2_data import se3
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Channel, Header, Message, Metadata, Schema
@@ -286,31 +288,6 @@ def _ns(t: float) -> int:
     return int(round(t * 1e9))
 
 
-def _quat_xyzw(m: list[list[float]]) -> tuple[float, float, float, float]:
-    """``se3.rot_to_quat`` of the rotation block of a nested-list 4x4 (or 3x3), in plain Python
-    floats (about 10x faster than the numpy version for one matrix): unit [x, y, z, w], w >= 0."""
-    m00, m01, m02 = m[0][0], m[0][1], m[0][2]
-    m10, m11, m12 = m[1][0], m[1][1], m[1][2]
-    m20, m21, m22 = m[2][0], m[2][1], m[2][2]
-    tr = m00 + m11 + m22
-    if tr > 0.0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        x, y, z, w = (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s, 0.25 * s
-    elif m00 >= m11 and m00 >= m22:
-        s = 2.0 * math.sqrt(max(1.0 + m00 - m11 - m22, 1e-12))
-        x, y, z, w = 0.25 * s, (m10 + m01) / s, (m20 + m02) / s, (m21 - m12) / s
-    elif m11 >= m22:
-        s = 2.0 * math.sqrt(max(1.0 + m11 - m22 - m00, 1e-12))
-        x, y, z, w = (m01 + m10) / s, 0.25 * s, (m21 + m12) / s, (m02 - m20) / s
-    else:
-        s = 2.0 * math.sqrt(max(1.0 + m22 - m00 - m11, 1e-12))
-        x, y, z, w = (m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s
-    n = math.sqrt(x * x + y * y + z * z + w * w)
-    if w < 0.0:
-        n = -n
-    return x / n, y / n, z / n, w / n
-
-
 def _f64(values) -> np.ndarray:
     if values is None:
         return np.empty(0, dtype=np.float64)
@@ -469,7 +446,7 @@ class TrialWriter:
             if np.shape(T) != (4, 4):
                 raise ValueError(f"transform {parent}->{child} must be 4x4, got shape {np.shape(T)}")
             m = np.asarray(T, dtype=np.float64).tolist()
-            x, y, z, w = _quat_xyzw(m)
+            x, y, z, w = se3.rot_to_quat_tuple(m)
             transforms.append(
                 TS(
                     header=self._header(ns, parent),
