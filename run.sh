@@ -46,7 +46,7 @@ case "$cmd" in
       [ "$category" = usb ] && extra=(--two-step)
       for agent in kpam2 open_loop; do
         .venv/bin/kpam2-record --task peg_hole --category "$category" --agent "$agent" --trials "${KPAM2_DEMO_TRIALS:-3}" \
-          --seed 0 --workers 2 --out "$out" --quiet "${extra[@]}" "$@" | head -n 1
+          --seed 0 --workers 2 --out "$out" --quiet --no-table "${extra[@]}" "$@"
       done
     done
     echo

@@ -47,6 +47,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--time-limit", type=float, default=40.0, metavar="S", help="sim seconds per trial (default 40)")
     p.add_argument("--workers", type=int, default=1, help="parallel worker processes")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--no-table", action="store_true", help="print only the one-line summary, not the folder's table")
     return p
 
 
@@ -208,7 +209,8 @@ def record(args) -> int:
           f"{f', {skipped} already recorded' if skipped else ''} -> {out}")
     for r in setup_errors:
         print(f"  trial {r['index']}: not run: {r['detail']}")
-    print(summarize(out))
+    if not args.no_table:
+        print(summarize(out))
     return 0
 
 
@@ -219,6 +221,8 @@ def main(argv: list[str] | None = None) -> int:
     except UsageError as err:
         print(f"kpam2-record: error: {err}", file=sys.stderr)
         return EXIT_USAGE
+    except BrokenPipeError:  # output piped into head and the like
+        return 0
     except KeyboardInterrupt:
         print("kpam2-record: interrupted; finished trials are kept, re-run the same command to resume", file=sys.stderr)
         return 130
