@@ -22,8 +22,9 @@ def wrench_at_keypoint(T_sensor_keypoint: np.ndarray, wrench_sensor: np.ndarray)
 def estimate_wrench_from_joint_torques(J_keypoint: np.ndarray, tau_external: np.ndarray, damping: float = 1e-6) -> np.ndarray:
     """Eq. (1): argmin_f |J^T f - tau_external|^2 (gravity already removed from tau_external).
 
-    ``J_keypoint`` maps joint velocity to the keypoint twist [v; w]; the returned wrench [f; tau] is the
-    one applied *by the robot* at the keypoint, expressed in the same frame as the Jacobian rows. A tiny
+    ``J_keypoint`` maps joint velocity to the keypoint twist [v; w]. With tau_external = J^T F_contact
+    (the arm's external torque reading), the result is the contact wrench the environment applies to
+    the peg about the keypoint (same sign as the virtual sensor), in the frame of the Jacobian rows. A tiny
     damping keeps the solve defined near singular configurations.
     """
     J = np.asarray(J_keypoint, dtype=float)

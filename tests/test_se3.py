@@ -113,18 +113,16 @@ def test_so3_exp_log_round_trip(axis, angle):
 
 @given(rotations)
 def test_so3_log_exp_round_trip(R):
-    gap = np.pi - np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))
-    assume(not 1e-7 < gap < 1e-4)  # that band is test_so3_log_near_pi's (a known inaccuracy)
     r = se3.so3_log(R)
     assert np.linalg.norm(r) <= np.pi + 1e-12
-    np.testing.assert_allclose(se3.so3_exp(r), R, atol=1e-6)
+    np.testing.assert_allclose(se3.so3_exp(r), R, atol=2e-8)
 
 
 @given(unit_axes(), st.floats(1.01e-4, 1e-3))
 def test_so3_exp_log_near_pi_general_branch(axis, gap):
     """pi - 1e-3 .. pi - 1e-4 (just outside the special branch)."""
     R = se3.so3_exp(axis * (np.pi - gap))
-    np.testing.assert_allclose(se3.so3_exp(se3.so3_log(R)), R, atol=1e-6)
+    np.testing.assert_allclose(se3.so3_exp(se3.so3_log(R)), R, atol=1e-10)
 
 
 @pytest.mark.parametrize("gap", [
@@ -138,8 +136,8 @@ def test_so3_log_near_pi(gap):
         R = se3.so3_exp(axis * (np.pi - gap))
         r = se3.so3_log(R)
         worst = max(worst, np.abs(se3.so3_exp(r) - R).max())
-        assert abs(np.linalg.norm(r) - (np.pi - gap)) < 1e-6
-    assert worst < 5e-7, worst
+        assert abs(np.linalg.norm(r) - (np.pi - gap)) < 1e-10
+    assert worst < 2e-8, worst  # the symmetric-part axis is exact to O((pi - theta)^2)
 
 
 def test_so3_log_small_angle_accuracy():
