@@ -54,6 +54,7 @@ class TrialConfig:
     # The joint servo runs every physics step; eq. (2) is re-solved with a fresh Jacobian every
     # ``relinearize_every`` steps (the Jacobian moves by < 1e-3 in 10 ms): Python per step is the cost.
     relinearize_every: int = 10
+    settle_steps: int = 300  # physics steps holding still before t = 0; the F/T is tared over the second half
     hole_x: tuple = (0.45, 0.60)
     hole_y: tuple = (-0.15, 0.15)
     hole_yaw_deg: tuple = (-45.0, 45.0)
@@ -193,9 +194,15 @@ def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: 
     }
     recorder.start(trial_meta)
 
-    # Tare the wrist sensor before contact, as a real runner does: removes its bias and the tool weight.
-    sim.step()
-    tare = np.mean([sensors.read(driver.tau_cmd).wrench_wrist for _ in range(20)], axis=0)
+    # Let the arm settle in its servo after the pick-and-place, then tare the wrist sensor before
+    # contact, as a real runner does: removes its bias and the tool weight.
+    readings = []
+    for step in range(config.settle_steps):
+        driver.apply()
+        sim.step()
+        if step >= config.settle_steps // 2:
+            readings.append(sensors.read(driver.tau_cmd).wrench_wrist)
+    tare = np.mean(readings, axis=0)
     t0 = sim.time
 
     every = max(1, int(round(1.0 / (agent.rate_hz * sim.world.getTimeStep()))))

@@ -8,16 +8,17 @@ The same code runs for every category and instance; it never sees the peg's size
 
 Strategy, each step a phase:
 1. ``approach``: tilt the peg so its lowest point (a corner, or the rim of a round peg) points along
-   ``d`` in the hole's plane, and go above a spot well outside the believed opening, on the -d side.
+   ``d`` in the hole's plane, and go above a spot well outside the believed opening, on the +d side.
 2. ``touch``: guarded descent until the filtered contact force passes ``touch_force``.
 3. ``measure``: press lightly and read where the contact is from the wrench at the keypoint
    (tau = r x f): that is the lowest point relative to p_peg_end. It absorbs the peg's own
    perception error, since the keypoint is tracked with that same error.
-4. ``slide``: slide the lowest point along +d on the surface through the believed centre, pressing
-   lightly. When it crosses the opening it dips in and is stopped by the far wall: a stall. Crossing
-   without a stall means the line missed the opening: ``return`` and try the next parallel line.
-5. ``lock``: push along d and down under force control, so the point settles into the hole's corner
-   (or against a round wall).
+4. ``slide``: drag the peg along -d through the believed centre, pressing lightly, the lowest point
+   trailing (pushed ahead, a tilted peg wedges under friction). When the lowest point crosses into the
+   opening the peg dips: that is the hole. Crossing without a dip means the line missed the opening:
+   ``approach`` again on the next parallel line.
+5. ``lock``: push back along +d and down under force control: the lowest point, now below the rim,
+   settles into the hole's corner (or against a round wall).
 6. ``straighten``: rotate upright about the contact point, still pushing into the corner.
 7. ``insert``: push down under compliance in every other direction (translation and rotation), with
    periodic feed-forward pushes.
@@ -40,7 +41,7 @@ class Kpam2Config:
     tilt_deg: float = 8.0
     corner_direction_deg: float = 225.0  # d, in the nominal x-y plane
     approach_height: float = 0.02  # m above the believed hole top
-    touch_distance: float = 0.045  # m from the believed centre, on the -d side, where the search begins
+    touch_distance: float = 0.045  # m from the believed centre, on the +d side, where the search begins
     expected_error: float = 0.012  # m: how far past the believed centre a slide goes before it counts as a miss
     pass_spacing: float = 0.003  # m between parallel search lines
     max_passes: int = 9
@@ -48,16 +49,20 @@ class Kpam2Config:
     touch_force: float = 2.0  # N
     press_force: float = 3.0  # N, normal force while searching (the friction pyramid stops slides at much more)
     slide_speed: float = 0.01  # m/s
-    stall_force: float = 3.5  # N of lateral resistance that means "a wall"
-    dip_depth: float = 0.00012  # m below the surface: a stall there is the hole's wall, above it a bump
+    stall_force: float = 3.5  # N of lateral resistance: the slide is caught on something
+    dip_depth: float = 0.00015  # m below the surface where it was touched: the lowest point is in the opening
     hop_height: float = 0.0006  # m: lift over a bump in the surface
     hop_length: float = 0.0015  # m
-    lock_force: float = 3.0  # N into the hole's corner
-    lock_time: float = 0.4  # s
+    lock_force: float = 5.0  # N into the hole's corner
+    lock_down_force: float = 0.3  # N: just enough to keep the lowest point below the rim
+    lock_time: float = 0.3  # s the keypoint must stay within lock_still_distance to count as settled
+    lock_still_distance: float = 0.0002  # m
+    lock_max_time: float = 4.0  # s
     straighten_rate_deg: float = 4.0  # deg/s
     insert_force: float = 6.0  # N
+    insert_lateral_force: float = 1.5  # N, keeps the peg's faces on the walls of the hole's corner
+    rot_compliance: float = 0.02  # rad per N m of contact torque, in contact with the hole
     admittance: float = 0.004  # m/s per N of force error
-    rot_admittance: float = 0.8  # rad/s per N m of torque error
     position_gain: float = 4.0  # 1/s
     rotation_gain: float = 3.0  # 1/s
     max_speed: float = 0.03  # m/s
@@ -99,6 +104,8 @@ class Kpam2Agent:
         self.last_t = obs.t
         self.hopping = False
         self.hop_target = None
+        self.lock_anchor = None
+        self.lock_still_since = obs.t
 
     def config_dict(self) -> dict:
         return asdict(self.config)
@@ -131,12 +138,15 @@ class Kpam2Agent:
     def _lowest_point(self, obs) -> np.ndarray:
         return obs.p_peg_end.position + self.r_contact
 
+    def _reach(self) -> float:
+        """How far from the believed centre (along d) the lowest point must go to be surely outside."""
+        return abs(float(self.r_contact @ self.d)) + self.config.expected_error
+
     def _line_start(self) -> np.ndarray:
-        """Where the lowest point begins a slide: outside the opening on the -d side, on line k."""
+        """Where the lowest point begins a slide: outside the opening on the +d side, on line k."""
         k = self.pass_index
         offset = self.config.pass_spacing * ((k + 1) // 2) * (1 if k % 2 else -1) if k else 0.0
-        back = abs(float(self.r_contact @ self.d)) + self.config.expected_error
-        return -back * self.d + offset * self.n
+        return self._reach() * self.d + offset * self.n
 
     def _press_z(self, force: float) -> float:
         return self.config.admittance * (self.f_filtered[2] - force)
@@ -145,7 +155,7 @@ class Kpam2Agent:
     def _approach(self, obs):
         c = self.config
         if self.r_contact is None:
-            target = -c.touch_distance * self.d
+            target = c.touch_distance * self.d
         else:
             target = self._line_start() - self.r_contact
         target = target + np.array([0.0, 0.0, c.approach_height if self.z_contact is None else self.z_contact + 0.003])
@@ -184,17 +194,17 @@ class Kpam2Agent:
         low = self._lowest_point(obs)
         start = self._line_start()
         twist = self._servo(obs, obs.p_peg_end.position, self.R_tilt)
-        twist[:3] = c.slide_speed * self.d + c.position_gain * float((start - low) @ self.n) * self.n
+        twist[:3] = -c.slide_speed * self.d + c.position_gain * float((start - low) @ self.n) * self.n
         twist[2] = self._press_z(c.press_force)
-        resisting = -float(self.f_filtered[:3] @ self.d)
-        if resisting > c.stall_force and self._elapsed(obs) > 0.2:
-            if obs.p_peg_end.position[2] < self.z_contact - c.dip_depth:
-                self._goto("lock", obs)
-            else:  # stopped on the surface itself (an edge in the fixture's top, debris): hop over it
-                self.hopping = True
-                self.hop_target = obs.p_peg_end.position + c.hop_length * self.d + [0.0, 0.0, c.hop_height]
-                self._goto("hop", obs)
-        elif float(low @ self.d) > abs(float(self.r_contact @ self.d)) + c.expected_error:
+        resisting = float(self.f_filtered[:3] @ self.d)
+        if obs.p_peg_end.position[2] < self.z_contact - c.dip_depth and self._elapsed(obs) > 0.1:
+            self._goto("lock", obs)
+        elif resisting > c.stall_force and self._elapsed(obs) > 0.2:
+            # Caught on the surface itself (an edge in the fixture's top, debris): hop over it.
+            self.hopping = True
+            self.hop_target = obs.p_peg_end.position - c.hop_length * self.d + [0.0, 0.0, c.hop_height]
+            self._goto("hop", obs)
+        elif float(low @ self.d) < -self._reach():
             self.pass_index = (self.pass_index + 1) % c.max_passes
             self._goto("approach", obs)
         return twist
@@ -210,11 +220,22 @@ class Kpam2Agent:
         f_des = np.concatenate([-lateral_force * self.d[:2], [down_force]])
         return c.admittance * (self.f_filtered[:3] - f_des)
 
+    def _compliant_servo(self, obs, R_nominal: np.ndarray) -> np.ndarray:
+        """Hold a rotation, yielding to the contact torque like a spring (bounded: the peg cannot walk
+        itself into a jam), translation left to the caller."""
+        R_target = se3.so3_exp(self.config.rot_compliance * self.f_filtered[3:]) @ R_nominal
+        return self._servo(obs, obs.p_peg_end.position, R_target)
+
     def _lock(self, obs):
         c = self.config
-        twist = self._servo(obs, obs.p_peg_end.position, self.R_tilt)
-        twist[:3] = self._corner_push(obs, c.lock_force, c.press_force)
-        if self._elapsed(obs) > c.lock_time:
+        twist = self._compliant_servo(obs, self.R_tilt)
+        twist[:3] = self._corner_push(obs, c.lock_force, c.lock_down_force)
+        # Settled once the keypoint has stopped: the lowest point sits in the hole's corner.
+        moved = float(np.linalg.norm(obs.p_peg_end.position[:2] - self.lock_anchor)) if self.lock_anchor is not None else 1.0
+        if self.lock_anchor is None or moved > c.lock_still_distance:
+            self.lock_anchor, self.lock_still_since = obs.p_peg_end.position[:2].copy(), obs.t
+        if obs.t - self.lock_still_since > c.lock_time or self._elapsed(obs) > c.lock_max_time:
+            self.lock_anchor = None
             self._goto("straighten", obs)
         return twist
 
@@ -222,11 +243,11 @@ class Kpam2Agent:
         c = self.config
         self.tilt = max(0.0, np.deg2rad(c.tilt_deg) - np.deg2rad(c.straighten_rate_deg) * self._elapsed(obs))
         R_target = se3.so3_exp(self.u * self.tilt)
-        twist = self._servo(obs, obs.p_peg_end.position, R_target)
+        twist = self._compliant_servo(obs, R_target)
         # Rotate about the contact point, so the lowest point stays where it is.
         r = self._lowest_point(obs) - obs.p_peg_end.position
-        twist[:3] = -np.cross(twist[3:], r) + self._corner_push(obs, c.lock_force, c.press_force)
-        if self.tilt <= 0.0 and np.linalg.norm(se3.so3_log(obs.p_peg_end.rotation)) < np.deg2rad(0.3):
+        twist[:3] = -np.cross(twist[3:], r) + self._corner_push(obs, c.lock_force, c.lock_down_force)
+        if self.tilt <= 0.0 and np.linalg.norm(se3.so3_log(obs.p_peg_end.rotation)[:2]) < np.deg2rad(0.3):
             self._goto("insert", obs)
         return twist
 
@@ -237,9 +258,8 @@ class Kpam2Agent:
             # Feed-forward ("indirect") segment: a plain push, no feedback.
             return np.array([0.0, 0.0, -c.feedforward_speed, 0.0, 0.0, 0.0])
         twist = np.zeros(6)
-        twist[:3] = self._corner_push(obs, 0.5, c.insert_force)
-        w_upright = c.rotation_gain * se3.so3_log(obs.p_peg_end.rotation.T)
-        twist[3:] = c.rot_admittance * self.f_filtered[3:] + 0.3 * w_upright
+        twist[:3] = self._corner_push(obs, c.insert_lateral_force, c.insert_force)
+        twist[3:] = self._compliant_servo(obs, np.eye(3))[3:]
         stuck_on_top = self._elapsed(obs) > 3.0 and obs.p_peg_end.position[2] > self.z_contact - 0.001
         if obs.p_peg_end.position[2] > self.z_contact + 0.004 or stuck_on_top:
             self.pass_index = (self.pass_index + 1) % c.max_passes
