@@ -61,7 +61,7 @@ class Kpam2Config:
     straighten_rate_deg: float = 4.0  # deg/s
     insert_force: float = 6.0  # N
     insert_lateral_force: float = 1.5  # N, keeps the peg's faces on the walls of the hole's corner
-    rot_compliance: float = 0.02  # rad per N m of contact torque, in contact with the hole
+    rot_compliance: float = 0.15  # rad per N m of contact torque, in contact with the hole
     admittance: float = 0.004  # m/s per N of force error
     position_gain: float = 4.0  # 1/s
     rotation_gain: float = 3.0  # 1/s
