@@ -60,7 +60,7 @@ class Kpam2Config:
     lock_max_time: float = 4.0  # s
     straighten_rate_deg: float = 4.0  # deg/s
     insert_force: float = 6.0  # N
-    insert_lateral_force: float = 1.5  # N, keeps the peg's faces on the walls of the hole's corner
+    wall_backoff: float = 0.00002  # m the peg moves back from the hole's corner before it pushes in
     rot_compliance: float = 0.15  # rad per N m of contact torque, in contact with the hole
     admittance: float = 0.004  # m/s per N of force error
     position_gain: float = 4.0  # 1/s
@@ -106,6 +106,7 @@ class Kpam2Agent:
         self.hop_target = None
         self.lock_anchor = None
         self.lock_still_since = obs.t
+        self.insert_anchor = None
 
     def config_dict(self) -> dict:
         return asdict(self.config)
@@ -248,6 +249,7 @@ class Kpam2Agent:
         r = self._lowest_point(obs) - obs.p_peg_end.position
         twist[:3] = -np.cross(twist[3:], r) + self._corner_push(obs, c.lock_force, c.lock_down_force)
         if self.tilt <= 0.0 and np.linalg.norm(se3.so3_log(obs.p_peg_end.rotation)[:2]) < np.deg2rad(0.3):
+            self.insert_anchor = None
             self._goto("insert", obs)
         return twist
 
@@ -258,7 +260,12 @@ class Kpam2Agent:
             # Feed-forward ("indirect") segment: a plain push, no feedback.
             return np.array([0.0, 0.0, -c.feedforward_speed, 0.0, 0.0, 0.0])
         twist = np.zeros(6)
-        twist[:3] = self._corner_push(obs, c.insert_lateral_force, c.insert_force)
+        if self.insert_anchor is None:
+            # Off the walls by a hair: flush against them the peg catches on the edges at the rim.
+            self.insert_anchor = obs.p_peg_end.position[:2] - c.wall_backoff * self.d[:2]
+        lateral = c.position_gain * (self.insert_anchor - obs.p_peg_end.position[:2])
+        twist[:2] = lateral + c.admittance * self.f_filtered[:2]
+        twist[2] = self._press_z(c.insert_force)
         twist[3:] = self._compliant_servo(obs, np.eye(3))[3:]
         stuck_on_top = self._elapsed(obs) > 3.0 and obs.p_peg_end.position[2] > self.z_contact - 0.001
         if obs.p_peg_end.position[2] > self.z_contact + 0.004 or stuck_on_top:
