@@ -167,9 +167,15 @@ TOPICS: dict[str, tuple[str, str, str]] = {
     "/tf": (
         TF_MESSAGE,
         "",
-        "poses T_parent_child (translation m, rotation quaternion x,y,z,w) of the oriented keypoint "
-        "frames, true and perceived (child_frame_id e.g. p_peg_end, p_peg_end_perceived, p_hole_top, "
-        "p_hole_top_perceived, nominal, panda_hand); header.frame_id = parent",
+        "moving frames, poses T_parent_child (translation m, rotation quaternion x,y,z,w), "
+        "header.frame_id = parent: world -> panda_hand",
+    ),
+    "/tf_static": (
+        TF_MESSAGE,
+        "",
+        "frames that never move, written once at the start as ROS's tf2 does: world -> nominal, "
+        "world -> p_hole_top, world -> p_hole_top_perceived, panda_hand -> p_peg_end (the true grasp), "
+        "panda_hand -> p_peg_end_perceived (the perceived grasp, tracked through kinematics)",
     ),
     "/agent/state": (
         KEYPOINT_STATE,
@@ -436,9 +442,10 @@ class TrialWriter:
         )
         self._write(topic, ns, msg)
 
-    def tf(self, t: float, frames: Iterable[tuple[str, str, np.ndarray]]) -> None:
-        """``/tf``: one TFMessage with a transform per ``(parent_frame, child_frame, T_parent_child)``;
-        the rotation is stored as the unit quaternion [x, y, z, w] with w >= 0."""
+    def tf(self, t: float, frames: Iterable[tuple[str, str, np.ndarray]], topic: str = "/tf") -> None:
+        """``/tf`` (or ``/tf_static``): one TFMessage with a transform per ``(parent_frame, child_frame,
+        T_parent_child)``; the rotation is stored as the unit quaternion [x, y, z, w] with w >= 0."""
+        self._check_topic(topic, TF_MESSAGE)
         ns = _ns(t)
         V, Q, Tr, TS = self._Vector3, self._Quaternion, self._Transform, self._TransformStamped
         transforms = []
@@ -454,7 +461,7 @@ class TrialWriter:
                     transform=Tr(translation=V(x=m[0][3], y=m[1][3], z=m[2][3]), rotation=Q(x=x, y=y, z=z, w=w)),
                 )
             )
-        self._write("/tf", ns, self._TFMessage(transforms=transforms))
+        self._write(topic, ns, self._TFMessage(transforms=transforms))
 
     def keypoint_state(self, t: float, names: Sequence[str], values) -> None:
         """``/agent/state``: the state vector the agent saw, ``names[i]`` labels ``values[i]``."""

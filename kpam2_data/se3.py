@@ -18,6 +18,13 @@ import numpy as np
 _EPS = 1e-12
 
 
+def cross(a, b) -> np.ndarray:
+    """a x b for 3-vectors (np.cross costs ~20 us a call on small arrays; this is the hot path)."""
+    a0, a1, a2 = a[0], a[1], a[2]
+    b0, b1, b2 = b[0], b[1], b[2]
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def skew(v: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
@@ -102,7 +109,7 @@ def rot_from_6d(d6: np.ndarray) -> np.ndarray:
     x = a / np.linalg.norm(a)
     b = b - np.dot(x, b) * x
     y = b / np.linalg.norm(b)
-    return np.stack([x, y, np.cross(x, y)], axis=1)
+    return np.stack([x, y, cross(x, y)], axis=1)
 
 
 def rot_z(angle: float) -> np.ndarray:
@@ -163,7 +170,7 @@ def transform_wrench(T_a_b: np.ndarray, wrench_b: np.ndarray) -> np.ndarray:
     """A wrench [f; tau] acting at b's origin, expressed in b, re-expressed in a about a's origin."""
     R, p = T_a_b[:3, :3], T_a_b[:3, 3]
     f = R @ wrench_b[:3]
-    tau = R @ wrench_b[3:] + np.cross(p, f)
+    tau = R @ wrench_b[3:] + cross(p, f)
     return np.concatenate([f, tau])
 
 

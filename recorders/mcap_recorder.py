@@ -2,7 +2,8 @@
 
 Every agent tick writes: joint states, external joint torques, the raw wrist wrench, the keypoint
 wrench the agent saw and the eq. (1) estimate, the commanded keypoint twist, the keypoint-frame state
-vector, /tf with true and perceived keypoint frames, and the phase when it changes.
+vector, /tf (the hand, the only frame that moves) and the phase when it changes. The frames fixed to
+the world or to the hand (hole, nominal, true and perceived grasp) go to /tf_static once.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ class McapRecorder(Recorder):
     def start(self, trial_meta: dict) -> None:
         self.meta = trial_meta
         self.writer = TrialWriter(self.path, {**trial_meta, **self.extra})
-        self.T_world_nominal = None
+        self.static_written = False
 
     def agent_tick(self, tick: dict) -> None:
         w, t, r = self.writer, tick["t"], tick["reading"]
@@ -35,14 +36,16 @@ class McapRecorder(Recorder):
         w.wrench("/wrench_estimate", t, "world", tick["wrench_estimate"])
         w.twist("/action/keypoint_twist", t, "nominal", tick["action"].twist)
         w.keypoint_state(t, STATE_NAMES, tick["obs"].state_vector())
-        w.tf(t, [
-            ("world", "nominal", tick["T_world_nominal"]),
-            ("world", "panda_hand", tick["T_world_hand"]),
-            ("world", "p_peg_end", tick["T_world_peg_true"]),
-            ("world", "p_peg_end_perceived", tick["T_world_kp"]),
-            ("world", "p_hole_top", tick["T_world_hole"]),
-            ("world", "p_hole_top_perceived", tick["T_world_hole_perceived"]),
-        ])
+        if not self.static_written:
+            w.tf(t, [
+                ("world", "nominal", tick["T_world_nominal"]),
+                ("world", "p_hole_top", tick["T_world_hole"]),
+                ("world", "p_hole_top_perceived", tick["T_world_hole_perceived"]),
+                ("panda_hand", "p_peg_end", tick["T_hand_peg"]),
+                ("panda_hand", "p_peg_end_perceived", tick["T_hand_peg_perceived"]),
+            ], topic="/tf_static")
+            self.static_written = True
+        w.tf(t, [("world", "panda_hand", tick["T_world_hand_true"])])
         w.phase(t, tick["action"].phase)
 
     def finish(self, outcome: dict) -> None:

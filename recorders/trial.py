@@ -248,6 +248,8 @@ def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: 
                 "wrench_keypoint": w_nominal, "wrench_estimate": estimate_wrench_from_joint_torques(J, reading.tau_ext),
                 "insertion_depth": depth, "T_world_nominal": nominal.T_world_nominal,
                 "T_world_hole": T_world_hole, "T_world_hole_perceived": hole_perceived.T,
+                "T_world_hand_true": sim.hand_in_world(), "T_hand_peg": T_hand_peg,
+                "T_hand_peg_perceived": T_hand_peg_perceived,
             }
             recorder.agent_tick(tick)
             if out.phase != phase:

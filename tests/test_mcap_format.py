@@ -29,6 +29,7 @@ def _pose(i: int, k: int) -> np.ndarray:
 def write_trial(path, n: int = 300, finish: bool = True, outcome: dict | None = None) -> mf.TrialWriter:
     """n steps at 1 kHz with a message on every topic each step (phase changes every 100 steps)."""
     w = mf.TrialWriter(path, TRIAL)
+    w.tf(0.0, [("world", "nominal", np.eye(4)), ("panda_hand", "p_peg_end", _pose(0, 9))], topic="/tf_static")
     for i in range(n):
         t = i * 1e-3
         q = np.linspace(0.0, 1.0, 7) + 1e-3 * i
@@ -46,7 +47,7 @@ def write_trial(path, n: int = 300, finish: bool = True, outcome: dict | None = 
     return w
 
 
-ALL_TOPICS_COUNT = {t: 300 for t in mf.TOPICS} | {"/agent/phase": 3, "/trial/outcome": 1}
+ALL_TOPICS_COUNT = {t: 300 for t in mf.TOPICS} | {"/agent/phase": 3, "/trial/outcome": 1, "/tf_static": 1}
 
 
 @pytest.fixture(scope="module")
@@ -194,7 +195,7 @@ def test_truncated_file(tmp_path):
 
     msgs = list(mf.read_messages(cut))  # no exception at the torn chunk
     assert len(msgs) == sum(counts.values())
-    assert msgs[0][0] == "/joint_states" and msgs[0][1] == 0.0
+    assert [m[0] for m in msgs[:2]] == ["/tf_static", "/joint_states"] and msgs[1][1] == 0.0
     js = [m for topic, _, m in mf.read_messages(cut, topics="/joint_states")]
     assert len(js) == counts["/joint_states"]
     np.testing.assert_allclose(js[-1].position, np.linspace(0.0, 1.0, 7) + 1e-3 * (len(js) - 1))

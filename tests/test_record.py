@@ -29,16 +29,20 @@ def test_record_reads_back_with_rosbags_and_mcap(tmp_path):
     with AnyReader([files[0]]) as reader:
         topics = {c.topic: c.msgtype for c in reader.connections}
         assert topics == {t: v[0] for t, v in TOPICS.items()}
-        frames = set()
+        frames, static = set(), []
         n_joint = 0
         for conn, _, raw in reader.messages():
             msg = reader.deserialize(raw, conn.msgtype)
             if conn.topic == "/tf":
-                frames |= {tf.child_frame_id for tf in msg.transforms}
+                frames |= {(tf.header.frame_id, tf.child_frame_id) for tf in msg.transforms}
+            if conn.topic == "/tf_static":
+                static.append({(tf.header.frame_id, tf.child_frame_id) for tf in msg.transforms})
             if conn.topic == "/joint_states":
                 n_joint += 1
                 assert list(msg.name) == [f"panda_joint{i}" for i in range(1, 8)]
-        assert {"p_peg_end", "p_peg_end_perceived", "p_hole_top", "p_hole_top_perceived", "nominal"} <= frames
+        assert frames == {("world", "panda_hand")}
+        assert static == [{("world", "nominal"), ("world", "p_hole_top"), ("world", "p_hole_top_perceived"),
+                           ("panda_hand", "p_peg_end"), ("panda_hand", "p_peg_end_perceived")}]
         assert n_joint >= 150  # 1.5 s at 100 Hz
     with open(files[0], "rb") as f:
         metadata = {m.name: m.metadata for m in make_reader(f).iter_metadata()}

@@ -247,7 +247,7 @@ class Kpam2Agent:
         twist = self._compliant_servo(obs, R_target)
         # Rotate about the contact point, so the lowest point stays where it is.
         r = self._lowest_point(obs) - obs.p_peg_end.position
-        twist[:3] = -np.cross(twist[3:], r) + self._corner_push(obs, c.lock_force, c.lock_down_force)
+        twist[:3] = -se3.cross(twist[3:], r) + self._corner_push(obs, c.lock_force, c.lock_down_force)
         if self.tilt <= 0.0 and np.linalg.norm(se3.so3_log(obs.p_peg_end.rotation)[:2]) < np.deg2rad(0.3):
             self.insert_anchor = None
             self._goto("insert", obs)
