@@ -20,7 +20,8 @@ from kpam2_data.robot import ARM_JOINTS, FINGER_OPENING, HAND_FRAME, example_rob
 from sim_dart.objects import Instance
 
 TIME_STEP = 1e-3
-TINY_MASS = 1e-3  # kg, for the URDF's massless frames (DART warns they can crash the solver)
+TINY_MASS = 1e-7  # kg, for the URDF's massless frames (DART warns they can crash the solver); small enough
+# that the controller's massless model of them agrees with the simulator to 2e-6 N m
 TABLE_SIZE = (1.2, 1.2, 0.05)
 TABLE_CENTER_XY = (0.35, 0.0)
 

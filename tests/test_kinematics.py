@@ -135,9 +135,6 @@ def test_gravity_agrees_with_dart_up_to_the_tiny_masses(setup):
         assert np.abs(controller.gravity(q) - g_dart).max() < 2 * TINY_MASS * 9.81 * 1.2
 
 
-@pytest.mark.xfail(strict=True, reason="sim_dart.world._load_panda gives the massless URDF links panda_link8 and "
-                   "panda_hand_tcp TINY_MASS = 1 g each; Pinocchio's model has them massless, so the controller's "
-                   "gravity (eq. 3) differs from DART's by up to ~1.7e-2 N m (9.4e-3 N m on joint 4 at Q_HOME), not a few 1e-6")
 def test_gravity_agrees_with_dart_raw(setup):
     sim, controller, configs = setup
     for q in configs:
