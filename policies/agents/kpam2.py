@@ -43,14 +43,14 @@ class Kpam2Config:
     approach_height: float = 0.02  # m above the believed hole top
     touch_distance: float = 0.045  # m from the believed centre, on the +d side, where the search begins
     expected_error: float = 0.012  # m: how far past the believed centre a slide goes before it counts as a miss
-    pass_spacing: float = 0.003  # m between parallel search lines
+    pass_spacing: float = 0.002  # m between parallel search lines
     max_passes: int = 9
     touch_speed: float = 0.008  # m/s
     touch_force: float = 2.0  # N
     press_force: float = 3.0  # N, normal force while searching (the friction pyramid stops slides at much more)
     slide_speed: float = 0.01  # m/s
     stall_force: float = 3.5  # N of lateral resistance: the slide is caught on something
-    dip_depth: float = 0.00015  # m below the surface where it was touched: the lowest point is in the opening
+    dip_depth: float = 0.0001  # m below the surface where it was touched: the lowest point is in the opening
     hop_height: float = 0.0006  # m: lift over a bump in the surface
     hop_length: float = 0.0015  # m
     lock_force: float = 5.0  # N into the hole's corner
@@ -61,6 +61,7 @@ class Kpam2Config:
     straighten_rate_deg: float = 4.0  # deg/s
     insert_force: float = 6.0  # N
     wall_backoff: float = 0.00002  # m the peg moves back from the hole's corner before it pushes in
+    insert_lateral_admittance: float = 0.004  # m/s per N sideways while inserting
     rot_compliance: float = 0.15  # rad per N m of contact torque, in contact with the hole
     admittance: float = 0.004  # m/s per N of force error
     position_gain: float = 4.0  # 1/s
@@ -264,7 +265,7 @@ class Kpam2Agent:
             # Off the walls by a hair: flush against them the peg catches on the edges at the rim.
             self.insert_anchor = obs.p_peg_end.position[:2] - c.wall_backoff * self.d[:2]
         lateral = c.position_gain * (self.insert_anchor - obs.p_peg_end.position[:2])
-        twist[:2] = lateral + c.admittance * self.f_filtered[:2]
+        twist[:2] = lateral + c.insert_lateral_admittance * self.f_filtered[:2]
         twist[2] = self._press_z(c.insert_force)
         twist[3:] = self._compliant_servo(obs, np.eye(3))[3:]
         stuck_on_top = self._elapsed(obs) > 3.0 and obs.p_peg_end.position[2] > self.z_contact - 0.001
