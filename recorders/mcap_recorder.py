@@ -22,10 +22,10 @@ class McapRecorder(Recorder):
         self.extra = extra_metadata or {}
         self.writer: TrialWriter | None = None
 
-    def start(self, trial_meta: dict) -> None:
+    def start(self, trial_meta: dict, static_frames) -> None:
         self.meta = trial_meta
         self.writer = TrialWriter(self.path, {**trial_meta, **self.extra})
-        self.static_written = False
+        self.writer.tf(0.0, static_frames, topic="/tf_static")
 
     def agent_tick(self, tick: dict) -> None:
         w, t, r = self.writer, tick["t"], tick["reading"]
@@ -36,16 +36,7 @@ class McapRecorder(Recorder):
         w.wrench("/wrench_estimate", t, "world", tick["wrench_estimate"])
         w.twist("/action/keypoint_twist", t, "nominal", tick["action"].twist)
         w.keypoint_state(t, STATE_NAMES, tick["obs"].state_vector())
-        if not self.static_written:
-            w.tf(t, [
-                ("world", "nominal", tick["T_world_nominal"]),
-                ("world", "p_hole_top", tick["T_world_hole"]),
-                ("world", "p_hole_top_perceived", tick["T_world_hole_perceived"]),
-                ("panda_hand", "p_peg_end", tick["T_hand_peg"]),
-                ("panda_hand", "p_peg_end_perceived", tick["T_hand_peg_perceived"]),
-            ], topic="/tf_static")
-            self.static_written = True
-        w.tf(t, [("world", "panda_hand", tick["T_world_hand_true"])])
+        w.tf(t, [("world", "panda_hand", tick["T_world_hand"])])
         w.phase(t, tick["action"].phase)
 
     def finish(self, outcome: dict) -> None:

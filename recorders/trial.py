@@ -13,7 +13,6 @@ Timeline of a trial (sim clock, seconds):
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass, field
 from typing import Callable
 
@@ -34,7 +33,7 @@ from sim_dart.sensors import SensorNoise, Sensors, joint_positions
 from sim_dart.world import build_world
 
 TASKS = ("peg_hole",)
-REASONS = ("timeout", "jammed", "safety_stop", "joint_limit", "sim_fault")
+REASONS = ("timeout", "jammed", "safety_stop", "joint_limit", "sim_fault")  # failure reasons, in the outcome
 
 
 @dataclass(frozen=True)
@@ -103,7 +102,9 @@ class TrialSetup:
 class Recorder:
     """What the trial loop tells whoever records it. The base class records nothing."""
 
-    def start(self, trial_meta: dict) -> None: ...
+    def start(self, trial_meta: dict, static_frames: list[tuple[str, str, np.ndarray]]) -> None:
+        """Called once before t = 0 with the metadata and the frames that never move
+        (parent, child, T_parent_child)."""
 
     def agent_tick(self, tick: dict) -> None: ...
 
@@ -160,7 +161,7 @@ def pick_and_place(controller: JointSpaceController, hole_perceived: OrientedKey
 
 
 def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: int,
-              recorder: Recorder | None = None, progress: Callable[[float], None] | None = None) -> dict:
+              recorder: Recorder | None = None) -> dict:
     recorder = recorder or Recorder()
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(index)]))
 
@@ -192,7 +193,13 @@ def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: 
         "agent": config.agent, "agent_config": agent.config_dict(), "config": config.as_metadata(),
         "success_depth_m": config.success_depth_fraction * g["depth"], **setup.as_metadata(),
     }
-    recorder.start(trial_meta)
+    recorder.start(trial_meta, [
+        ("world", "nominal", nominal.T_world_nominal),
+        ("world", "p_hole_top", T_world_hole),
+        ("world", "p_hole_top_perceived", hole_perceived.T),
+        ("panda_hand", "p_peg_end", T_hand_peg),
+        ("panda_hand", "p_peg_end_perceived", T_hand_peg_perceived),
+    ])
 
     # Let the arm settle in its servo after the pick-and-place, then tare the wrist sensor before
     # contact, as a real runner does: removes its bias and the tool weight.
@@ -215,7 +222,6 @@ def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: 
     force_filtered = 0.0
     depth = 0.0
     phase = ""
-    first = True
     for step in range(n_steps + 1):
         t = sim.time - t0
         if step % every == 0:
@@ -229,9 +235,8 @@ def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: 
             w_kp = wrench_at_keypoint(T_sensor_kp, reading.wrench_wrist - tare)
             w_nominal = nominal.vector6_to_nominal(se3.rotate_6(T_world_kp[:3, :3], w_kp))
             obs = KeypointObservation(t, nominal.keypoint_to_nominal(peg_tracked), hole_nominal, w_nominal)
-            if first:
+            if step == 0:
                 agent.reset(obs)
-                first = False
             out = agent.act(obs)
             if not np.all(np.isfinite(out.twist)):
                 outcome = ("sim_fault", "agent returned a non-finite twist")
@@ -242,18 +247,12 @@ def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: 
             tip_in_hole = T_hole_world @ T_world_peg_true[:, 3]
             depth = float(-tip_in_hole[2])
             J = controller.keypoint_jacobian()
-            tick = {
-                "t": t, "reading": reading, "obs": obs, "action": out, "twist_world": twist_world,
-                "T_world_kp": T_world_kp, "T_world_peg_true": T_world_peg_true, "T_world_hand": controller.hand_in_world(),
-                "wrench_keypoint": w_nominal, "wrench_estimate": estimate_wrench_from_joint_torques(J, reading.tau_ext),
-                "insertion_depth": depth, "T_world_nominal": nominal.T_world_nominal,
-                "T_world_hole": T_world_hole, "T_world_hole_perceived": hole_perceived.T,
-                "T_world_hand_true": sim.hand_in_world(), "T_hand_peg": T_hand_peg,
-                "T_hand_peg_perceived": T_hand_peg_perceived,
-            }
-            recorder.agent_tick(tick)
-            if out.phase != phase:
-                phase = out.phase
+            recorder.agent_tick({
+                "t": t, "reading": reading, "obs": obs, "action": out, "wrench_keypoint": w_nominal,
+                "wrench_estimate": estimate_wrench_from_joint_torques(J, reading.tau_ext),
+                "T_world_hand": sim.hand_in_world(), "T_world_peg_true": T_world_peg_true, "insertion_depth": depth,
+            })
+            phase = out.phase
             alpha = 0.25
             force_filtered += alpha * (float(np.linalg.norm(reading.wrench_wrist[:3] - tare[:3])) - force_filtered)
             if depth >= depth_needed:
@@ -268,8 +267,6 @@ def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: 
                 break
             if out.done:
                 break
-            if progress is not None:
-                progress(t)
         if step % config.relinearize_every == 0:
             controller.update(joint_positions(sensors))
             driver.command(controller.twist_to_joint_velocity(controller.keypoint_jacobian(), twist_world))

@@ -51,79 +51,59 @@ def _static_skeleton(name: str, T_world_body: np.ndarray) -> tuple[dart.dynamics
     return skel, body
 
 
+ROUND_SEGMENTS = 24  # a round hole is a polygon of this many wall boxes
+
+
+def _chamfer_plate(e_out: np.ndarray, inner: float, chamfer: float, width: float) -> tuple[np.ndarray, np.ndarray]:
+    """A plate whose face is the 45-degree slope rising from ``inner`` (at depth ``chamfer``) to
+    ``inner + chamfer`` (at the top), outwards along the horizontal unit vector ``e_out``."""
+    z = np.array([0.0, 0.0, 1.0])
+    slope, normal = (e_out + z) / np.sqrt(2), (z - e_out) / np.sqrt(2)
+    mid = e_out * (inner + chamfer / 2.0) - z * chamfer / 2.0
+    R = np.stack([slope, se3.cross(z, e_out), normal], axis=1)
+    # Thickness ``chamfer`` covers the triangle behind the slope.
+    return np.array([chamfer * np.sqrt(2), width, chamfer]), se3.make_T(R, mid - normal * chamfer / 2.0)
+
+
 def hole_fixture_boxes(instance: Instance) -> list[tuple[np.ndarray, np.ndarray]]:
     """Boxes (size, T_fixture_box) that make the fixture: a plate of thickness ``depth`` on the table with
     the hole through it and, when the instance has one, a 45-degree chamfer at the rim. The fixture
-    frame is ``p_hole_top``: centred on the opening, at the top surface, z up."""
+    frame is ``p_hole_top``: centred on the opening, at the top surface, z up. Below the chamfer the
+    walls are at the hole's size; beside the chamfer they stand back by ``chamfer``."""
     g = instance.geometry
     depth, chamfer, outer = g["depth"], g.get("chamfer", 0.0), g["fixture_size"]
+    bands = [(lo, hi, grow) for lo, hi, grow in ((-depth, -chamfer, 0.0), (-chamfer, 0.0, chamfer)) if hi - lo > 1e-9]
     boxes: list[tuple[np.ndarray, np.ndarray]] = []
     if g["shape"] in ("square", "rect"):
         half = np.array([g["hole_x"] / 2.0, g["hole_y"] / 2.0])
-        walls = [(0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0)]
-    else:
-        n = 24
-        r = g["hole_d"] / 2.0
-        half = np.array([r, r])
-        walls = [(k, None) for k in range(n)]
-
-    def round_wall_boxes(inner: float, z_lo: float, z_hi: float):
-        """A polygon of wall segments whose inner faces are tangent to a circle of radius ``inner``."""
-        n = len(walls)
-        thick = outer / 2.0 - inner
-        out = []
-        for k in range(n):
-            R = se3.rot_z(2 * np.pi * k / n)
-            width = 2 * (inner + thick) * np.tan(np.pi / n) * 1.02
-            center = R @ np.array([inner + thick / 2.0, 0.0, (z_lo + z_hi) / 2.0])
-            out.append((np.array([thick, width, z_hi - z_lo]), se3.make_T(R, center)))
-        return out
-
-    if g["shape"] in ("square", "rect"):
-        # x walls span the full outer width; y walls fill between them.
-        for lo, hi, grow in ((-depth, -chamfer, 0.0), (-chamfer, 0.0, chamfer)):
-            h = hi - lo
-            if h <= 1e-9:
-                continue
-            zc = (lo + hi) / 2.0
+        for lo, hi, grow in bands:
+            # x walls span the full outer width; y walls fill between them.
+            h, zc = hi - lo, (lo + hi) / 2.0
             ax, ay = half[0] + grow, half[1] + grow
-            tx = outer / 2.0 - ax
-            ty = outer / 2.0 - ay
+            tx, ty = outer / 2.0 - ax, outer / 2.0 - ay
             for s in (1.0, -1.0):
                 boxes.append((np.array([tx, outer, h]), se3.make_T(None, [s * (ax + tx / 2.0), 0.0, zc])))
                 boxes.append((np.array([2 * ax, ty, h]), se3.make_T(None, [0.0, s * (ay + ty / 2.0), zc])))
         if chamfer > 0:
-            t = chamfer  # plate thickness: covers the triangle behind the slope
             for axis in (0, 1):
-                a = half[axis]
-                span = 2 * (half[1 - axis] + chamfer)
                 for s in (1.0, -1.0):
                     e_out = np.zeros(3)
                     e_out[axis] = s
-                    e_along = np.zeros(3)
-                    e_along[1 - axis] = 1.0
-                    slope = (e_out + np.array([0, 0, 1.0])) / np.sqrt(2)
-                    normal = (-e_out + np.array([0, 0, 1.0])) / np.sqrt(2)
-                    mid = e_out * (a + chamfer / 2.0) + np.array([0, 0, -chamfer / 2.0])
-                    center = mid - normal * t / 2.0
-                    R = np.stack([slope, np.cross(normal, slope), normal], axis=1)
-                    boxes.append((np.array([chamfer * np.sqrt(2), span, t]), se3.make_T(R, center)))
+                    boxes.append(_chamfer_plate(e_out, half[axis], chamfer, 2 * (half[1 - axis] + chamfer)))
     else:
-        for lo, hi, grow in ((-depth, -chamfer, 0.0), (-chamfer, 0.0, chamfer)):
-            if hi - lo > 1e-9:
-                boxes += round_wall_boxes(half[0] + grow, lo, hi)
-        if chamfer > 0:
-            n = len(walls)
-            t = chamfer
+        r, n = g["hole_d"] / 2.0, ROUND_SEGMENTS
+        for lo, hi, grow in bands:
+            inner = r + grow
+            thick = outer / 2.0 - inner
             for k in range(n):
-                R_k = se3.rot_z(2 * np.pi * k / n)
-                e_out, e_along = R_k[:, 0], R_k[:, 1]
-                slope = (e_out + np.array([0, 0, 1.0])) / np.sqrt(2)
-                normal = (-e_out + np.array([0, 0, 1.0])) / np.sqrt(2)
-                mid = e_out * (half[0] + chamfer / 2.0) + np.array([0, 0, -chamfer / 2.0])
-                width = 2 * (half[0] + chamfer) * np.tan(np.pi / n) * 1.05
-                R = np.stack([slope, e_along, normal], axis=1)
-                boxes.append((np.array([chamfer * np.sqrt(2), width, t]), se3.make_T(R, mid - normal * t / 2.0)))
+                R = se3.rot_z(2 * np.pi * k / n)
+                width = 2 * (inner + thick) * np.tan(np.pi / n) * 1.02
+                center = R @ np.array([inner + thick / 2.0, 0.0, (lo + hi) / 2.0])
+                boxes.append((np.array([thick, width, hi - lo]), se3.make_T(R, center)))
+        if chamfer > 0:
+            for k in range(n):
+                e_out = se3.rot_z(2 * np.pi * k / n)[:, 0]
+                boxes.append(_chamfer_plate(e_out, r, chamfer, 2 * (r + chamfer) * np.tan(np.pi / n) * 1.05))
     return boxes
 
 
