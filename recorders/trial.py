@@ -29,7 +29,7 @@ from policies.controller import JointSpaceController
 from sim_dart.driver import JointVelocityDriver
 from sim_dart.objects import Instance
 from sim_dart.perception import PerceptionConfig, detect
-from sim_dart.sensors import SensorNoise, Sensors, joint_positions
+from sim_dart.sensors import SensorNoise, Sensors
 from sim_dart.world import build_world
 
 TASKS = ("peg_hole",)
@@ -268,7 +268,7 @@ def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: 
             if out.done:
                 break
         if step % config.relinearize_every == 0:
-            controller.update(joint_positions(sensors))
+            controller.update(sensors.joint_positions())
             driver.command(controller.twist_to_joint_velocity(controller.keypoint_jacobian(), twist_world))
         driver.apply()
         try:

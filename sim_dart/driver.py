@@ -43,25 +43,18 @@ class JointVelocityDriver:
         self.forces = np.zeros(sim.robot.getNumDofs())
         self._gravity = np.zeros(len(self.dofs))
         self._steps = 0
-        self.joints = [sim.robot.getDof(int(i)).getJoint() if hasattr(sim.robot.getDof(int(i)), "getJoint")
-                       else sim.robot.getJoint(sim.robot.getDof(int(i)).getName()) for i in self.dofs]
+        self.joints = [sim.robot.getJoint(sim.robot.getDof(int(i)).getName()) for i in self.dofs]
         for joint, k, d, q in zip(self.joints, self.K, self.D, self.q_ref):
             joint.setSpringStiffness(0, float(k))
             joint.setDampingCoefficient(0, float(d))
             joint.setRestPosition(0, float(q))
 
-    def hold(self) -> None:
-        """Stop: hold the current position."""
-        self.qd_cmd = np.zeros(len(self.dofs))
-        self.q_ref = self.sim.arm_positions().copy()
-
     def apply(self) -> None:
         """Compute and set the joint torques for the next physics step."""
         robot = self.sim.robot
         if self._steps % self.config.gravity_every == 0:
-            self.q = robot.getPositions()[self.dofs]
             self._gravity = robot.getGravityForces()[self.dofs]
-            self.forces[self.dofs] = self.D * self.qd_cmd + self._gravity
+            self._set_feedforward()
         robot.setForces(self.forces)  # DART clears joint forces after every step
         self._steps += 1
         self.q_ref += self.qd_cmd * self.dt
@@ -69,10 +62,14 @@ class JointVelocityDriver:
             joint.setRestPosition(0, q_ref)
 
     def command(self, qd: np.ndarray) -> None:
+        """A new joint-velocity command (rad/s), held until the next one."""
         self.qd_cmd = np.asarray(qd, dtype=float)
         q = self.sim.robot.getPositions()[self.dofs]
         lag = self.config.max_reference_lag
         np.clip(self.q_ref, q - lag, q + lag, out=self.q_ref)
+        self._set_feedforward()
+
+    def _set_feedforward(self) -> None:
         self.forces[self.dofs] = self.D * self.qd_cmd + self._gravity
 
     @property

@@ -64,10 +64,15 @@ class Sensors:
     def true_external_torque(self) -> np.ndarray:
         return self.sim.robot.getConstraintForces()[self.sim.arm_dofs]
 
+    def joint_positions(self) -> np.ndarray:
+        """The encoder reading alone, for the 1 kHz control loop."""
+        dofs = self.sim.arm_dofs
+        return self.sim.robot.getPositions()[dofs] + self.rng.normal(0.0, self.noise.joint_position_std, len(dofs))
+
     def read(self, tau_cmd: np.ndarray) -> Reading:
         n, rng, robot, dofs = self.noise, self.rng, self.sim.robot, self.sim.arm_dofs
         k = len(dofs)
-        q = robot.getPositions()[dofs] + rng.normal(0.0, n.joint_position_std, k)
+        q = self.joint_positions()
         qd = robot.getVelocities()[dofs] + rng.normal(0.0, n.joint_velocity_std, k)
         tau_ext_true = self.true_external_torque()
         tau = tau_cmd + tau_ext_true + self.tau_bias + rng.normal(0.0, n.joint_torque_std, k)
@@ -75,8 +80,3 @@ class Sensors:
         wrench = self.true_wrist_wrench() + self.wrench_bias + rng.normal(0.0, 1.0, 6) * self.wrench_std
         return Reading(q, qd, tau, tau_ext, wrench)
 
-
-def joint_positions(sensors: Sensors) -> np.ndarray:
-    """The encoder reading alone, for the 1 kHz control loop."""
-    sim = sensors.sim
-    return sim.robot.getPositions()[sim.arm_dofs] + sensors.rng.normal(0.0, sensors.noise.joint_position_std, len(sim.arm_dofs))

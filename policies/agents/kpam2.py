@@ -47,7 +47,7 @@ class Kpam2Config:
     max_passes: int = 9
     touch_speed: float = 0.008  # m/s
     touch_force: float = 2.0  # N
-    press_force: float = 3.0  # N, normal force while searching (the friction pyramid stops slides at much more)
+    press_force: float = 3.0  # N, normal force while searching
     slide_speed: float = 0.01  # m/s
     stall_force: float = 3.5  # N of lateral resistance: the slide is caught on something
     dip_depth: float = 0.0001  # m below the surface where it was touched: the lowest point is in the opening
@@ -233,9 +233,9 @@ class Kpam2Agent:
         twist = self._compliant_servo(obs, self.R_tilt)
         twist[:3] = self._corner_push(obs, c.lock_force, c.lock_down_force)
         # Settled once the keypoint has stopped: the lowest point sits in the hole's corner.
-        moved = float(np.linalg.norm(obs.p_peg_end.position[:2] - self.lock_anchor)) if self.lock_anchor is not None else 1.0
-        if self.lock_anchor is None or moved > c.lock_still_distance:
-            self.lock_anchor, self.lock_still_since = obs.p_peg_end.position[:2].copy(), obs.t
+        p = obs.p_peg_end.position[:2]
+        if self.lock_anchor is None or np.linalg.norm(p - self.lock_anchor) > c.lock_still_distance:
+            self.lock_anchor, self.lock_still_since = p.copy(), obs.t
         if obs.t - self.lock_still_since > c.lock_time or self._elapsed(obs) > c.lock_max_time:
             self.lock_anchor = None
             self._goto("straighten", obs)
@@ -247,8 +247,7 @@ class Kpam2Agent:
         R_target = se3.so3_exp(self.u * self.tilt)
         twist = self._compliant_servo(obs, R_target)
         # Rotate about the contact point, so the lowest point stays where it is.
-        r = self._lowest_point(obs) - obs.p_peg_end.position
-        twist[:3] = -se3.cross(twist[3:], r) + self._corner_push(obs, c.lock_force, c.lock_down_force)
+        twist[:3] = -se3.cross(twist[3:], self.r_contact) + self._corner_push(obs, c.lock_force, c.lock_down_force)
         if self.tilt <= 0.0 and np.linalg.norm(se3.so3_log(obs.p_peg_end.rotation)[:2]) < np.deg2rad(0.3):
             self.insert_anchor = None
             self._goto("insert", obs)
