@@ -42,8 +42,3 @@ class McapRecorder(Recorder):
     def finish(self, outcome: dict) -> None:
         self.writer.finish({k: outcome[k] for k in ("success", "reason", "insertion_depth", "duration", "detail")})
         self.writer = None
-
-    def abort(self) -> None:
-        if self.writer is not None:
-            self.writer.close()
-            self.writer = None

@@ -110,9 +110,6 @@ class Recorder:
 
     def finish(self, outcome: dict) -> None: ...
 
-    def abort(self) -> None:
-        """The trial broke off with an exception: leave the file incomplete."""
-
 
 def draw_setup(config: TrialConfig, instances: list[Instance], rng: np.random.Generator,
                controller_for: Callable[[np.ndarray, float, np.ndarray], JointSpaceController]):
