@@ -15,7 +15,7 @@ Strategy, each step a phase:
    perception error, since the keypoint is tracked with that same error.
 4. ``slide``: drag the peg along -d through the believed centre, pressing lightly, the lowest point
    trailing (pushed ahead, a tilted peg wedges under friction). When the lowest point crosses into the
-   opening the peg dips: that is the hole. Crossing without a dip means the line missed the opening:
+   opening the peg dips, or, in a narrow one, catches the far edge and tips up: that is the hole. Crossing without a dip means the line missed the opening:
    ``approach`` again on the next parallel line.
 5. ``lock``: push back along +d and down under force control: the lowest point, now below the rim,
    settles into the hole's corner (or against a round wall).
@@ -51,6 +51,7 @@ class Kpam2Config:
     slide_speed: float = 0.01  # m/s
     stall_force: float = 3.5  # N of lateral resistance: the slide is caught on something
     dip_depth: float = 0.0001  # m below the surface where it was touched: the lowest point is in the opening
+    catch_rise: float = 0.0005  # m above the surface: the dragged lowest point caught in the opening
     hop_height: float = 0.0006  # m: lift over a bump in the surface
     hop_length: float = 0.0015  # m
     lock_force: float = 5.0  # N into the hole's corner
@@ -199,7 +200,9 @@ class Kpam2Agent:
         twist[:3] = -c.slide_speed * self.d + c.position_gain * float((start - low) @ self.n) * self.n
         twist[2] = self._press_z(c.press_force)
         resisting = float(self.f_filtered[:3] @ self.d)
-        if obs.p_peg_end.position[2] < self.z_contact - c.dip_depth and self._elapsed(obs) > 0.1:
+        z = float(obs.p_peg_end.position[2])
+        if (z < self.z_contact - c.dip_depth or z > self.z_contact + c.catch_rise) and self._elapsed(obs) > 0.1:
+            # Dipped into the opening, or (a narrow one) caught its far edge and tipped up over it.
             self._goto("lock", obs)
         elif resisting > c.stall_force and self._elapsed(obs) > 0.2:
             # Caught on the surface itself (an edge in the fixture's top, debris): hop over it.
