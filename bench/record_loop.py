@@ -1,6 +1,6 @@
 """Record loop vs bare DART stepping of the same world, in one process.
 
-    .venv/bin/python bench/record_loop.py [--category printed] [--trials 3] [--seconds 15]
+    .venv/bin/python bench/record_loop.py [--category printed] [--trials 3] [--seconds 40]
 
 1. the full record loop (kpam2 agent at 100 Hz, sensors, tracking, virtual sensor, Pinocchio
    controller, joint servo at 1 kHz, guards, MCAP recording) for each trial;
@@ -25,7 +25,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--category", default="printed")
     ap.add_argument("--trials", type=int, default=3)
-    ap.add_argument("--seconds", type=float, default=15.0, help="time limit per trial (sim s)")
+    ap.add_argument("--seconds", type=float, default=40.0, help="time limit per trial (sim s)")
     args = ap.parse_args()
 
     import sim_dart.driver as driver_module
