@@ -1,0 +1,141 @@
+"""A trial file decoded into numpy arrays, one pass over its messages.
+
+The reports, the replay and the LeRobot export all read trials through ``load_trial``; nothing else
+decodes messages. Times are sim seconds from t = 0 (the start of the closed-loop phase). Topics
+recorded at the agent rate share one clock (``t``); a file cut short by a killed writer gives the
+messages of its closed chunks, trimmed to the ticks where every per-tick topic arrived.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from kpam2_data import se3
+from kpam2_data.mcap_format import TrialFileError, TrialInfo, read_messages, read_trial_info
+
+#: topics written once per agent tick (``recorders.mcap_recorder``).
+TICK_TOPICS = ("/joint_states", "/joint_torque_external", "/wrist_wrench", "/keypoint_wrench",
+               "/wrench_estimate", "/action/keypoint_twist", "/agent/state", "/tf")
+
+
+@dataclass
+class TrialArrays:
+    info: TrialInfo
+    t: np.ndarray  # (N,) s
+    joint_names: list[str]
+    q: np.ndarray  # (N, 7) rad
+    qd: np.ndarray  # (N, 7) rad/s
+    tau: np.ndarray  # (N, 7) N m, measured joint torques
+    tau_ext: np.ndarray  # (N, 7) N m
+    wrench_wrist: np.ndarray  # (N, 6) ft_sensor frame, raw
+    wrench_keypoint: np.ndarray  # (N, 6) virtual sensor at p_peg_end, nominal axes
+    wrench_estimate: np.ndarray  # (N, 6) eq. (1), world axes
+    twist: np.ndarray  # (N, 6) commanded keypoint twist, nominal axes
+    state_names: list[str]
+    state: np.ndarray  # (N, len(state_names)) what the agent saw
+    T_world_hand: np.ndarray  # (N, 4, 4)
+    static_frames: dict[tuple[str, str], np.ndarray] = field(default_factory=dict)  # (parent, child) -> T
+    phases: list[tuple[float, str, str]] = field(default_factory=list)  # (t, phase, detail) at each change
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def static(self, parent: str, child: str) -> np.ndarray:
+        try:
+            return self.static_frames[(parent, child)]
+        except KeyError:
+            raise TrialFileError(f"{self.info.path}: no /tf_static transform {parent} -> {child}") from None
+
+    def peg_end_in_world(self) -> np.ndarray:
+        """(N, 4, 4) true ``p_peg_end`` in world: the hand pose times the true grasp."""
+        return self.T_world_hand @ self.static("panda_hand", "p_peg_end")
+
+    def insertion_depth(self) -> np.ndarray:
+        """(N,) m: how far the true peg tip is below the true ``p_hole_top``, along the hole axis."""
+        T_hole_world = se3.T_inv(self.static("world", "p_hole_top"))
+        tips = self.peg_end_in_world()[:, :, 3]
+        return -(tips @ T_hole_world.T)[:, 2]
+
+    def phase_at(self, times: np.ndarray) -> list[str]:
+        """The agent's phase at each time (the last change at or before it)."""
+        if not self.phases:
+            return [""] * len(times)
+        change_t = np.array([p[0] for p in self.phases])
+        idx = np.searchsorted(change_t, np.asarray(times), side="right") - 1
+        return [self.phases[i][1] if i >= 0 else "" for i in idx]
+
+
+def _vec3(v) -> list[float]:
+    return [v.x, v.y, v.z]
+
+
+def _transform(tf) -> np.ndarray:
+    r, p = tf.transform.rotation, tf.transform.translation
+    return se3.T_from_pos_quat(np.array(_vec3(p)), np.array([r.x, r.y, r.z, r.w]))
+
+
+def load_trial(path: str | os.PathLike) -> TrialArrays:
+    """Decode every message of a trial file. Raises ``TrialFileError`` (one-line message) for a file
+    that is missing, not MCAP, not a kpam2 trial, or whose messages cannot be decoded."""
+    path = Path(path)
+    info = read_trial_info(path)
+    rows: dict[str, list] = {k: [] for k in TICK_TOPICS}
+    times: dict[str, list[float]] = {k: [] for k in TICK_TOPICS}
+    static: dict[tuple[str, str], np.ndarray] = {}
+    phases: list[tuple[float, str, str]] = []
+    joint_names: list[str] = []
+    state_names: list[str] = []
+    for topic, t, msg in read_messages(path):
+        if topic == "/tf_static":
+            for tf in msg.transforms:
+                static[(tf.header.frame_id, tf.child_frame_id)] = _transform(tf)
+            continue
+        if topic == "/agent/phase":
+            phases.append((t, msg.phase, msg.detail))
+            continue
+        if topic not in rows:
+            continue
+        if topic == "/joint_states":
+            joint_names = joint_names or list(msg.name)
+            value = np.concatenate([msg.position, msg.velocity, msg.effort])
+        elif topic == "/joint_torque_external":
+            value = np.asarray(msg.effort, dtype=float)
+        elif topic.endswith("wrench") or topic == "/wrench_estimate":
+            value = np.array(_vec3(msg.wrench.force) + _vec3(msg.wrench.torque))
+        elif topic == "/action/keypoint_twist":
+            value = np.array(_vec3(msg.twist.linear) + _vec3(msg.twist.angular))
+        elif topic == "/agent/state":
+            state_names = state_names or list(msg.names)
+            value = np.asarray(msg.values, dtype=float)
+        else:  # /tf: the hand, the only moving frame
+            hand = [tf for tf in msg.transforms if tf.child_frame_id == "panda_hand"]
+            if not hand:
+                continue
+            value = _transform(hand[0])
+        rows[topic].append(value)
+        times[topic].append(t)
+
+    n = min(len(v) for v in rows.values())
+    if n == 0:
+        raise TrialFileError(f"{path}: no complete agent tick recorded")
+    t = np.asarray(times["/joint_states"][:n])
+    for topic in TICK_TOPICS:
+        if not np.array_equal(np.asarray(times[topic][:n]), t):
+            raise TrialFileError(f"{path}: topic {topic} is not on the agent clock of /joint_states")
+    try:
+        js = np.stack(rows["/joint_states"][:n])
+        arrays = {k: np.stack(rows[k][:n]) for k in TICK_TOPICS if k != "/joint_states"}
+    except ValueError as err:  # ragged rows: a malformed file
+        raise TrialFileError(f"{path}: inconsistent message sizes: {err}") from None
+    nj = js.shape[1] // 3
+    return TrialArrays(
+        info=info, t=t, joint_names=joint_names, q=js[:, :nj], qd=js[:, nj:2 * nj], tau=js[:, 2 * nj:],
+        tau_ext=arrays["/joint_torque_external"], wrench_wrist=arrays["/wrist_wrench"],
+        wrench_keypoint=arrays["/keypoint_wrench"], wrench_estimate=arrays["/wrench_estimate"],
+        twist=arrays["/action/keypoint_twist"], state_names=state_names, state=arrays["/agent/state"],
+        T_world_hand=arrays["/tf"], static_frames=static, phases=phases,
+    )

@@ -1,0 +1,54 @@
+"""load_trial: a real recorded trial decoded into arrays agrees with its own metadata and counts."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+
+from kpam2_data.mcap_format import TrialFileError, read_trial_info
+from kpam2_data.state import STATE_NAMES
+from kpam2_data.trial_arrays import load_trial
+from recorders.cli import main
+
+
+@pytest.fixture(scope="module")
+def trial_file(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs")
+    assert main(["--category", "lego", "--trials", "1", "--seed", "5", "--time-limit", "5", "--quiet",
+                 "--no-table", "--out", str(out)]) == 0
+    return next(out.glob("*.mcap"))
+
+
+@pytest.mark.slow
+def test_arrays_match_the_file(trial_file):
+    info = read_trial_info(trial_file)
+    a = load_trial(trial_file)
+    assert len(a) == info.message_counts["/joint_states"] == info.message_counts["/agent/state"]
+    assert a.state_names == list(STATE_NAMES) and a.state.shape == (len(a), len(STATE_NAMES))
+    assert np.all(np.diff(a.t) > 0) and a.q.shape == (len(a), 7)
+    assert len(a.phases) == info.message_counts["/agent/phase"] and a.phases[0][1] == "approach"
+    # the recorder's insertion depth at the last tick is the outcome's; the arrays recompute it from /tf
+    assert a.insertion_depth()[-1] == pytest.approx(info.outcome["insertion_depth"], abs=1e-9)
+    # what the agent saw: the state's wrench columns are the /keypoint_wrench messages
+    assert np.allclose(a.state[:, -6:], a.wrench_keypoint)
+
+
+@pytest.mark.slow
+def test_truncated_file_gives_its_closed_chunks(trial_file, tmp_path):
+    whole = load_trial(trial_file)
+    cut = tmp_path / "cut.mcap.part"
+    data = trial_file.read_bytes()
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    part = load_trial(cut)
+    assert part.info.status == "incomplete" and 0 < len(part) < len(whole)
+    assert np.array_equal(part.q, whole.q[: len(part)])
+
+
+def test_garbage_is_a_trial_file_error(tmp_path):
+    bad = tmp_path / "x.mcap"
+    bad.write_bytes(b"not an mcap file at all")
+    with pytest.raises(TrialFileError, match="not an MCAP file"):
+        load_trial(bad)
+    shutil.rmtree(tmp_path)
