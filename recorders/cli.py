@@ -29,7 +29,7 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="kpam2-record", description="Record simulated kPAM 2.0 trials to MCAP.")
     p.add_argument("--task", default="peg_hole", help="task (peg_hole)")
     p.add_argument("--category", default="printed", help="object category from the objects file (built in: printed, lego, usb)")
-    p.add_argument("--agent", default="kpam2", help="agent: kpam2 or open_loop")
+    p.add_argument("--agent", default="kpam2", help="agent: kpam2, open_loop or lerobot:PATH (a LeRobot pretrained_model folder)")
     p.add_argument("--agent-option", action="append", default=[], metavar="KEY=VALUE",
                    help="set a field of the agent's config, e.g. tilt_deg=6 (repeatable)")
     p.add_argument("--trials", type=int, default=10, help="number of trials in the batch")

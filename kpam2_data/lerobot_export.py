@@ -1,0 +1,227 @@
+"""``kpam2-export``: successful trials -> a LeRobotDataset (v3), written through LeRobot's own API.
+
+    kpam2-export runs/a --out datasets/kpam2_pegs --repo-id local/kpam2_pegs --fps 50 --agent kpam2 --split train
+
+Each successful trial is one episode. Its keypoint-frame state and action are resampled onto the fps
+grid of the trial's sim clock (frame k at t = k / fps) by taking the last agent tick at or before
+each grid time: the state the agent had seen by then and the twist it was commanding (a zero-order
+hold, exactly what the robot executed). Features, all float32, every dimension named:
+
+- ``observation.state``: the oriented keypoints ``p_peg_end`` and ``p_hole_top`` in the nominal
+  frame (position, m, and the first two columns of the rotation matrix), ``kpam2_data.state.POSE_NAMES``;
+- ``observation.environment_state``: the virtual-sensor wrench at ``p_peg_end`` (N, N m), nominal axes;
+- ``action``: the commanded twist of ``p_peg_end`` (m/s, rad/s), nominal axes.
+
+Provenance of every episode (source file, instance, split, seed, trial index, category, agent,
+perception error) is ``meta/kpam2_episodes.parquet`` beside LeRobot's own metadata;
+``read_provenance(root)`` loads it. Failed and incomplete trials are never exported.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from kpam2_data.lerobot_env import offline_quiet_lerobot
+from kpam2_data.mcap_format import TrialFileError, TrialInfo, read_trial_info
+from kpam2_data.state import ACTION_NAMES, POSE_NAMES, STATE_NAMES, WRENCH_NAMES
+from kpam2_data.trial_arrays import load_trial
+
+EXIT_USAGE = 2
+PROVENANCE_FILE = "meta/kpam2_episodes.parquet"
+STATE_KEY, ENV_KEY, ACTION_KEY = "observation.state", "observation.environment_state", "action"
+
+
+class ExportError(Exception):
+    """One-line reason why the export cannot go on."""
+
+
+def features() -> dict:
+    def vector(names):
+        return {"dtype": "float32", "shape": (len(names),), "names": list(names)}
+
+    return {STATE_KEY: vector(POSE_NAMES), ENV_KEY: vector(WRENCH_NAMES), ACTION_KEY: vector(ACTION_NAMES)}
+
+
+def task_text(trial: dict) -> str:
+    return f"{trial.get('task', 'peg_hole')}: insert the {trial.get('category', '?')} peg into its hole"
+
+
+def trial_files(runs: list[str]) -> list[Path]:
+    files: list[Path] = []
+    for run in runs:
+        p = Path(run)
+        if p.is_file():
+            files.append(p)
+        elif p.is_dir():
+            files.extend(sorted(p.rglob("*.mcap")))
+        else:
+            raise ExportError(f"{run}: no such file or folder")
+    return files
+
+
+@dataclass
+class Selected:
+    infos: list[TrialInfo]
+    skipped: dict[str, int]  # why a file was not taken -> count
+
+
+def select_trials(files: list[Path], task=None, category=None, agent=None, split=None) -> Selected:
+    """Successful trials that pass the filters, from metadata only."""
+    infos, skipped = [], {}
+
+    def skip(why):
+        skipped[why] = skipped.get(why, 0) + 1
+
+    for f in files:
+        try:
+            info = read_trial_info(f)
+        except TrialFileError:
+            skip("unreadable")
+            continue
+        t = info.trial
+        if info.status != "success":
+            skip(info.status)
+        elif (task and t.get("task") != task) or (category and t.get("category") != category) \
+                or (agent and t.get("agent") != agent):
+            skip("filtered out")
+        elif split and (t.get("instance") or {}).get("split") != split:
+            skip("filtered out")
+        else:
+            infos.append(info)
+    return Selected(infos, skipped)
+
+
+def resample(t: np.ndarray, values: np.ndarray, fps: float, path) -> np.ndarray:
+    """Zero-order hold of per-tick ``values`` onto the grid k / fps, k = 0 .. floor(t_end * fps).
+    Refuses a clock that does not start at 0, is not strictly increasing, has gaps, or ticks slower
+    than the requested fps (that would repeat samples, not resample)."""
+    if len(t) < 2:
+        raise ExportError(f"{path}: cannot resample: only {len(t)} agent tick(s)")
+    dt = np.diff(t)
+    if np.any(dt <= 0):
+        raise ExportError(f"{path}: cannot resample: timestamps not strictly increasing")
+    tick = float(np.median(dt))
+    if abs(t[0]) > 0.5 * tick:
+        raise ExportError(f"{path}: cannot resample: the agent clock starts at {t[0]:.3f} s, not 0")
+    if np.max(dt) > 1.5 * tick:
+        raise ExportError(f"{path}: cannot resample: a {np.max(dt) * 1000:.0f} ms gap in the agent ticks")
+    if fps * tick > 1.0 + 1e-6:
+        raise ExportError(f"{path}: cannot resample at {fps:g} fps: recorded at {1 / tick:.0f} Hz")
+    grid = np.arange(int(np.floor(t[-1] * fps + 1e-6)) + 1) / fps
+    idx = np.searchsorted(t, grid + 1e-9, side="right") - 1
+    return values[idx]
+
+
+def episode_frames(path: Path, fps: float) -> tuple[dict, TrialInfo]:
+    a = load_trial(path)
+    if a.state_names != list(STATE_NAMES):
+        raise ExportError(f"{path}: /agent/state names differ from this version's layout")
+    both = resample(a.t, np.hstack([a.state, a.twist]), fps, path).astype(np.float32)
+    n_pose = len(POSE_NAMES)
+    frames = {STATE_KEY: both[:, :n_pose], ENV_KEY: both[:, n_pose:len(STATE_NAMES)],
+              ACTION_KEY: both[:, len(STATE_NAMES):]}
+    return frames, a.info
+
+
+def provenance_row(episode_index: int, info: TrialInfo, n_frames: int) -> dict:
+    t = info.trial
+    inst = t.get("instance") or {}
+    return {
+        "episode_index": episode_index, "source_file": str(info.path.resolve()), "task": t.get("task"),
+        "category": t.get("category"), "agent": t.get("agent"), "instance_id": inst.get("instance_id"),
+        "instance_split": inst.get("split"), "seed": t.get("seed"), "trial_index": t.get("index"),
+        "perception_error_m": (t.get("config") or {}).get("perception", {}).get("error"),
+        "duration_s": info.duration, "n_frames": n_frames,
+    }
+
+
+def export(files: list[Path], out: Path, repo_id: str, fps: int, progress: bool = True, **filters) -> dict:
+    """Write the dataset; returns a summary. Every trial is resampled before anything is written, so
+    a refusal leaves no half dataset behind."""
+    import pandas as pd
+    from tqdm import tqdm
+
+    selected = select_trials(files, **filters)
+    if not selected.infos:
+        why = ", ".join(f"{v} {k}" for k, v in sorted(selected.skipped.items())) or "no trial files"
+        raise ExportError(f"no successful trial to export ({why})")
+    episodes = []
+    for info in tqdm(selected.infos, desc="resample", unit="trial", disable=not progress):
+        try:
+            episodes.append(episode_frames(info.path, fps))
+        except TrialFileError as err:
+            raise ExportError(str(err)) from None
+
+    offline_quiet_lerobot()
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    ds = LeRobotDataset.create(repo_id, fps, features(), root=out, robot_type="franka_panda", use_videos=False)
+    rows = []
+    try:
+        for ep, (frames, info) in enumerate(tqdm(episodes, desc="write", unit="episode", disable=not progress)):
+            task = task_text(info.trial)
+            n = len(frames[ACTION_KEY])
+            for k in range(n):
+                ds.add_frame({key: frames[key][k] for key in frames} | {"task": task})
+            ds.save_episode()
+            rows.append(provenance_row(ep, info, n))
+        ds.finalize()
+        pd.DataFrame(rows).to_parquet(out / PROVENANCE_FILE, index=False)
+    except BaseException:  # no half-written dataset is left to be mistaken for a whole one
+        shutil.rmtree(out, ignore_errors=True)
+        raise
+    return {"episodes": len(rows), "frames": sum(r["n_frames"] for r in rows), "skipped": selected.skipped}
+
+
+def read_provenance(root: str | os.PathLike):
+    """The per-episode provenance table of an exported dataset (pandas DataFrame)."""
+    import pandas as pd
+
+    return pd.read_parquet(Path(root) / PROVENANCE_FILE)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="kpam2-export",
+                                description="Export successful trials to a LeRobotDataset (v3), offline.")
+    p.add_argument("runs", nargs="+", help="trial files or folders of them (searched recursively)")
+    p.add_argument("--out", required=True, help="dataset folder to create (must not exist)")
+    p.add_argument("--repo-id", required=True, help="dataset name, e.g. local/kpam2_pegs (nothing is uploaded)")
+    p.add_argument("--fps", type=int, default=50, help="frame rate of the dataset (default 50; at most the agent rate)")
+    p.add_argument("--task", help="only trials of this task")
+    p.add_argument("--category", help="only trials of this object category")
+    p.add_argument("--agent", help="only trials of this agent (e.g. kpam2)")
+    p.add_argument("--split", choices=("train", "heldout"), help="only trials on instances of this split")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    offline_quiet_lerobot()
+    args = _parser().parse_args(argv)
+    out = Path(args.out)
+    try:
+        if args.fps <= 0:
+            raise ExportError("--fps must be positive")
+        if out.exists():
+            raise ExportError(f"{out} already exists: choose a new --out (LeRobot never writes into an existing dataset)")
+        files = trial_files(args.runs)
+        summary = export(files, out, args.repo_id, args.fps, progress=not args.quiet, task=args.task,
+                         category=args.category, agent=args.agent, split=args.split)
+    except ExportError as err:
+        print(f"kpam2-export: error: {err}", file=sys.stderr)
+        return EXIT_USAGE
+    skipped = ", ".join(f"{v} {k}" for k, v in sorted(summary["skipped"].items()))
+    print(f"kpam2-export: {summary['episodes']} episode(s), {summary['frames']} frames at {args.fps} fps -> {out}"
+          f"{f' (not exported: {skipped})' if skipped else ''}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,110 @@
+"""A learned agent: a LeRobot checkpoint behind the same interface as the hand-written agents.
+
+    kpam2-record --agent lerobot:runs/train_act/checkpoints/last/pretrained_model ...
+
+The checkpoint is a stock LeRobot ``pretrained_model/`` folder (``kpam2-train`` writes one; so does
+``lerobot-train`` on a kpam2 dataset). Each tick the observation is laid out as the dataset was
+(``observation.state`` = the oriented keypoints, ``observation.environment_state`` = the keypoint
+wrench), goes through the checkpoint's own preprocessor, ``select_action`` (which keeps the action
+chunk / observation history and hands out one action per call) and its postprocessor. The agent
+runs at the dataset's fps. Weights load from safetensors only.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from kpam2_data.lerobot_env import offline_quiet_lerobot
+from kpam2_data.state import AgentOutput, KeypointObservation
+from policies.agents.base import AgentError, register_agent
+
+AGENT_INFO = "kpam2_agent.json"  # written beside the checkpoint by kpam2-train: fps and feature names
+
+
+@dataclass(frozen=True)
+class LeRobotAgentConfig:
+    device: str = "cpu"
+    threads: int = 1  # torch threads: trials run one per worker process
+    max_speed: float = 0.05  # m/s, the commanded linear speed is clipped to this (safety limit)
+    max_angular_speed: float = 0.5  # rad/s
+
+
+def checkpoint_fps(path: Path) -> float:
+    """The control rate the policy was trained at: from kpam2-train's note, else from the training
+    dataset named in LeRobot's train_config.json."""
+    info = path / AGENT_INFO
+    if info.is_file():
+        return float(json.loads(info.read_text())["fps"])
+    train_config = path / "train_config.json"
+    if train_config.is_file():
+        root = (json.loads(train_config.read_text()).get("dataset") or {}).get("root")
+        if root and (Path(root) / "meta" / "info.json").is_file():
+            return float(json.loads((Path(root) / "meta" / "info.json").read_text())["fps"])
+    raise AgentError(f"{path}: cannot tell the policy's control rate (no {AGENT_INFO}, no readable training dataset)")
+
+
+class LeRobotAgent:
+    def __init__(self, config: LeRobotAgentConfig, path: Path):
+        offline_quiet_lerobot()
+        import torch
+        from lerobot.configs.policies import PreTrainedConfig
+        from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+
+        self.config, self.path = config, path
+        self.name = f"lerobot:{path}"
+        if not (path / "config.json").is_file() or not (path / "model.safetensors").is_file():
+            raise AgentError(f"{path}: not a LeRobot pretrained_model folder (needs config.json and model.safetensors)")
+        torch.set_num_threads(config.threads)
+        self.rate_hz = checkpoint_fps(path)
+        try:
+            pcfg = PreTrainedConfig.from_pretrained(path)
+            pcfg.device = config.device
+            with contextlib.redirect_stdout(io.StringIO()):  # LeRobot prints "Loading weights from local directory"
+                self.policy = get_policy_class(pcfg.type).from_pretrained(path, config=pcfg)
+            self.pre, self.post = make_pre_post_processors(
+                pcfg, pretrained_path=str(path), preprocessor_overrides={"device_processor": {"device": config.device}})
+        except Exception as err:  # noqa: BLE001 - a broken checkpoint is a one-line error
+            raise AgentError(f"{path}: cannot load the LeRobot checkpoint: {type(err).__name__}: {err}".splitlines()[0]) from None
+        self.policy.eval()
+        self.policy_type = pcfg.type
+        self._torch = torch
+
+    def reset(self, obs: KeypointObservation) -> None:
+        self.policy.reset()
+        self.pre.reset()
+        self.post.reset()
+
+    def act(self, obs: KeypointObservation) -> AgentOutput:
+        from lerobot.policies.utils import prepare_observation_for_inference
+
+        frame = {"observation.state": obs.pose_vector().astype(np.float32),
+                 "observation.environment_state": np.asarray(obs.wrench, dtype=np.float32)}
+        with self._torch.inference_mode():
+            batch = prepare_observation_for_inference(frame, self._torch.device(self.config.device))
+            action = self.post(self.policy.select_action(self.pre(batch)))
+        twist = action.squeeze(0).cpu().numpy().astype(float)
+        for part, limit in ((slice(0, 3), self.config.max_speed), (slice(3, 6), self.config.max_angular_speed)):
+            n = np.linalg.norm(twist[part])
+            if n > limit:
+                twist[part] *= limit / n
+        return AgentOutput(twist, self.policy_type)
+
+    def config_dict(self) -> dict:
+        return {"checkpoint": str(self.path), "policy_type": self.policy_type, "rate_hz": self.rate_hz, **asdict(self.config)}
+
+
+@register_agent("lerobot", LeRobotAgentConfig)
+def _make(config: LeRobotAgentConfig, spec: str) -> LeRobotAgent:
+    path = spec.split(":", 1)[1] if ":" in spec else ""
+    if not path:
+        raise AgentError("agent 'lerobot' needs a checkpoint: --agent lerobot:RUN_DIR/checkpoints/last/pretrained_model")
+    p = Path(path).expanduser()
+    if not p.is_dir():
+        raise AgentError(f"lerobot checkpoint {path}: no such folder")
+    return LeRobotAgent(config, p)

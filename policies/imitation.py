@@ -1,0 +1,233 @@
+"""``kpam2-train``: train a LeRobot policy (ACT or Diffusion) on an exported kpam2 dataset.
+
+    kpam2-train datasets/kpam2_pegs --policy act --steps 3000 --out runs/train_act
+
+LeRobot's own pieces do the work: its policy classes (``make_policy``), its pre/post-processors
+(``make_pre_post_processors``, every input group normalized, the environment state included), its
+optimizer and scheduler presets and its checkpoint layout (``save_checkpoint``):
+``RUN_DIR/checkpoints/NNNNNN/pretrained_model/`` with ``checkpoints/last`` pointing at the newest, a
+folder that ``PolicyClass.from_pretrained`` and ``kpam2-record --agent lerobot:PATH`` load.
+
+The one thing done differently from ``lerobot-train`` is the data path: the dataset's frames are read
+once into memory and the windows that the policy's ``delta_indices`` ask for are gathered with numpy,
+with the same clamping and ``*_is_pad`` masks at episode ends as ``LeRobotDataset`` (per item through
+the dataset that cost ~4 ms, which made loading, not the model, the bottleneck on a CPU).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import fields
+from pathlib import Path
+
+import numpy as np
+
+from kpam2_data.lerobot_env import offline_quiet_lerobot
+from policies.agents.lerobot_agent import AGENT_INFO
+
+EXIT_USAGE = 2
+POLICIES = ("act", "diffusion")
+
+# Sizes for a state-only, 24-dimensional input trained on a CPU in minutes; any field can be
+# overridden with --option KEY=VALUE. Absolute ACT (no VAE) learned a feedback law best in our tests.
+DEFAULT_OPTIONS = {
+    "act": {"chunk_size": 10, "n_action_steps": 1, "use_vae": False, "dropout": 0.0, "dim_model": 256,
+            "n_heads": 4, "dim_feedforward": 1024, "n_encoder_layers": 2, "n_decoder_layers": 1,
+            "optimizer_lr": 1e-4},
+    "diffusion": {"n_obs_steps": 2, "horizon": 16, "n_action_steps": 8, "down_dims": (64, 128, 256),
+                  "noise_scheduler_type": "DDIM", "num_inference_steps": 10, "scheduler_warmup_steps": 100},
+}
+
+
+class TrainError(Exception):
+    pass
+
+
+def policy_config(policy_type: str, device: str, options: dict):
+    from lerobot.configs.types import NormalizationMode
+    from lerobot.policies.factory import make_policy_config
+
+    if policy_type not in POLICIES:
+        raise TrainError(f"unknown policy '{policy_type}' (known: {', '.join(POLICIES)})")
+    kwargs = {**DEFAULT_OPTIONS[policy_type], **options}
+    from lerobot.configs.policies import PreTrainedConfig
+
+    known = {f.name for f in fields(PreTrainedConfig.get_choice_class(policy_type))}
+    unknown = sorted(set(kwargs) - known)
+    if unknown:
+        raise TrainError(f"policy '{policy_type}' has no option(s) {', '.join(unknown)}")
+    cfg = make_policy_config(policy_type, device=device, push_to_hub=False, **kwargs)
+    # LeRobot's default mapping leaves the environment state un-normalized; the wrench is in N and
+    # N m next to metre-scale poses, so it gets the same treatment as the state.
+    cfg.normalization_mapping = {**cfg.normalization_mapping, "ENV": NormalizationMode.MEAN_STD}
+    return cfg
+
+
+class WindowSampler:
+    """Random training windows from a dataset held in memory as numpy arrays."""
+
+    def __init__(self, columns: dict[str, np.ndarray], episode_index: np.ndarray,
+                 delta_indices: dict[str, list[int] | None], seed: int):
+        self.columns = columns
+        self.delta = {k: (np.asarray(v) if v is not None else None) for k, v in delta_indices.items()}
+        starts = np.r_[0, np.flatnonzero(np.diff(episode_index)) + 1]
+        ends = np.r_[starts[1:], len(episode_index)]
+        counts = ends - starts
+        self.ep_start = np.repeat(starts, counts)
+        self.ep_end = np.repeat(ends, counts)  # exclusive
+        self.rng = np.random.default_rng(seed)
+
+    def __len__(self) -> int:
+        return len(self.ep_start)
+
+    def batch(self, size: int) -> dict[str, np.ndarray]:
+        idx = self.rng.integers(0, len(self), size)
+        out = {}
+        for key, values in self.columns.items():
+            d = self.delta.get(key)
+            if d is None:
+                out[key] = values[idx]
+                continue
+            query = idx[:, None] + d[None, :]
+            lo, hi = self.ep_start[idx][:, None], self.ep_end[idx][:, None] - 1
+            out[key] = values[np.clip(query, lo, hi)]
+            out[f"{key}_is_pad"] = (query < lo) | (query > hi)
+        return out
+
+
+def load_columns(dataset_dir: Path, repo_id: str):
+    """The dataset's metadata and its float columns as numpy arrays, read once."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    try:
+        ds = LeRobotDataset(repo_id, root=dataset_dir)
+    except Exception as err:  # noqa: BLE001 - LeRobot raises many kinds for a folder that is not a dataset
+        raise TrainError(f"{dataset_dir}: not a readable LeRobot dataset ({type(err).__name__}: {err})".splitlines()[0]) from None
+    table = ds.hf_dataset.with_format("numpy")
+    keys = [k for k, ft in ds.meta.features.items() if ft["dtype"] == "float32" and len(ft["shape"]) == 1
+            and k not in ("timestamp",)]
+    columns = {k: np.asarray(table[k], dtype=np.float32) for k in keys}
+    return ds.meta, columns, np.asarray(table["episode_index"])
+
+
+def train(dataset_dir: Path, policy_type: str, steps: int, out: Path, batch_size: int = 64, seed: int = 0,
+          device: str = "cpu", options: dict | None = None, save_every: int = 0, progress: bool = True) -> Path:
+    offline_quiet_lerobot()
+    import torch
+    from lerobot.common.train_utils import get_step_checkpoint_dir, save_checkpoint, update_last_checkpoint
+    from lerobot.configs.default import DatasetConfig
+    from lerobot.configs.train import TrainPipelineConfig
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+    from lerobot.optim.factory import make_optimizer_and_scheduler
+    from tqdm import tqdm
+
+    torch.manual_seed(seed)
+    repo_id = f"local/{dataset_dir.name}"
+    meta, columns, episode_index = load_columns(dataset_dir, repo_id)
+    pcfg = policy_config(policy_type, device, options or {})
+    cfg = TrainPipelineConfig(dataset=DatasetConfig(repo_id=repo_id, root=str(dataset_dir)), policy=pcfg,
+                              output_dir=out, job_name=f"kpam2_{policy_type}", seed=seed, steps=steps,
+                              batch_size=batch_size, num_workers=0, save_freq=save_every or steps)
+    cfg.wandb.enable = False
+    cfg.optimizer = pcfg.get_optimizer_preset()
+    cfg.scheduler = pcfg.get_scheduler_preset()
+
+    policy = make_policy(pcfg, ds_meta=meta)
+    preprocessor, postprocessor = make_pre_post_processors(pcfg, dataset_stats=meta.stats)
+    optimizer, scheduler = make_optimizer_and_scheduler(cfg, policy)
+    sampler = WindowSampler(columns, episode_index, {
+        **{k: pcfg.observation_delta_indices for k in columns if k.startswith("observation.")},
+        "action": pcfg.action_delta_indices}, seed)
+    grad_clip = cfg.optimizer.grad_clip_norm
+
+    policy.train()
+    bar = tqdm(range(1, steps + 1), desc=f"train {policy_type}", unit="step", disable=not progress)
+    last_dir = None
+    for step in bar:
+        batch = {k: torch.from_numpy(v) for k, v in sampler.batch(batch_size).items()}
+        loss, _ = policy.forward(preprocessor(batch))
+        if not torch.isfinite(loss):
+            raise TrainError(f"loss became {loss.item()} at step {step}")
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(policy.parameters(), grad_clip)
+        optimizer.step()
+        optimizer.zero_grad()
+        if scheduler is not None:
+            scheduler.step()
+        if step % 10 == 0 or step == steps:
+            bar.set_postfix(loss=f"{loss.item():.4f}")
+        if step == steps or (save_every and step % save_every == 0):
+            last_dir = get_step_checkpoint_dir(out, steps, step)
+            save_checkpoint(last_dir, step, cfg, policy, optimizer, scheduler, preprocessor, postprocessor)
+            update_last_checkpoint(last_dir)
+    bar.close()
+    model_dir = last_dir / "pretrained_model"
+    note = {"fps": meta.fps, "dataset": str(dataset_dir.resolve()), "policy": policy_type, "steps": steps,
+            "features": {k: meta.features[k]["names"] for k in columns}}
+    (model_dir / AGENT_INFO).write_text(json.dumps(note, indent=2))
+    return model_dir
+
+
+def _parse_option(text: str):
+    import yaml
+
+    if "=" not in text:
+        raise TrainError(f"--option '{text}' is not KEY=VALUE")
+    key, value = text.split("=", 1)
+    try:
+        value = yaml.safe_load(value)
+    except yaml.YAMLError:
+        raise TrainError(f"--option '{text}': cannot read the value") from None
+    return key.strip(), tuple(value) if isinstance(value, list) else value
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="kpam2-train", description="Train a LeRobot policy on an exported kpam2 dataset.")
+    p.add_argument("dataset", help="dataset folder written by kpam2-export")
+    p.add_argument("--policy", default="act", help="act or diffusion (default act)")
+    p.add_argument("--steps", type=int, default=3000, help="optimizer steps (default 3000)")
+    p.add_argument("--out", required=True, help="run folder to create (must not exist)")
+    p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default="auto", help="auto (cuda where there is one), cpu or cuda")
+    p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                   help="set a field of the policy config, e.g. chunk_size=20 (repeatable)")
+    p.add_argument("--save-every", type=int, default=0, help="also checkpoint every N steps")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    offline_quiet_lerobot()
+    args = _parser().parse_args(argv)
+    try:
+        dataset, out = Path(args.dataset), Path(args.out)
+        if not (dataset / "meta" / "info.json").is_file():
+            raise TrainError(f"{dataset}: not a LeRobot dataset (no meta/info.json)")
+        if out.exists():
+            raise TrainError(f"{out} already exists: choose a new --out")
+        if args.steps < 1 or args.batch_size < 1:
+            raise TrainError("--steps and --batch-size must be at least 1")
+        import torch
+
+        device = ("cuda" if torch.cuda.is_available() else "cpu") if args.device == "auto" else args.device
+        if device == "cuda" and not torch.cuda.is_available():
+            raise TrainError("--device cuda: no CUDA device here")
+        options = dict(_parse_option(o) for o in args.option)
+        model_dir = train(dataset, args.policy, args.steps, out, args.batch_size, args.seed, device, options,
+                          args.save_every, progress=not args.quiet)
+    except TrainError as err:
+        print(f"kpam2-train: error: {err}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("kpam2-train: interrupted", file=sys.stderr)
+        return 130
+    print(f"kpam2-train: {args.policy} trained {args.steps} steps on {device} -> {model_dir}")
+    print(f"  evaluate: kpam2-record --agent lerobot:{model_dir} ...")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

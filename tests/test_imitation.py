@@ -1,0 +1,179 @@
+"""Imitation end to end with real parts: real trials -> kpam2-export (LeRobot's dataset API) ->
+LeRobotDataset -> LeRobot training (ours and stock lerobot-train) -> the learned agent in a closed-loop
+DART trial."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from kpam2_data.lerobot_env import offline_quiet_lerobot
+from kpam2_data.lerobot_export import PROVENANCE_FILE, main as export_main
+from kpam2_data.mcap_format import read_trial_info
+from kpam2_data.state import ACTION_NAMES, POSE_NAMES, WRENCH_NAMES
+from recorders.cli import main as record_main
+
+offline_quiet_lerobot()
+FPS = 50
+REPO = "local/kpam2_test"
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """Three successful kpam2 trials, one failed open-loop trial and one killed (incomplete) trial."""
+    out = tmp_path_factory.mktemp("runs")
+    assert record_main(["--category", "printed", "--agent", "kpam2", "--split", "train", "--trials", "3",
+                        "--seed", "7", "--workers", "2", "--quiet", "--no-table", "--out", str(out)]) == 0
+    assert record_main(["--category", "printed", "--agent", "open_loop", "--trials", "1", "--seed", "7",
+                        "--time-limit", "1.0", "--quiet", "--no-table", "--out", str(out)]) == 0
+    whole = sorted(out.glob("*kpam2*.mcap"))[0].read_bytes()
+    (out / "peg_hole_printed_kpam2_s7_0099.mcap.part").write_bytes(whole[: len(whole) // 2])
+    return out
+
+
+@pytest.fixture(scope="module")
+def dataset(runs, tmp_path_factory):
+    root = tmp_path_factory.mktemp("ds") / "kpam2_test"
+    assert export_main([str(runs), "--out", str(root), "--repo-id", REPO, "--fps", str(FPS), "--quiet"]) == 0
+    return root
+
+
+def _successes(runs: Path) -> list[Path]:
+    return [f for f in sorted(runs.glob("*.mcap")) if read_trial_info(f).status == "success"]
+
+
+def test_export_loads_as_a_plain_lerobot_dataset(runs, dataset):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    ds = LeRobotDataset(REPO, root=dataset)
+    ok = _successes(runs)
+    assert len(ok) == 3  # the failed open-loop trial and the killed one are not there
+    # frames from the message counts: ticks at 100 Hz from t = 0, one frame per 1/FPS
+    expected = [int(np.floor((read_trial_info(f).message_counts["/agent/state"] - 1) * FPS / 100 + 1e-6)) + 1 for f in ok]
+    assert ds.num_episodes == len(ok) and ds.num_frames == sum(expected) and ds.fps == FPS
+    assert ds.meta.features["observation.state"]["names"] == list(POSE_NAMES)
+    assert ds.meta.features["observation.environment_state"]["names"] == list(WRENCH_NAMES)
+    assert ds.meta.features["action"]["names"] == list(ACTION_NAMES)
+    table = ds.hf_dataset.with_format("numpy")
+    ep, ts, fi = (np.asarray(table[k]) for k in ("episode_index", "timestamp", "frame_index"))
+    for e, n in enumerate(expected):
+        sel = ep == e
+        assert sel.sum() == n
+        assert np.all(np.diff(ts[sel]) > 0) and np.allclose(ts[sel], fi[sel] / FPS, atol=1e-6)
+    assert ds[0]["task"] == "peg_hole: insert the printed peg into its hole"
+    prov = __import__("pandas").read_parquet(dataset / PROVENANCE_FILE)
+    assert sorted(prov.source_file) == sorted(str(f.resolve()) for f in ok)
+    assert set(prov.instance_split) == {"train"} and list(prov.n_frames) == expected
+
+
+def test_export_state_is_what_the_agent_saw(runs, dataset):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from kpam2_data.trial_arrays import load_trial
+
+    ds = LeRobotDataset(REPO, root=dataset)
+    prov = __import__("pandas").read_parquet(dataset / PROVENANCE_FILE)
+    a = load_trial(prov.source_file[0])
+    k = 10  # frame 10 at 0.2 s = agent tick 20
+    item = ds[k]
+    assert np.allclose(item["observation.state"].numpy(), a.state[2 * k, :18], atol=1e-6)
+    assert np.allclose(item["observation.environment_state"].numpy(), a.state[2 * k, 18:], atol=1e-5)
+    assert np.allclose(item["action"].numpy(), a.twist[2 * k], atol=1e-6)
+
+
+def test_export_refusals_are_one_line(runs, tmp_path, capsys):
+    assert export_main([str(runs), "--out", str(tmp_path / "a"), "--repo-id", REPO, "--fps", "200", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "cannot resample at 200 fps: recorded at 100 Hz" in err and "\n" not in err
+    assert not (tmp_path / "a").exists()
+    assert export_main([str(runs), "--out", str(tmp_path / "b"), "--repo-id", REPO, "--agent", "open_loop"]) == 2
+    assert "no successful trial to export" in capsys.readouterr().err
+    assert export_main([str(tmp_path / "nowhere"), "--out", str(tmp_path / "c"), "--repo-id", REPO]) == 2
+
+
+def test_window_sampler_matches_lerobot_delta_timestamps(dataset):
+    """Our in-memory windows equal what LeRobotDataset returns with delta_timestamps, padding included."""
+    import torch
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from policies.imitation import WindowSampler, load_columns
+
+    obs_d, act_d = [-1, 0], list(range(-1, 15))
+    ds = LeRobotDataset(REPO, root=dataset, delta_timestamps={
+        "observation.state": [d / FPS for d in obs_d], "observation.environment_state": [d / FPS for d in obs_d],
+        "action": [d / FPS for d in act_d]})
+    _, columns, episode_index = load_columns(dataset, REPO)
+    sampler = WindowSampler(columns, episode_index, {"observation.state": obs_d,
+                                                     "observation.environment_state": obs_d, "action": act_d}, 0)
+    ends = np.flatnonzero(np.diff(episode_index))
+    for i in [0, 1, int(ends[0]), int(ends[0]) + 1, len(episode_index) - 3, len(episode_index) - 1]:
+        sampler.rng = type("fixed", (), {"integers": staticmethod(lambda lo, hi, n, i=i: np.full(n, i))})()
+        ours = sampler.batch(1)
+        theirs = ds[i]
+        for key in ("observation.state", "action", "action_is_pad", "observation.state_is_pad"):
+            assert np.array_equal(ours[key][0], theirs[key].numpy()), (i, key)
+
+
+def test_train_act_then_drive_a_closed_loop_trial(dataset, tmp_path):
+    from lerobot.policies.act.modeling_act import ACTPolicy
+    from policies.imitation import main as train_main
+
+    run = tmp_path / "train"
+    assert train_main([str(dataset), "--policy", "act", "--steps", "20", "--batch-size", "16", "--out", str(run),
+                       "--quiet"]) == 0
+    model = run / "checkpoints" / "last" / "pretrained_model"
+    assert ACTPolicy.from_pretrained(model).config.chunk_size == 10
+    assert json.loads((model / "kpam2_agent.json").read_text())["fps"] == FPS
+    out = tmp_path / "eval"
+    assert record_main(["--category", "printed", "--split", "heldout", "--agent", f"lerobot:{model}", "--trials", "1",
+                        "--time-limit", "1.0", "--quiet", "--no-table", "--out", str(out)]) == 0
+    info = read_trial_info(next(out.glob("*.mcap")))
+    assert info.status in ("success", "failed") and info.trial["agent_config"]["policy_type"] == "act"
+    assert info.trial["instance"]["split"] == "heldout"
+    assert 45 <= info.message_counts["/action/keypoint_twist"] <= 52  # 1 s at the dataset's 50 fps
+
+
+def test_train_diffusion_and_act_through_the_agent_interface(dataset, tmp_path):
+    from kpam2_data.keypoints import OrientedKeypoint
+    from kpam2_data.state import KeypointObservation
+    from policies.agents import make_agent
+    from policies.imitation import main as train_main
+
+    run = tmp_path / "diff"
+    assert train_main([str(dataset), "--policy", "diffusion", "--steps", "3", "--batch-size", "8", "--out", str(run),
+                       "--quiet"]) == 0
+    agent = make_agent(f"lerobot:{run / 'checkpoints' / 'last' / 'pretrained_model'}")
+    obs = KeypointObservation(0.0, OrientedKeypoint.from_T("p_peg_end", np.eye(4)),
+                              OrientedKeypoint.from_T("p_hole_top", np.eye(4)), np.zeros(6))
+    agent.reset(obs)
+    twists = [agent.act(obs).twist for _ in range(10)]  # crosses one 8-action chunk
+    assert all(t.shape == (6,) and np.all(np.isfinite(t)) for t in twists) and agent.rate_hz == FPS
+    assert all(np.linalg.norm(t[:3]) <= 0.05 + 1e-9 for t in twists)
+
+
+def test_bad_training_input_is_one_line(tmp_path, capsys):
+    from policies.imitation import main as train_main
+
+    assert train_main([str(tmp_path), "--out", str(tmp_path / "r")]) == 2
+    assert "not a LeRobot dataset" in capsys.readouterr().err
+    assert record_main(["--agent", f"lerobot:{tmp_path}", "--out", str(tmp_path / "e"), "--quiet"]) == 2
+    assert "not a LeRobot pretrained_model folder" in capsys.readouterr().err
+
+
+def test_stock_lerobot_train_runs_on_the_export(dataset, tmp_path):
+    exe = Path(sys.executable).with_name("lerobot-train")
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_DATASETS_OFFLINE": "1"}
+    cmd = [str(exe), f"--dataset.repo_id={REPO}", f"--dataset.root={dataset}", "--policy.type=act",
+           "--policy.device=cpu", "--policy.push_to_hub=false", "--wandb.enable=false", "--steps=2", "--batch_size=4",
+           "--num_workers=0", "--policy.dim_model=64", "--policy.n_encoder_layers=1", "--policy.chunk_size=10",
+           "--policy.n_action_steps=10", "--save_freq=2", f"--output_dir={tmp_path / 'stock'}"]
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert (tmp_path / "stock" / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file()
+    shutil.rmtree(tmp_path / "stock")
