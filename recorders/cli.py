@@ -4,7 +4,7 @@
 
 Trial ``i`` of a batch draws everything from the generator seeded with (seed, i), so a batch can be
 split, resumed or run on several workers and still give the same files. Finished trials are final
-files ``<out>/<task>_<category>_<agent>_s<seed>_<i>.mcap``; a trial in progress is a ``.part`` file,
+files ``<out>/<task>_<category>[_<split>]_<agent>_s<seed>_<i>.mcap``; a trial in progress is a ``.part`` file,
 so a crash or a kill loses at most the trials that were running. Re-running the same command skips
 finished trials and redoes unfinished ones.
 """
@@ -120,7 +120,9 @@ def _prepare_out(out: str) -> Path:
 
 
 def trial_path(out: Path, config, seed: int, index: int) -> Path:
-    return out / f"{config.task}_{config.category}_{_slug(config.agent)}_s{seed}_{index:04d}.mcap"
+    # The split is part of the name: the same seed on train and held-out instances is a different trial.
+    split = f"_{config.split}" if config.split else ""
+    return out / f"{config.task}_{config.category}{split}_{_slug(config.agent)}_s{seed}_{index:04d}.mcap"
 
 
 def run_one(config, instances, seed: int, index: int, path: str) -> dict:
