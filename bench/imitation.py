@@ -1,0 +1,105 @@
+"""Imitation data path and training speed, each against a baseline run in the same process.
+
+    .venv/bin/python bench/imitation.py [--runs DIR] [--trials 6] [--steps 100] [--batch-size 64]
+
+1. export: frames/s of ``kpam2-export`` (decode, resample, LeRobot's writer) against decoding the
+   same trial files alone (``load_trial``): the ratio is what writing through LeRobot costs.
+2. training: ACT steps/s of ``kpam2-train``'s loop with the in-memory window sampler, against the
+   same model, batch size and optimizer fed by LeRobot's ``LeRobotDataset`` with ``delta_timestamps``
+   through a ``DataLoader`` (lerobot-train's data path; num_workers 0 on 2 cores).
+Without ``--runs`` it first records ``--trials`` printed kpam2 trials into a temporary folder.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _steps_per_s(policy, pre, optimizer, batches, steps: int) -> float:
+    import torch
+
+    policy.train()
+    start = time.perf_counter()
+    for _ in range(steps):
+        loss, _ = policy.forward(pre(next(batches)))
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(policy.parameters(), 10.0)
+        optimizer.step()
+        optimizer.zero_grad()
+    return steps / (time.perf_counter() - start)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--runs", help="folder of trial files (default: record --trials new ones)")
+    ap.add_argument("--trials", type=int, default=6)
+    ap.add_argument("--steps", type=int, default=100)
+    ap.add_argument("--batch-size", type=int, default=64)
+    args = ap.parse_args()
+
+    from kpam2_data.lerobot_env import offline_quiet_lerobot
+
+    offline_quiet_lerobot()
+    import torch
+    from kpam2_data.lerobot_export import export, select_trials, trial_files
+    from kpam2_data.trial_arrays import load_trial
+    from recorders.cli import main as record
+
+    tmp = Path(tempfile.mkdtemp(prefix="kpam2-bench-"))
+    runs = Path(args.runs) if args.runs else tmp / "runs"
+    if not args.runs:
+        record(["--category", "printed", "--trials", str(args.trials), "--workers", "2", "--quiet", "--no-table",
+                "--out", str(runs)])
+    files = [i.path for i in select_trials(trial_files([str(runs)])).infos]
+
+    start = time.perf_counter()
+    frames_decoded = sum(len(load_trial(f)) for f in files)
+    decode_s = time.perf_counter() - start
+    start = time.perf_counter()
+    summary = export(files, tmp / "ds", "local/bench", 50, progress=False)
+    export_s = time.perf_counter() - start
+    print(f"export: {len(files)} trials, {summary['frames']} frames in {export_s:.2f} s = "
+          f"{summary['frames'] / export_s:,.0f} frames/s; decoding alone {frames_decoded / decode_s:,.0f} ticks/s "
+          f"({decode_s:.2f} s); export/decode time ratio {export_s / decode_s:.2f}")
+
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+    from policies.imitation import WindowSampler, load_columns, policy_config
+
+    meta, columns, episode_index = load_columns(tmp / "ds", "local/bench")
+    cfg = policy_config("act", "cpu", {})
+    deltas = {"action": cfg.action_delta_indices}
+
+    def fresh():
+        torch.manual_seed(0)
+        policy = make_policy(cfg, ds_meta=meta)
+        pre, _ = make_pre_post_processors(cfg, dataset_stats=meta.stats)
+        return policy, pre, cfg.get_optimizer_preset().build(policy.get_optim_params())
+
+    sampler = WindowSampler(columns, episode_index, deltas, 0)
+
+    def ours():
+        while True:
+            yield {k: torch.from_numpy(v) for k, v in sampler.batch(args.batch_size).items()}
+
+    ds = LeRobotDataset("local/bench", root=tmp / "ds",
+                        delta_timestamps={"action": [i / meta.fps for i in cfg.action_delta_indices]})
+    loader = torch.utils.data.DataLoader(ds, batch_size=args.batch_size, shuffle=True, num_workers=0, drop_last=True)
+
+    def theirs():
+        while True:
+            yield from loader
+
+    fast = _steps_per_s(*fresh(), ours(), args.steps)
+    slow = _steps_per_s(*fresh(), theirs(), args.steps)
+    print(f"train (ACT, batch {args.batch_size}, {args.steps} steps): numpy windows {fast:.1f} steps/s, "
+          f"LeRobotDataset + delta_timestamps {slow:.1f} steps/s; ratio {fast / slow:.2f}")
+
+
+if __name__ == "__main__":
+    main()
