@@ -16,6 +16,7 @@ import dartpy as dart
 import numpy as np
 
 from kpam2_data import se3
+from kpam2_data.fixture import hole_fixture_boxes, peg_solid
 from kpam2_data.robot import ARM_JOINTS, FINGER_OPENING, HAND_FRAME, example_robot_data_share, panda_urdf_path
 from sim_dart.objects import Instance
 
@@ -49,62 +50,6 @@ def _static_skeleton(name: str, T_world_body: np.ndarray) -> tuple[dart.dynamics
     joint.setTransformFromParentBodyNode(_iso(T_world_body))
     body.setName(name)
     return skel, body
-
-
-ROUND_SEGMENTS = 24  # a round hole is a polygon of this many wall boxes
-
-
-def _chamfer_plate(e_out: np.ndarray, inner: float, chamfer: float, width: float) -> tuple[np.ndarray, np.ndarray]:
-    """A plate whose face is the 45-degree slope rising from ``inner`` (at depth ``chamfer``) to
-    ``inner + chamfer`` (at the top), outwards along the horizontal unit vector ``e_out``."""
-    z = np.array([0.0, 0.0, 1.0])
-    slope, normal = (e_out + z) / np.sqrt(2), (z - e_out) / np.sqrt(2)
-    mid = e_out * (inner + chamfer / 2.0) - z * chamfer / 2.0
-    R = np.stack([slope, se3.cross(z, e_out), normal], axis=1)
-    # Thickness ``chamfer`` covers the triangle behind the slope.
-    return np.array([chamfer * np.sqrt(2), width, chamfer]), se3.make_T(R, mid - normal * chamfer / 2.0)
-
-
-def hole_fixture_boxes(instance: Instance) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Boxes (size, T_fixture_box) that make the fixture: a plate of thickness ``depth`` on the table with
-    the hole through it and, when the instance has one, a 45-degree chamfer at the rim. The fixture
-    frame is ``p_hole_top``: centred on the opening, at the top surface, z up. Below the chamfer the
-    walls are at the hole's size; beside the chamfer they stand back by ``chamfer``."""
-    g = instance.geometry
-    depth, chamfer, outer = g["depth"], g.get("chamfer", 0.0), g["fixture_size"]
-    bands = [(lo, hi, grow) for lo, hi, grow in ((-depth, -chamfer, 0.0), (-chamfer, 0.0, chamfer)) if hi - lo > 1e-9]
-    boxes: list[tuple[np.ndarray, np.ndarray]] = []
-    if g["shape"] in ("square", "rect"):
-        half = np.array([g["hole_x"] / 2.0, g["hole_y"] / 2.0])
-        for lo, hi, grow in bands:
-            # x walls span the full outer width; y walls fill between them.
-            h, zc = hi - lo, (lo + hi) / 2.0
-            ax, ay = half[0] + grow, half[1] + grow
-            tx, ty = outer / 2.0 - ax, outer / 2.0 - ay
-            for s in (1.0, -1.0):
-                boxes.append((np.array([tx, outer, h]), se3.make_T(None, [s * (ax + tx / 2.0), 0.0, zc])))
-                boxes.append((np.array([2 * ax, ty, h]), se3.make_T(None, [0.0, s * (ay + ty / 2.0), zc])))
-        if chamfer > 0:
-            for axis in (0, 1):
-                for s in (1.0, -1.0):
-                    e_out = np.zeros(3)
-                    e_out[axis] = s
-                    boxes.append(_chamfer_plate(e_out, half[axis], chamfer, 2 * (half[1 - axis] + chamfer)))
-    else:
-        r, n = g["hole_d"] / 2.0, ROUND_SEGMENTS
-        for lo, hi, grow in bands:
-            inner = r + grow
-            thick = outer / 2.0 - inner
-            for k in range(n):
-                R = se3.rot_z(2 * np.pi * k / n)
-                width = 2 * (inner + thick) * np.tan(np.pi / n) * 1.02
-                center = R @ np.array([inner + thick / 2.0, 0.0, (lo + hi) / 2.0])
-                boxes.append((np.array([thick, width, hi - lo]), se3.make_T(R, center)))
-        if chamfer > 0:
-            for k in range(n):
-                e_out = se3.rot_z(2 * np.pi * k / n)[:, 0]
-                boxes.append(_chamfer_plate(e_out, r, chamfer, 2 * (r + chamfer) * np.tan(np.pi / n) * 1.05))
-    return boxes
 
 
 @dataclass
@@ -204,13 +149,14 @@ def build_world(instance: Instance, T_world_hole: np.ndarray, T_hand_peg: np.nda
     weld.setTransformFromParentBodyNode(_iso(T_hand_peg))
     peg.setName("peg")
     length = g["peg_length"]
-    if g["shape"] in ("square", "rect"):
-        shape = dart.dynamics.BoxShape(np.array([g["peg_x"], g["peg_y"], length]))
-        volume = g["peg_x"] * g["peg_y"] * length
+    kind, size, T_peg_solid = peg_solid(g)
+    if kind == "box":
+        shape = dart.dynamics.BoxShape(size)
+        volume = float(np.prod(size))
     else:
-        shape = dart.dynamics.CylinderShape(g["peg_d"] / 2.0, length)
-        volume = np.pi * (g["peg_d"] / 2.0) ** 2 * length
-    _add_shape(peg, shape, se3.make_T(None, [0.0, 0.0, length / 2.0]), instance.friction, [0.2, 0.4, 0.9])
+        shape = dart.dynamics.CylinderShape(size[0], size[1])
+        volume = np.pi * size[0] ** 2 * size[1]
+    _add_shape(peg, shape, T_peg_solid, instance.friction, [0.2, 0.4, 0.9])
     mass = float(instance.density * volume)
     inertia = dart.dynamics.Inertia()
     inertia.setMass(mass)
@@ -219,7 +165,7 @@ def build_world(instance: Instance, T_world_hole: np.ndarray, T_hand_peg: np.nda
     peg.setInertia(inertia)
 
     fixture, fixture_body = _static_skeleton("hole_fixture", T_world_hole)
-    for size, T_fixture_box in hole_fixture_boxes(instance):
+    for size, T_fixture_box in hole_fixture_boxes(g):
         _add_shape(fixture_body, dart.dynamics.BoxShape(size), T_fixture_box, instance.friction, [0.8, 0.3, 0.3])
 
     for skel in (table, robot, fixture):
