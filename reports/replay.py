@@ -1,0 +1,254 @@
+"""``kpam2-replay TRIAL.mcap [--out FILE.rrd] [--fps N] [--spawn]``: a trial as a Rerun recording.
+
+On the timeline ``sim_time`` (seconds of the trial): the Panda's collision primitives posed by
+Pinocchio forward kinematics of the recorded joint positions, the peg in the hand and the hole fixture
+(``kpam2_data.fixture``, as the simulator built them), the oriented keypoint frames (true and perceived)
+and the nominal frame as axes, the keypoint wrench's force as an arrow at the peg tip, and as time series
+the keypoint force and torque (nominal axes) and the insertion depth; the agent's phase as a text log.
+The 3D scene is logged at ``--fps`` (display rate), the time series at the recorded rate.
+
+Entity paths (``ENTITIES``): ``world/robot/<link>`` (a Transform3D per frame) with its primitives
+logged once as static geometry under ``world/robot/<link>/collision/...``; ``world/robot/panda_hand/
+p_peg_end[/peg]``, ``world/robot/panda_hand/p_peg_end_perceived``, ``world/p_hole_top[/fixture]``,
+``world/p_hole_top_perceived``, ``world/nominal`` (static); ``world/keypoint_force``;
+``plots/force``, ``plots/torque``, ``plots/insertion_depth``; ``phase``; ``trial`` (a summary).
+
+A file cut short (killed recorder) replays up to its last whole chunk. Reads trials only through
+``kpam2_data.trial_arrays.load_trial``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+from tqdm import tqdm
+
+from kpam2_data import se3
+from kpam2_data.fixture import hole_fixture_boxes, peg_solid
+from kpam2_data.mcap_format import TrialFileError
+from kpam2_data.trial_arrays import TrialArrays, load_trial
+from reports.robot_model import PandaModel, Primitive, frame_poses, load_panda
+
+TIMELINE = "sim_time"
+FORCE_ARROW_M_PER_N = 0.005  # 10 N draws as 5 cm
+AXIS_LENGTH = 0.04  # m
+ROBOT_COLOR = (170, 170, 180)
+PEG_COLOR = (50, 100, 230)
+FIXTURE_COLOR = (205, 75, 75)
+FORCE_COLOR = (240, 200, 0)
+KEYPOINT_FRAMES = {  # entity path -> (parent frame, child frame) of /tf_static
+    "world/nominal": ("world", "nominal"),
+    "world/p_hole_top": ("world", "p_hole_top"),
+    "world/p_hole_top_perceived": ("world", "p_hole_top_perceived"),
+    "world/robot/panda_hand/p_peg_end": ("panda_hand", "p_peg_end"),
+    "world/robot/panda_hand/p_peg_end_perceived": ("panda_hand", "p_peg_end_perceived"),
+}
+ENTITIES = (*KEYPOINT_FRAMES, "world/robot/panda_hand/p_peg_end/peg", "world/p_hole_top/fixture",
+            "world/keypoint_force", "plots/force", "plots/torque", "plots/insertion_depth", "phase", "trial")
+
+
+class ReplayError(Exception):
+    """The recording cannot be written; ``str()`` is a one-line message."""
+
+
+@dataclass
+class Replay:
+    output: Path
+    frames: int  # 3D frames logged
+    samples: int  # time-series samples logged
+    duration: float  # s of sim time covered
+
+
+def default_output(trial_path: Path) -> Path:
+    """``<trial>.rrd`` beside the trial file, or in the working directory where that folder is read-only."""
+    name = trial_path.name
+    for suffix in (".mcap.part", ".mcap"):
+        if name.endswith(suffix):
+            name = name[: -len(suffix)]
+            break
+    folder = trial_path.parent if os.access(trial_path.parent, os.W_OK) else Path.cwd()
+    return folder / f"{name}.rrd"
+
+
+def display_frames(t: np.ndarray, fps: float) -> np.ndarray:
+    """Indices of the samples shown at ``fps``: the first sample at or after each display tick, and the last."""
+    ticks = np.arange(t[0], t[-1], 1.0 / fps)
+    idx = np.unique(np.append(np.searchsorted(t, ticks - 1e-9), len(t) - 1))
+    return idx[idx < len(t)]
+
+
+def _transform(T: np.ndarray) -> rr.Transform3D:
+    return rr.Transform3D(translation=T[:3, 3], quaternion=se3.rot_to_quat(T[:3, :3]))
+
+
+def _log_primitives(rec: rr.RecordingStream, path: str, primitives: list[Primitive]) -> None:
+    by_kind: dict[str, list[Primitive]] = {}
+    for p in primitives:
+        by_kind.setdefault(p.kind, []).append(p)
+    for kind, prims in by_kind.items():
+        radii = [p.size[0] for p in prims]
+        lengths = [2 * p.size[-1] for p in prims]
+        centers = [p.T_link_shape[:3, 3] for p in prims]
+        style = {"quaternions": [se3.rot_to_quat(p.T_link_shape[:3, :3]) for p in prims],
+                 "colors": [ROBOT_COLOR] * len(prims), "fill_mode": "solid"}
+        if kind == "box":
+            shape = rr.Boxes3D(half_sizes=[p.size for p in prims], centers=centers, **style)
+        elif kind == "sphere":
+            shape = rr.Ellipsoids3D(radii=radii, centers=centers, **style)
+        elif kind == "cylinder":
+            shape = rr.Cylinders3D(radii=radii, lengths=lengths, centers=centers, **style)
+        else:  # capsule: Rerun's runs from its translation along +z
+            starts = [p.T_link_shape[:3, 3] - p.T_link_shape[:3, 2] * p.size[1] for p in prims]
+            shape = rr.Capsules3D(radii=radii, lengths=lengths, translations=starts, **style)
+        rec.log(f"{path}/collision/{kind}s", shape, static=True)
+
+
+def _log_static_scene(rec: rr.RecordingStream, trial: TrialArrays, panda: PandaModel) -> None:
+    rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    for link in panda.links:
+        _log_primitives(rec, f"world/robot/{link}", panda.primitives[link])
+    for path, (parent, child) in KEYPOINT_FRAMES.items():
+        rec.log(path, _transform(trial.static(parent, child)), rr.TransformAxes3D(AXIS_LENGTH, show_frame=True),
+                static=True)
+    geometry = trial.info.trial.get("instance", {})
+    try:
+        boxes = hole_fixture_boxes(geometry)
+        peg = peg_solid(geometry)
+    except (KeyError, TypeError) as err:
+        raise TrialFileError(f"{trial.info.path}: trial metadata 'instance' lacks the geometry key {err}") from None
+    rec.log("world/p_hole_top/fixture", rr.Boxes3D(
+        half_sizes=[size / 2 for size, _ in boxes], centers=[T[:3, 3] for _, T in boxes],
+        quaternions=[se3.rot_to_quat(T[:3, :3]) for _, T in boxes], colors=[FIXTURE_COLOR] * len(boxes), fill_mode="solid"),
+        static=True)
+    kind, size, T_peg_solid = peg
+    quat = se3.rot_to_quat(T_peg_solid[:3, :3])
+    if kind == "box":
+        solid = rr.Boxes3D(half_sizes=[size / 2], centers=[T_peg_solid[:3, 3]], quaternions=[quat],
+                           colors=PEG_COLOR, fill_mode="solid")
+    else:
+        solid = rr.Cylinders3D(radii=[size[0]], lengths=[size[1]], centers=[T_peg_solid[:3, 3]], quaternions=[quat],
+                               colors=PEG_COLOR, fill_mode="solid")
+    rec.log("world/robot/panda_hand/p_peg_end/peg", solid, static=True)
+    rec.log("trial", rr.TextDocument(_summary_markdown(trial), media_type=rr.MediaType.MARKDOWN), static=True)
+
+
+def _summary_markdown(trial: TrialArrays) -> str:
+    info = trial.info
+    meta, outcome = info.trial, info.outcome or {}
+    instance = meta.get("instance", {})
+    lines = [
+        f"# {info.path.name}",
+        f"- status: **{info.status}**" + (f" ({outcome.get('reason')})" if outcome.get("reason") else ""),
+        f"- agent: {meta.get('agent')}, category: {meta.get('category')}, instance: {instance.get('instance_id')} "
+        f"({instance.get('split')})",
+        f"- detection error: hole {1e3 * meta.get('hole_detection_error_m', float('nan')):.1f} mm, "
+        f"peg {1e3 * meta.get('peg_detection_error_m', float('nan')):.1f} mm",
+        f"- replayed: {len(trial)} ticks, t = {trial.t[0]:.2f} .. {trial.t[-1]:.2f} s",
+    ]
+    if outcome:
+        lines.append(f"- outcome: {outcome.get('detail', '')}, insertion depth "
+                     f"{1e3 * float(outcome.get('insertion_depth', float('nan'))):.1f} mm")
+    return "\n".join(lines) + "\n"
+
+
+def _log_time_series(rec: rr.RecordingStream, trial: TrialArrays) -> None:
+    times = [rr.TimeColumn(TIMELINE, duration=trial.t)]
+    series = {
+        "plots/force": (trial.wrench_keypoint[:, :3], ["fx", "fy", "fz"]),
+        "plots/torque": (trial.wrench_keypoint[:, 3:], ["tx", "ty", "tz"]),
+        "plots/insertion_depth": (trial.insertion_depth()[:, None], ["insertion depth (m)"]),
+    }
+    for path, (values, names) in series.items():
+        rec.log(path, rr.SeriesLines(names=names), static=True)
+        rec.send_columns(path, indexes=times, columns=rr.Scalars.columns(scalars=values))
+
+
+def _log_phases(rec: rr.RecordingStream, trial: TrialArrays) -> None:
+    for t, phase, detail in trial.phases:
+        if t > trial.t[-1]:
+            break  # past the replayed ticks (a truncated file)
+        rec.set_time(TIMELINE, duration=t)
+        rec.log("phase", rr.TextLog(f"{phase}: {detail}" if detail else phase, level=rr.TextLogLevel.INFO))
+    if trial.info.outcome is not None:
+        out = trial.info.outcome
+        rec.set_time(TIMELINE, duration=trial.t[-1])
+        level = rr.TextLogLevel.INFO if out.get("success") else rr.TextLogLevel.WARN
+        rec.log("phase", rr.TextLog(f"outcome: {'success' if out.get('success') else out.get('reason')} "
+                                    f"{out.get('detail', '')}".rstrip(), level=level))
+
+
+def log_trial(rec: rr.RecordingStream, trial: TrialArrays, fps: float = 30.0, progress: bool = True) -> Replay:
+    """Log one trial into ``rec`` (any sink). Returns what was logged."""
+    panda = load_panda()
+    _log_static_scene(rec, trial, panda)
+    _log_time_series(rec, trial)
+    _log_phases(rec, trial)
+
+    frames = display_frames(trial.t, fps)
+    links = frame_poses(panda, trial.q[frames], panda.links)
+    T_world_tip = trial.peg_end_in_world()[frames]
+    R_world_nominal = trial.static("world", "nominal")[:3, :3]
+    force_world = trial.wrench_keypoint[frames, :3] @ R_world_nominal.T
+    for k, i in enumerate(tqdm(frames, desc=f"replay {trial.info.path.name}", unit="frame", disable=not progress)):
+        rec.set_time(TIMELINE, duration=trial.t[i])
+        for link in panda.links:
+            rec.log(f"world/robot/{link}", _transform(links[link][k]))
+        rec.log("world/keypoint_force", rr.Arrows3D(
+            origins=[T_world_tip[k, :3, 3]], vectors=[force_world[k] * FORCE_ARROW_M_PER_N], colors=FORCE_COLOR,
+            labels=[f"{np.linalg.norm(force_world[k]):.1f} N"]))
+    return Replay(output=Path(), frames=len(frames), samples=len(trial), duration=float(trial.t[-1] - trial.t[0]))
+
+
+def replay_trial(path: str | os.PathLike, out: str | os.PathLike | None = None, *, fps: float = 30.0,
+                 spawn: bool = False, progress: bool = True) -> Replay:
+    """Write the Rerun recording of a trial file to ``out`` (default ``default_output(path)``); with
+    ``spawn`` also stream it to a Rerun viewer started for it. Raises ``TrialFileError`` for a bad file."""
+    trial = load_trial(path)
+    out = Path(out) if out is not None else default_output(Path(path))
+    if not out.parent.is_dir():
+        raise ReplayError(f"{out}: output folder {out.parent} does not exist")
+    rec = rr.RecordingStream("kpam2_replay", recording_id=trial.info.path.name)
+    try:
+        if spawn:
+            rr.spawn(connect=False)
+            rec.set_sinks(rr.FileSink(str(out)), rr.GrpcSink())
+        else:
+            rec.save(out)
+    except RuntimeError as err:  # what rerun raises for a file it cannot create
+        raise ReplayError(f"{out}: cannot write the recording: {str(err).splitlines()[0]}") from None
+    result = log_trial(rec, trial, fps=fps, progress=progress)
+    rec.flush()
+    rec.disconnect()
+    result.output = out
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="kpam2-replay", description="Replay a kpam2 trial file as a Rerun recording (.rrd).")
+    parser.add_argument("trial", type=Path, help="trial file (.mcap, or a .mcap.part cut short)")
+    parser.add_argument("--out", type=Path, help="output .rrd (default: <trial>.rrd beside it, else in the working directory)")
+    parser.add_argument("--fps", type=float, default=30.0, help="display rate of the 3D scene (default 30)")
+    parser.add_argument("--spawn", action="store_true", help="also open the Rerun viewer on it")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    args = parser.parse_args(argv)
+    if not args.fps > 0:
+        parser.error("--fps must be positive")
+    try:
+        r = replay_trial(args.trial, args.out, fps=args.fps, spawn=args.spawn, progress=not args.quiet)
+    except (TrialFileError, ReplayError) as err:
+        print(f"kpam2-replay: {err}", file=sys.stderr)
+        return 2
+    size = r.output.stat().st_size if r.output.exists() else 0
+    print(f"kpam2-replay: {args.trial} -> {r.output} ({size / 1e6:.1f} MB): {r.frames} frames at {args.fps:g} fps, "
+          f"{r.samples} samples, {r.duration:.2f} s of sim time")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,81 @@
+"""The Panda as the replay draws it: the URDF's collision primitives per link and the links' world
+poses from recorded joint positions, through Pinocchio forward kinematics (the same URDF the simulator
+and the controller load; the fingers stay at the grasp opening, as in the simulator)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+import pinocchio as pin
+
+from kpam2_data.robot import ARM_JOINTS, FINGER_JOINTS, FINGER_OPENING, example_robot_data_share, panda_urdf_path
+
+
+@dataclass(frozen=True)
+class Primitive:
+    kind: str  # "box" | "sphere" | "cylinder" | "capsule"
+    size: tuple[float, ...]  # box: half sizes (x, y, z); sphere: (radius,); cylinder, capsule: (radius, half length)
+    T_link_shape: np.ndarray  # 4x4, shape frame in its link frame; cylinder and capsule axes along z
+
+
+@dataclass(frozen=True)
+class PandaModel:
+    model: pin.Model
+    links: tuple[str, ...]  # links that carry collision geometry, base first
+    primitives: dict[str, list[Primitive]]
+    q_neutral: np.ndarray  # full configuration with the fingers at the grasp opening
+    arm_q_index: np.ndarray  # where ARM_JOINTS sit in the full configuration
+
+
+_SHAPE_KINDS = {"Box": "box", "Sphere": "sphere", "Cylinder": "cylinder", "Capsule": "capsule"}
+
+
+def _primitive(geometry) -> tuple[str, tuple[float, ...]] | None:
+    kind = _SHAPE_KINDS.get(type(geometry).__name__)
+    if kind == "box":
+        return kind, tuple(float(v) for v in geometry.halfSide)
+    if kind == "sphere":
+        return kind, (float(geometry.radius),)
+    if kind in ("cylinder", "capsule"):
+        return kind, (float(geometry.radius), float(geometry.halfLength))
+    return None  # meshes and the like: the collision URDF has none
+
+
+@lru_cache(maxsize=1)
+def load_panda() -> PandaModel:
+    urdf = str(panda_urdf_path())
+    model = pin.buildModelFromUrdf(urdf)
+    geom = pin.buildGeomFromUrdf(model, urdf, pin.COLLISION, package_dirs=[str(example_robot_data_share())])
+    primitives: dict[str, list[Primitive]] = {}
+    for obj in geom.geometryObjects:
+        found = _primitive(obj.geometry)
+        if found is None:
+            continue
+        frame = model.frames[obj.parentFrame]
+        # GeometryObject.placement is relative to the parent joint; draw it in its link's frame.
+        T_link_shape = (frame.placement.inverse() * obj.placement).homogeneous
+        primitives.setdefault(frame.name, []).append(Primitive(found[0], found[1], T_link_shape))
+    links = tuple(sorted(primitives, key=lambda name: model.getFrameId(name)))
+    q = pin.neutral(model)
+    for name in FINGER_JOINTS:
+        q[model.joints[model.getJointId(name)].idx_q] = FINGER_OPENING
+    arm_q_index = np.array([model.joints[model.getJointId(name)].idx_q for name in ARM_JOINTS])
+    return PandaModel(model, links, primitives, q, arm_q_index)
+
+
+def frame_poses(panda: PandaModel, q_arm: np.ndarray, frames: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """World poses ``(N, 4, 4)`` of the named frames for each row of ``q_arm`` ``(N, 7)``, in ARM_JOINTS
+    order (the order of ``/joint_states``)."""
+    model = panda.model
+    data = model.createData()
+    ids = [model.getFrameId(name) for name in frames]
+    out = {name: np.empty((len(q_arm), 4, 4)) for name in frames}
+    q = panda.q_neutral.copy()
+    for i, row in enumerate(np.asarray(q_arm, dtype=float)):
+        q[panda.arm_q_index] = row
+        pin.framesForwardKinematics(model, data, q)
+        for name, fid in zip(frames, ids):
+            out[name][i] = data.oMf[fid].homogeneous
+    return out

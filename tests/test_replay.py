@@ -1,0 +1,126 @@
+"""kpam2-replay: real trials (one success, one failure, one cut short) become Rerun recordings that the
+rerun CLI verifies and that hold the expected entities; the robot drawn from Pinocchio FK of the
+recorded joint positions stands where the recorded /tf puts the hand."""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from kpam2_data import se3
+from kpam2_data.trial_arrays import load_trial
+from recorders.cli import main as record
+from reports.replay import ENTITIES, display_frames, main, replay_trial
+from reports.robot_model import frame_poses, load_panda
+
+RERUN = str(Path(sys.executable).with_name("rerun"))
+RERUN_ENV = {**os.environ, "CI": "1"}  # the rerun CLI sends no usage analytics on CI
+
+
+@pytest.fixture(scope="module")
+def trials(tmp_path_factory) -> dict[str, Path]:
+    out = tmp_path_factory.mktemp("runs")
+    for agent in ("kpam2", "open_loop"):  # seed 3: kpam2 inserts in about 7 s, open_loop jams into a safety stop
+        assert record(["--category", "printed", "--agent", agent, "--trials", "1", "--seed", "3", "--time-limit", "10",
+                       "--quiet", "--no-table", "--out", str(out)]) == 0
+    files = sorted(out.glob("*.mcap"))
+    return {"success": next(f for f in files if "_kpam2_" in f.name), "failed": next(f for f in files if "open-loop" in f.name)}
+
+
+def rrd_chunks(path: Path) -> Counter:
+    """Entity path -> rows logged, from ``rerun rrd print``."""
+    run = subprocess.run([RERUN, "rrd", "print", str(path)], capture_output=True, text=True, env=RERUN_ENV, timeout=120)
+    assert run.returncode == 0, run.stderr
+    rows: Counter = Counter()
+    for n, entity in re.findall(r"with (\d+) rows .* - (/\S+) - ", run.stdout):
+        rows[entity] += int(n)
+    return rows
+
+
+def verify(path: Path) -> None:
+    run = subprocess.run([RERUN, "rrd", "verify", str(path)], capture_output=True, text=True, env=RERUN_ENV, timeout=120)
+    assert run.returncode == 0 and "verified without error" in run.stdout + run.stderr, run.stdout + run.stderr
+
+
+@pytest.mark.slow
+def test_forward_kinematics_puts_the_hand_where_tf_does(trials):
+    a = load_trial(trials["success"])
+    assert a.joint_names == [f"panda_joint{i}" for i in range(1, 8)]
+    hand = frame_poses(load_panda(), a.q, ("panda_hand",))["panda_hand"]
+    # measured q carries 1e-5 rad of sensor noise; /tf is the true pose
+    assert np.abs(hand[:, :3, 3] - a.T_world_hand[:, :3, 3]).max() < 1e-3
+    angle = [np.linalg.norm(se3.so3_log(R.T @ S)) for R, S in zip(hand[:, :3, :3], a.T_world_hand[:, :3, :3])]
+    assert max(angle) < 1e-3
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["success", "failed"])
+def test_replay_verifies_and_holds_the_scene(trials, kind, tmp_path, capsys):
+    out = tmp_path / "x.rrd"
+    assert main([str(trials[kind]), "--out", str(out), "--quiet"]) == 0
+    assert "frames at 30 fps" in capsys.readouterr().out
+    verify(out)
+    a = load_trial(trials[kind])
+    assert a.info.status == kind
+    rows = rrd_chunks(out)
+    panda = load_panda()
+    expected = {f"/{e}" for e in ENTITIES} | {f"/world/robot/{link}" for link in panda.links}
+    assert expected <= set(rows), expected - set(rows)
+    frames = len(display_frames(a.t, 30.0))
+    assert frames == pytest.approx(a.t[-1] * 30, abs=2)
+    for link in panda.links:  # one transform per displayed frame; geometry once, static
+        assert rows[f"/world/robot/{link}"] == frames
+        assert all(rows[p] == 1 for p in rows if p.startswith(f"/world/robot/{link}/collision/"))
+    assert rows["/world/keypoint_force"] == frames
+    assert rows["/plots/force"] == len(a) + 1  # every sample, plus the static series names
+    assert rows["/phase"] == len(a.phases) + 1  # each change, plus the outcome
+
+
+@pytest.mark.slow
+def test_truncated_trial_replays_up_to_its_last_whole_chunk(trials, tmp_path):
+    data = trials["success"].read_bytes()
+    cut = tmp_path / (trials["success"].name + ".part")
+    cut.write_bytes(data[: len(data) // 2])
+    whole, part = load_trial(trials["success"]), load_trial(cut)
+    r = replay_trial(cut, progress=False)
+    assert r.output == tmp_path / trials["success"].name.replace(".mcap", ".rrd")
+    verify(r.output)
+    assert 0 < r.samples == len(part) < len(whole)
+    assert r.frames == len(display_frames(part.t, 30.0))
+    rows = rrd_chunks(r.output)
+    assert rows["/plots/insertion_depth"] == len(part) + 1
+    assert rows["/phase"] == sum(t <= part.t[-1] for t, _, _ in part.phases)  # no outcome
+
+
+def test_display_frames_are_at_the_display_rate():
+    t = np.arange(0, 1234) * 0.01
+    idx = display_frames(t, 30.0)
+    assert idx[0] == 0 and idx[-1] == len(t) - 1 and np.all(np.diff(idx) > 0)
+    assert np.all(np.abs(np.diff(t[idx][:-1]) - 1 / 30) <= 0.01 + 1e-9)
+    assert len(display_frames(t[:1], 30.0)) == 1
+
+
+def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
+    (tmp_path / "junk.mcap").write_bytes(b"not mcap")
+    assert main([str(tmp_path / "missing.mcap")]) == 2
+    assert main([str(tmp_path / "junk.mcap")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and "no such file" in err[0] and "not an MCAP" in err[1]
+    with pytest.raises(SystemExit) as exit_:
+        main([str(tmp_path / "junk.mcap"), "--fps", "0"])
+    assert exit_.value.code == 2
+
+
+@pytest.mark.slow
+def test_unwritable_output_is_one_line_and_exit_2(trials, tmp_path, capsys):
+    assert main([str(trials["failed"]), "--out", str(tmp_path / "no" / "x.rrd"), "--quiet"]) == 2
+    assert main([str(trials["failed"]), "--out", str(tmp_path), "--quiet"]) == 2  # a folder
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and "does not exist" in err[0] and "cannot write" in err[1]
