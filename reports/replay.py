@@ -223,7 +223,10 @@ def replay_trial(path: str | os.PathLike, out: str | os.PathLike | None = None, 
     except RuntimeError as err:  # what rerun raises for a file it cannot create
         raise ReplayError(f"{out}: cannot write the recording: {str(err).splitlines()[0]}") from None
     result = log_trial(rec, trial, fps=fps, progress=progress)
-    rec.flush()
+    try:
+        rec.flush()
+    except RuntimeError as err:  # the viewer went away: the file sink has the recording all the same
+        print(f"kpam2-replay: viewer: {str(err).splitlines()[0]}", file=sys.stderr)
     rec.disconnect()
     result.output = out
     return result
