@@ -12,6 +12,7 @@ finished trials and redoes unfinished ones.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import re
 import sys
@@ -37,8 +38,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder for the .mcap files")
     p.add_argument("--objects", default=None, help="YAML file of object categories (default: the built-in one)")
     p.add_argument("--split", choices=("train", "heldout"), default=None, help="draw only instances of this split")
-    p.add_argument("--perception-error", type=float, default=5.0, metavar="MM",
-                   help="keypoint detection error in millimetres (default 5)")
+    p.add_argument("--perception-error", default="5", metavar="MM[,MM...]",
+                   help="keypoint detection error in millimetres (default 5); a list such as 0,2,4,6,8 is a "
+                        "sweep: trial i gets the (i mod length)-th value")
     p.add_argument("--two-step", action="store_true", help="second, closer look: detection error --two-step-error")
     p.add_argument("--two-step-error", type=float, default=2.0, metavar="MM", help="error of the second look (default 2)")
     p.add_argument("--no-sensor-noise", action="store_true", help="noise-free sensors (for debugging only)")
@@ -89,8 +91,8 @@ def build_config(args):
     for name, value, lo in (("--trials", args.trials, 1), ("--workers", args.workers, 1)):
         if value < lo:
             raise UsageError(f"{name} must be at least {lo}")
-    for name, value in (("--perception-error", args.perception_error), ("--two-step-error", args.two_step_error),
-                        ("--time-limit", args.time_limit)):
+    errors_mm = parse_error_list(args.perception_error)
+    for name, value in (("--two-step-error", args.two_step_error), ("--time-limit", args.time_limit)):
         if not math.isfinite(value) or value < 0:
             raise UsageError(f"{name} must be a non-negative number")
     if args.time_limit <= 0:
@@ -100,11 +102,33 @@ def build_config(args):
         raise UsageError(f"category '{args.category}' has no '{args.split}' instances")
     config = TrialConfig(
         task=args.task, category=args.category, agent=args.agent, agent_options=options,
-        perception=PerceptionConfig(error=args.perception_error / 1000.0, two_step=args.two_step,
+        perception=PerceptionConfig(error=errors_mm[0] / 1000.0, two_step=args.two_step,
                                     two_step_error=args.two_step_error / 1000.0),
         sensor_noise=SensorNoise.off() if args.no_sensor_noise else SensorNoise(),
         split=args.split, time_limit=args.time_limit)
-    return config, instances
+    return config, instances, errors_mm
+
+
+def parse_error_list(text: str) -> list[float]:
+    """``--perception-error``: one value or a comma-separated list, millimetres, each finite and >= 0."""
+    values = []
+    for item in str(text).split(","):
+        try:
+            value = float(item)
+        except ValueError:
+            raise UsageError(f"--perception-error '{text}' is not a number or a comma-separated list of numbers") from None
+        if not math.isfinite(value) or value < 0:
+            raise UsageError(f"--perception-error must be a non-negative number (got '{item.strip()}')")
+        values.append(value)
+    return values
+
+
+def config_for_trial(config, errors_mm: list[float], index: int):
+    """The batch config with trial ``index``'s perception error of the sweep (the same config for one value)."""
+    if len(errors_mm) == 1:
+        return config
+    perception = dataclasses.replace(config.perception, error=errors_mm[index % len(errors_mm)] / 1000.0)
+    return dataclasses.replace(config, perception=perception)
 
 
 def _prepare_out(out: str) -> Path:
@@ -172,7 +196,7 @@ def summarize(out: Path) -> str:
 
 
 def record(args) -> int:
-    config, instances = build_config(args)
+    config, instances, errors_mm = build_config(args)
     out = _prepare_out(args.out)
     todo = []
     for i in range(args.trials):
@@ -189,13 +213,14 @@ def record(args) -> int:
     bar = tqdm(total=len(todo), desc=f"{config.category}/{config.agent}", unit="trial", disable=args.quiet or not todo)
     if args.workers == 1 or len(todo) <= 1:
         for i, path in todo:
-            results.append(run_one(config, instances, args.seed, i, str(path)))
+            results.append(run_one(config_for_trial(config, errors_mm, i), instances, args.seed, i, str(path)))
             bar.update(1)
     else:
         import multiprocessing
 
         with ProcessPoolExecutor(max_workers=args.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-            futures = [pool.submit(run_one, config, instances, args.seed, i, str(path)) for i, path in todo]
+            futures = [pool.submit(run_one, config_for_trial(config, errors_mm, i), instances, args.seed, i, str(path))
+                       for i, path in todo]
             for fut in as_completed(futures):
                 results.append(fut.result())
                 bar.update(1)
