@@ -78,6 +78,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 __all__ = [
     "TOPICS",
     "SCHEMA_VERSION",
+    "REASONS",
     "TrialWriter",
     "TrialFileError",
     "TrialInfo",
@@ -93,6 +94,8 @@ CHUNK_SIZE = 256 * 1024
 TRIAL_METADATA = "kpam2.trial"
 OUTCOME_METADATA = "kpam2.outcome"
 _MAGIC = b"\x89MCAP0\r\n"
+#: the failure reasons a ``kpam2.outcome`` record gives (``success`` false).
+REASONS = ("timeout", "jammed", "safety_stop", "joint_limit", "sim_fault")
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
 WRENCH_STAMPED = "geometry_msgs/msg/WrenchStamped"

@@ -33,7 +33,6 @@ from sim_dart.sensors import SensorNoise, Sensors
 from sim_dart.world import build_world
 
 TASKS = ("peg_hole",)
-REASONS = ("timeout", "jammed", "safety_stop", "joint_limit", "sim_fault")  # failure reasons, in the outcome
 
 
 @dataclass(frozen=True)
