@@ -1,0 +1,44 @@
+"""Find trial files under folders and read their metadata and outcome (no message decoding)."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+from kpam2_data.mcap_format import TrialFileError, TrialInfo, read_trial_info
+
+TRIAL_SUFFIXES = (".mcap", ".mcap.part")
+
+
+@dataclass
+class Unreadable:
+    path: Path
+    reason: str  # the TrialFileError message (one line)
+
+
+def find_trial_files(roots: Iterable[str | os.PathLike]) -> list[Path]:
+    """Every ``*.mcap`` and ``*.mcap.part`` under the folders (recursively; a file given directly counts
+    too), sorted, each once."""
+    found: set[Path] = set()
+    for root in map(Path, roots):
+        if root.is_file():
+            found.add(root)
+            continue
+        for dirpath, _dirs, files in os.walk(root):
+            found.update(Path(dirpath) / f for f in files if f.endswith(TRIAL_SUFFIXES))
+    return sorted(found)
+
+
+def read_infos(files: Iterable[Path]) -> tuple[list[TrialInfo], list[Unreadable]]:
+    """``read_trial_info`` of each file; the ones it refuses come back with the reason."""
+    infos, unreadable = [], []
+    for path in files:
+        try:
+            infos.append(read_trial_info(path))
+        except TrialFileError as err:
+            unreadable.append(Unreadable(path, str(err)))
+        except Exception as err:  # noqa: BLE001 - a damaged file the reader did not foresee is listed, never fatal
+            unreadable.append(Unreadable(path, f"{path}: unreadable ({type(err).__name__}: {err})".splitlines()[0]))
+    return infos, unreadable

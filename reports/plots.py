@@ -1,0 +1,102 @@
+"""The report's figures (matplotlib, Agg backend), each returned as PNG bytes."""
+
+from __future__ import annotations
+
+import io
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+#: at most this many trials in the depth-over-time plot.
+DEPTH_SAMPLE = 12
+
+
+def _png(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def _label(key) -> str:
+    return " / ".join(str(k) for k in (key if isinstance(key, tuple) else (key,)))
+
+
+def failure_rate_bars(table_one: pd.DataFrame) -> bytes:
+    """Failure rate per category and agent with the 95% Wilson interval."""
+    fig, ax = plt.subplots(figsize=(max(4.0, 1.0 + 0.9 * len(table_one)), 3.2))
+    x = np.arange(len(table_one))
+    rate = table_one["failure_rate"].to_numpy(float)
+    err = np.vstack([rate - table_one["wilson_low"], table_one["wilson_high"] - rate])
+    colours = [f"C{list(table_one['agent'].unique()).index(a)}" for a in table_one["agent"]]
+    ax.bar(x, rate, yerr=err, capsize=4, color=colours)
+    ax.set_xticks(x, [f"{c}\n{a}" for c, a in zip(table_one["category"], table_one["agent"])], fontsize=8)
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("failure rate")
+    ax.set_title("Failure rate per category and agent (95% Wilson interval)", fontsize=10)
+    ax.grid(axis="y", alpha=0.3)
+    return _png(fig)
+
+
+def failure_rate_vs_error(sweep: pd.DataFrame) -> bytes:
+    """Failure rate against perception error (mm), one line per task x category x agent."""
+    fig, ax = plt.subplots(figsize=(6.0, 3.6))
+    for key, group in sweep.groupby(["task", "category", "agent"], sort=True):
+        group = group.sort_values("perception_error_mm")
+        rate = group["failure_rate"].to_numpy(float)
+        err = np.vstack([rate - group["wilson_low"], group["wilson_high"] - rate])
+        ax.errorbar(group["perception_error_mm"], rate, yerr=err, marker="o", capsize=4, label=_label(key))
+    ax.set_xlabel("perception error (mm)")
+    ax.set_ylabel("failure rate")
+    ax.set_ylim(-0.02, 1.05)
+    ax.set_title("Failure rate vs perception error (95% Wilson interval)", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return _png(fig)
+
+
+def boxplot_per_group(df: pd.DataFrame, column: str, ylabel: str, title: str) -> bytes | None:
+    """Box plot of one per-trial value per category x agent; None where no trial has it."""
+    groups = [(f"{c}\n{a}", g[column].dropna().astype(float).to_numpy())
+              for (c, a), g in df.groupby(["category", "agent"], sort=True)]
+    groups = [(name, v) for name, v in groups if len(v)]
+    if not groups:
+        return None
+    fig, ax = plt.subplots(figsize=(max(4.0, 1.0 + 0.9 * len(groups)), 3.2))
+    ax.boxplot([v for _, v in groups], tick_labels=[n for n, _ in groups])
+    ax.tick_params(axis="x", labelsize=8)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=10)
+    ax.grid(axis="y", alpha=0.3)
+    return _png(fig)
+
+
+def depth_sample(df: pd.DataFrame, n: int = DEPTH_SAMPLE) -> list:
+    """Index labels of up to ``n`` trials: as many from each category x agent, spread over its files."""
+    groups = [list(g.index) for _, g in df.groupby(["category", "agent"], sort=True)]
+    if not groups:
+        return []
+    per_group = -(-n // len(groups))
+    spread = [[rows[int(i)] for i in np.unique(np.linspace(0, len(rows) - 1, min(per_group, len(rows))).round())]
+              for rows in groups]
+    interleaved = [rows[i] for i in range(per_group) for rows in spread if i < len(rows)]
+    return interleaved[:n]
+
+
+def depth_over_time(curves: list[tuple[str, bool | None, dict]]) -> bytes:
+    """Insertion depth against time of a sample of trials: ``(label, success, depth_curve)``."""
+    fig, ax = plt.subplots(figsize=(7.0, 3.8))
+    for i, (label, success, curve) in enumerate(curves):
+        style = "-" if success else ("--" if success is False else ":")
+        ax.plot(curve["t"], np.asarray(curve["depth_m"]) * 1000.0, style, color=f"C{i % 10}", lw=1.2, label=label)
+    ax.axhline(0.0, color="k", lw=0.6)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("insertion depth (mm)")
+    ax.set_title("Insertion depth over time (solid: success, dashed: failure, dotted: incomplete)", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=6, ncol=2, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    return _png(fig)

@@ -1,0 +1,156 @@
+"""``kpam2-report``: tables and plots of every trial file under some folders.
+
+Outcomes and parameters come from each file's metadata and summary (``read_trial_info``); only the
+contact metrics decode messages, once per file (``reports.metrics`` caches them beside it).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import pandas as pd
+
+from kpam2_data.mcap_format import TrialInfo
+from reports import plots, summary
+from reports.collect import Unreadable, find_trial_files, read_infos
+from reports.metrics import CONTACT_FORCE_N, metrics_for
+from reports.render import Section, write_html, write_markdown
+from reports.trials_table import trials_frame, write_tables
+
+TITLE = "kpam2 trial report"
+
+
+class NoTrials(Exception):
+    """Not one trial could be read (the message says where it looked)."""
+
+
+@dataclass
+class ReportResult:
+    trials: int
+    incomplete: int
+    unreadable: int
+    metrics_computed: int  # files decoded this run (the others came from the cache)
+    out: Path
+
+
+def build_report(roots: Iterable[str | os.PathLike], out: Path, workers: int = 1, progress: bool = True) -> ReportResult:
+    roots = list(roots)
+    files = find_trial_files(roots)
+    infos, unreadable = read_infos(files)
+    if not infos:
+        where = ", ".join(map(str, roots))
+        raise NoTrials(f"no readable trial among {len(files)} trial file(s) under {where}")
+    metrics, computed = metrics_for([i.path for i in infos], workers=workers, progress=progress)
+    df = trials_frame(infos, metrics)
+    out.mkdir(parents=True, exist_ok=True)
+    write_tables(df, out)
+    sections = report_sections(df, infos, unreadable, metrics)
+    write_markdown(TITLE, sections, out)
+    write_html(TITLE, sections, out)
+    return ReportResult(trials=len(infos), incomplete=int((df["status"] == "incomplete").sum()),
+                        unreadable=len(unreadable), metrics_computed=computed, out=out)
+
+
+def report_sections(df: pd.DataFrame, infos: list[TrialInfo], unreadable: list[Unreadable],
+                    metrics: dict[Path, dict]) -> list[Section]:
+    one = summary.table_one(df)
+    sections = [overview(df, unreadable), Section(
+        "Table I: #failure/#trial (failure rate)",
+        "Finished trials per task, category and agent; the interval is the 95% Wilson score interval of the "
+        "failure rate. Incomplete trials (no outcome) are not counted.",
+        tables=[("", one.drop(columns=["failures", "trials", "failure_rate", "wilson_low", "wilson_high"]))],
+        figures=[("failure_rate", plots.failure_rate_bars(one))] if len(one) else [])]
+    sections.append(Section("Failure reasons", "Failed trials by the outcome's reason.",
+                            tables=[("", summary.failure_reasons(df))]))
+    two = summary.table_two(df)
+    sections.append(Section(
+        "Table II: safety stops and kinematic failures",
+        "Per agent that hit the force guard (safety_stop) or a joint limit (kinematic failure)." if len(two)
+        else "No agent hit a safety stop or a joint limit.", tables=[("", two)] if len(two) else []))
+    split = summary.per_split(df)
+    sections.append(Section(
+        "Per instance", "Failure rate per object instance (metadata instance.instance_id) of each category.",
+        tables=[("Per instance", summary.per_instance(df))]
+        + ([("Train vs heldout instances", split)] if split is not None else [])))
+    sweep = summary.error_sweep(df)
+    if sweep is not None:
+        sections.append(Section(
+            "Failure rate vs perception error",
+            "Detection error of the keypoints the trial ran with (the second look's where two-step was on).",
+            tables=[("", sweep[[*summary.GROUP, "perception_error_mm", "#failure/#trial (rate)", "95% interval"]]
+                     .rename(columns={"perception_error_mm": "perception error (mm)"}))],
+            figures=[("failure_vs_perception_error", plots.failure_rate_vs_error(sweep))]))
+    sections.append(contact_section(df, infos, metrics))
+    sections.append(problems_section(df, unreadable))
+    return sections
+
+
+def overview(df: pd.DataFrame, unreadable: list[Unreadable]) -> Section:
+    status = df["status"].value_counts()
+    text = (f"{len(df) + len(unreadable)} trial file(s): {len(df)} readable trial(s), "
+            f"{int(status.get('success', 0))} succeeded, {int(status.get('failed', 0))} failed, "
+            f"{int(status.get('incomplete', 0))} incomplete (no outcome), {len(unreadable)} unreadable. "
+            "Every trial is a row of trials.csv / trials.parquet.")
+    return Section("Overview", text)
+
+
+def contact_section(df: pd.DataFrame, infos: list[TrialInfo], metrics: dict[Path, dict]) -> Section:
+    figures = []
+    for column, ylabel, title, stem in (
+            ("metrics.peak_contact_force_n", "N", "Peak contact force per trial", "peak_contact_force"),
+            ("time_to_insert_s", "s", "Time to insert (successful trials)", "time_to_insert")):
+        if column in df:
+            png = plots.boxplot_per_group(summary.finished(df), column, ylabel, title)
+            if png is not None:
+                figures.append((stem, png))
+    have_curve = df[[("depth_curve" in metrics.get(info.path, {})) for info in infos]]
+    sample = plots.depth_sample(have_curve)
+    if sample:
+        curves = [(f"{df.at[i, 'category']}/{df.at[i, 'agent']} #{df.at[i, 'index']}", df.at[i, "success"],
+                   metrics[infos[i].path]["depth_curve"]) for i in sample]
+        figures.append(("insertion_depth", plots.depth_over_time(curves)))
+    text = (f"Contact: the norm of the keypoint wrench's force (/keypoint_wrench) above {CONTACT_FORCE_N:g} N. "
+            "Peak and mean are over the ticks in contact; time to insert is the duration of successful trials. "
+            f"The depth plot shows a sample of at most {plots.DEPTH_SAMPLE} trials (depth of the true peg tip "
+            "below the true hole top).")
+    return Section("Contact and insertion", text, tables=[("", summary.contact_summary(df))], figures=figures)
+
+
+def _short_paths(paths: list[str]) -> list[str]:
+    """Paths relative to the folder that holds them all (the report lists many from one runs folder)."""
+    if not paths:
+        return []
+    base = os.path.commonpath([os.path.dirname(os.path.abspath(p)) for p in paths])
+    return [os.path.relpath(os.path.abspath(p), base) for p in paths]
+
+
+def _without_path(reason: str, path: str) -> str:
+    return reason[len(path) + 2:] if reason.startswith(f"{path}: ") else reason
+
+
+def problems_section(df: pd.DataFrame, unreadable: list[Unreadable]) -> Section:
+    incomplete = df[df["status"] == "incomplete"]
+    every = [*df["file"], *(str(u.path) for u in unreadable)]
+    short = dict(zip(every, _short_paths(every)))
+    tables = []
+    if len(incomplete):
+        tables.append(("Incomplete trials (no outcome record)", pd.DataFrame({
+            "file": [short[f] for f in incomplete["file"]],
+            "recorded until (s)": incomplete["duration_s"],
+            "reason": "no kpam2.outcome record (trial still running, or its writer was killed)"})))
+    if "metrics.error" in df:
+        broken = df[df["metrics.error"].notna()]
+        if len(broken):
+            tables.append(("Trials whose messages could not be decoded (no contact metrics)", pd.DataFrame({
+                "file": [short[f] for f in broken["file"]],
+                "reason": [_without_path(r, f) for f, r in zip(broken["file"], broken["metrics.error"])]})))
+    if unreadable:
+        tables.append(("Unreadable files", pd.DataFrame({
+            "file": [short[str(u.path)] for u in unreadable],
+            "reason": [_without_path(u.reason, str(u.path)) for u in unreadable]})))
+    text = (f"Paths are relative to {os.path.commonpath([os.path.dirname(os.path.abspath(p)) for p in every])}."
+            if tables else "None: every trial file is readable and has an outcome.")
+    return Section("Incomplete trials and unreadable files", text, tables=tables)

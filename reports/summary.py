@@ -1,0 +1,129 @@
+"""The report's tables, each a DataFrame computed from the one-row-per-trial frame."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+
+from kpam2_data.mcap_format import REASONS
+
+GROUP = ["task", "category", "agent"]
+
+
+def wilson_interval(failures: int, trials: int, z: float = 1.96) -> tuple[float, float]:
+    """95% Wilson score interval of a failure rate ``failures / trials`` (z = 1.96)."""
+    if trials == 0:
+        return (math.nan, math.nan)
+    p = failures / trials
+    denom = 1.0 + z * z / trials
+    centre = (p + z * z / (2 * trials)) / denom
+    half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def finished(df: pd.DataFrame) -> pd.DataFrame:
+    """Trials with an outcome (an incomplete trial is neither a success nor a failure)."""
+    return df[df["status"] != "incomplete"]
+
+
+def ratio_text(k: int, n: int) -> str:
+    return f"{k}/{n} ({k / n:.0%})" if n else "0/0"
+
+
+def failure_rates(df: pd.DataFrame, by: list[str]) -> pd.DataFrame:
+    """#failure/#trial (rate) with its Wilson interval per group of finished trials."""
+    rows = []
+    done = finished(df)
+    for key, group in done.groupby(by, dropna=False, sort=True):
+        n = len(group)
+        k = int((group["success"] != True).sum())  # noqa: E712 - the column holds True/False objects
+        lo, hi = wilson_interval(k, n)
+        rows.append({**dict(zip(by, key)), "failures": k, "trials": n, "failure_rate": k / n,
+                     "wilson_low": lo, "wilson_high": hi, "#failure/#trial (rate)": ratio_text(k, n),
+                     "95% interval": f"{lo:.0%} - {hi:.0%}"})
+    return pd.DataFrame(rows, columns=[*by, "failures", "trials", "failure_rate", "wilson_low", "wilson_high",
+                                       "#failure/#trial (rate)", "95% interval"])
+
+
+def table_one(df: pd.DataFrame) -> pd.DataFrame:
+    """Table I of the paper: failures per task x category x agent."""
+    return failure_rates(df, GROUP)
+
+
+def failure_reasons(df: pd.DataFrame) -> pd.DataFrame:
+    """Failure counts by reason per category and agent (other reasons, if any, get their own column)."""
+    done = finished(df)
+    fails = done[done["success"] != True]  # noqa: E712
+    extra = sorted(set(fails["reason"].dropna()) - set(REASONS))
+    rows = []
+    for key, group in done.groupby(GROUP, sort=True):
+        counts = group.loc[group["success"] != True, "reason"].value_counts()  # noqa: E712
+        rows.append({**dict(zip(GROUP, key)), "trials": len(group),
+                     **{r: int(counts.get(r, 0)) for r in (*REASONS, *extra)}})
+    return pd.DataFrame(rows, columns=[*GROUP, "trials", *REASONS, *extra])
+
+
+def table_two(df: pd.DataFrame) -> pd.DataFrame:
+    """Table II of the paper: safety stops and kinematic (joint-limit) failures out of the trials, for
+    every agent that had either."""
+    done = finished(df)
+    hit = done.loc[done["reason"].isin(["safety_stop", "joint_limit"]), "agent"].unique()
+    rows = []
+    for key, group in done[done["agent"].isin(hit)].groupby(GROUP, sort=True):
+        n = len(group)
+        rows.append({**dict(zip(GROUP, key)),
+                     "#safety stop/#trial": ratio_text(int((group["reason"] == "safety_stop").sum()), n),
+                     "#kinematic failure/#trial": ratio_text(int((group["reason"] == "joint_limit").sum()), n)})
+    return pd.DataFrame(rows, columns=[*GROUP, "#safety stop/#trial", "#kinematic failure/#trial"])
+
+
+def _display(rates: pd.DataFrame, by: list[str]) -> pd.DataFrame:
+    return rates[[*by, "#failure/#trial (rate)", "95% interval"]]
+
+
+def per_instance(df: pd.DataFrame) -> pd.DataFrame:
+    by = ["category", "instance.instance_id", "instance.split", "agent"]
+    return _display(failure_rates(df.assign(**{"instance.split": df["instance.split"].fillna("-")}), by), by)
+
+
+def per_split(df: pd.DataFrame) -> pd.DataFrame | None:
+    """Train vs heldout instances per category and agent; None where no trial says its split."""
+    if df["instance.split"].isna().all():
+        return None
+    by = ["category", "agent", "instance.split"]
+    return _display(failure_rates(df[df["instance.split"].notna()], by), by)
+
+
+def error_sweep(df: pd.DataFrame) -> pd.DataFrame | None:
+    """Failure rate per perception error, where some task x category x agent spans several errors."""
+    done = finished(df)
+    spans = done.groupby(GROUP)["perception_error_mm"].nunique()
+    swept = spans[spans > 1].index
+    if len(swept) == 0:
+        return None
+    keep = done.set_index(GROUP).index.isin(swept)
+    return failure_rates(done[keep], [*GROUP, "perception_error_mm"])
+
+
+def contact_summary(df: pd.DataFrame) -> pd.DataFrame:
+    """Contact force and time to insert per category and agent (means and medians over trials)."""
+    done = finished(df)
+    rows = []
+    for key, group in done.groupby(GROUP, sort=True):
+        peak = group.get("metrics.peak_contact_force_n", pd.Series(dtype=float)).dropna().astype(float)
+        mean = group.get("metrics.mean_contact_force_n", pd.Series(dtype=float)).dropna().astype(float)
+        contact = group.get("metrics.contact_time_s", pd.Series(dtype=float)).dropna().astype(float)
+        insert = group["time_to_insert_s"].dropna().astype(float)
+        rows.append({**dict(zip(GROUP, key)), "trials": len(group), "with contact": len(peak),
+                     "peak force N (median)": _stat(peak, np.median), "peak force N (max)": _stat(peak, np.max),
+                     "mean contact force N (mean)": _stat(mean, np.mean),
+                     "contact time s (mean)": _stat(contact, np.mean),
+                     "successes": len(insert), "time to insert s (median)": _stat(insert, np.median),
+                     "time to insert s (min-max)": f"{insert.min():.1f}-{insert.max():.1f}" if len(insert) else "-"})
+    return pd.DataFrame(rows)
+
+
+def _stat(values: pd.Series, fn) -> str:
+    return f"{fn(values.to_numpy()):.2f}" if len(values) else "-"

@@ -1,0 +1,82 @@
+"""One row per trial: every metadata parameter, the outcome and the metrics as flat, dotted columns."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from kpam2_data.mcap_format import TrialInfo
+
+#: columns every frame has, in this order, before the flattened metadata.
+LEAD_COLUMNS = ("file", "status", "success", "reason", "task", "category", "agent", "seed", "index",
+                "instance.instance_id", "instance.split", "perception_error_mm", "duration_s", "time_to_insert_s")
+
+
+def flatten(value, prefix: str = "") -> dict:
+    """Nested dicts to dotted keys; a list of numbers/strings to ``key.0, key.1, ...``; any other list to
+    its JSON text (so every cell is a scalar that csv and parquet both hold)."""
+    if isinstance(value, dict):
+        out: dict = {}
+        for k, v in value.items():
+            out.update(flatten(v, f"{prefix}.{k}" if prefix else str(k)))
+        return out
+    if isinstance(value, (list, tuple)):
+        if all(isinstance(v, (int, float, str, bool)) or v is None for v in value):
+            return {f"{prefix}.{i}": v for i, v in enumerate(value)}
+        return {prefix: json.dumps(value, sort_keys=True)}
+    return {prefix: value}
+
+
+def perception_error_mm(trial: dict) -> float | None:
+    """The detection error the trial ran with (mm): the second look's where ``two_step`` was on."""
+    perception = (trial.get("config") or {}).get("perception") or {}
+    error = perception.get("effective_error", perception.get("error"))
+    return None if error is None else round(float(error) * 1000.0, 6)
+
+
+def trial_row(info: TrialInfo, metrics: dict | None) -> dict:
+    outcome = info.outcome or {}
+    success = outcome.get("success") if info.outcome is not None else None
+    row = {
+        "file": str(info.path),
+        "status": info.status,
+        "success": success,
+        "reason": outcome.get("reason", "incomplete" if info.outcome is None else None),
+        "perception_error_mm": perception_error_mm(info.trial),
+        "duration_s": info.duration,
+        "time_to_insert_s": outcome.get("duration") if success is True else None,
+    }
+    row.update(flatten(info.trial))
+    row.update(flatten(outcome, "outcome"))
+    metrics = dict(metrics or {})
+    metrics.pop("depth_curve", None)
+    row.update(flatten(metrics, "metrics"))
+    return row
+
+
+def trials_frame(infos: list[TrialInfo], metrics: dict[Path, dict]) -> pd.DataFrame:
+    rows = [trial_row(info, metrics.get(info.path)) for info in infos]
+    df = pd.DataFrame(rows)
+    for col in LEAD_COLUMNS:
+        if col not in df:
+            df[col] = None
+    df = df[list(LEAD_COLUMNS) + [c for c in df.columns if c not in LEAD_COLUMNS]]
+    return _parquet_safe(df)
+
+
+def _parquet_safe(df: pd.DataFrame) -> pd.DataFrame:
+    """A column whose cells mix types (e.g. numbers in one file, text in another) becomes text."""
+    for col in df.columns[df.dtypes == object]:
+        kinds = {type(v) for v in df[col] if v is not None and not (isinstance(v, float) and np.isnan(v))}
+        if len(kinds) > 1 and not kinds <= {int, float}:
+            df[col] = [None if v is None else str(v) for v in df[col]]
+    return df
+
+
+def write_tables(df: pd.DataFrame, out: Path) -> None:
+    """``trials.csv`` and ``trials.parquet`` in ``out``."""
+    df.to_csv(out / "trials.csv", index=False)
+    df.to_parquet(out / "trials.parquet", index=False)
