@@ -80,6 +80,9 @@ def test_same_seed_same_log_and_resume(tmp_path):
     (["--objects", "/nonexistent/objects.yaml"], "cannot read objects file"),
     (["--trials", "0"], "--trials must be at least 1"),
     (["--perception-error", "nan"], "--perception-error must be"),
+    (["--perception-error", "0,x"], "--perception-error '0,x' is not a number or a comma-separated list"),
+    (["--perception-error", "2,-1"], "--perception-error must be a non-negative number (got '-1')"),
+    (["--perception-error", "2,"], "is not a number or a comma-separated list"),
 ])
 def test_bad_input_is_one_line_and_exit_2(tmp_path, args, message):
     proc = subprocess.run([sys.executable, "-m", "recorders.cli", "--out", str(tmp_path / "o"), *args],

@@ -1,0 +1,206 @@
+"""kpam2-report on real short trials: counts agree with the files' own metadata, damaged files are
+listed, the tables load with pandas, the metrics cache is used and invalidated, and the HTML renders
+in headless Chromium. Also the --perception-error sweep of kpam2-record."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from mcap.reader import make_reader
+
+from kpam2_data.mcap_format import read_trial_info
+from recorders.cli import main as record_main
+from reports.cli import main as report_main
+from reports.metrics import cache_path
+from reports.report import build_report
+from reports.summary import wilson_interval
+from reports.trials_table import flatten
+
+SHORT = ["--time-limit", "1.5", "--quiet", "--no-table", "--seed", "0"]
+SWEEP = ["--category", "printed", "--agent", "kpam2", "--trials", "4", "--perception-error", "0,4"]
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory) -> Path:
+    """A runs folder of 6 real trials: a 0/4 mm sweep with kpam2 and two open-loop lego trials (in a subfolder)."""
+    out = tmp_path_factory.mktemp("runs")
+    assert record_main([*SHORT, *SWEEP, "--out", str(out)]) == 0
+    assert record_main([*SHORT, "--category", "lego", "--agent", "open_loop", "--trials", "2",
+                        "--out", str(out / "baseline")]) == 0
+    return out
+
+
+def _copy(runs: Path, dest: Path) -> Path:
+    shutil.copytree(runs, dest, ignore=shutil.ignore_patterns("*.metrics.json"))
+    return dest
+
+
+def _metadata_table_one(files) -> dict[tuple, tuple[int, int]]:
+    """(task, category, agent) -> (failures, trials), read straight from the MCAP metadata records."""
+    counts: dict[tuple, list[int]] = {}
+    for path in files:
+        with open(path, "rb") as f:
+            meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+        if "kpam2.outcome" not in meta:
+            continue
+        trial = meta["kpam2.trial"]
+        key = tuple(json.loads(trial[k]) for k in ("task", "category", "agent"))
+        c = counts.setdefault(key, [0, 0])
+        c[0] += json.loads(meta["kpam2.outcome"]["success"]) is not True
+        c[1] += 1
+    return {k: (f, n) for k, (f, n) in counts.items()}
+
+
+@pytest.mark.slow
+def test_sweep_spreads_the_errors_over_the_trials(runs):
+    files = sorted(runs.glob("peg_hole_printed_kpam2_*.mcap"))
+    assert [f.name for f in files] == [f"peg_hole_printed_kpam2_s0_{i:04d}.mcap" for i in range(4)]
+    errors = [read_trial_info(f).trial["config"]["perception"]["error"] for f in files]
+    assert errors == pytest.approx([0.0, 0.004, 0.0, 0.004])
+    detected = [read_trial_info(f).trial["hole_detection_error_m"] for f in files]
+    assert detected == pytest.approx(errors, abs=1e-9)
+    # the same command again resumes: nothing is re-run
+    before = [f.stat().st_mtime_ns for f in files]
+    assert record_main([*SHORT, *SWEEP, "--out", str(runs)]) == 0
+    assert [f.stat().st_mtime_ns for f in files] == before
+
+
+@pytest.mark.slow
+def test_report_counts_equal_the_metadata(runs, tmp_path):
+    out = tmp_path / "report"
+    assert report_main([str(runs), "--out", str(out), "--quiet"]) == 0
+    expected = _metadata_table_one(sorted(runs.rglob("*.mcap")))
+    assert set(expected) == {("peg_hole", "printed", "kpam2"), ("peg_hole", "lego", "open_loop")}
+    md = (out / "report.md").read_text()
+    for (task, category, agent), (k, n) in expected.items():
+        assert f"| {task} | {category} | {agent} | {k}/{n} ({k / n:.0%}) |" in md
+    # the sweep's 0 and 4 mm each hold 2 of the printed trials
+    sweep = md.split("## Failure rate vs perception error")[1].split("## ")[0]
+    assert re.search(r"\| peg_hole \| printed \| kpam2 \| 0 \| \d/2 ", sweep)
+    assert re.search(r"\| peg_hole \| printed \| kpam2 \| 4 \| \d/2 ", sweep)
+    html = (out / "index.html").read_text()
+    assert "data:image/png;base64," in html and not re.search(r"(src|href)=['\"]?(https?:|//)", html)
+    assert (out / "plots" / "failure_vs_perception_error.png").stat().st_size > 1000
+
+
+@pytest.mark.slow
+def test_damaged_files_are_listed_and_the_exit_code_stays_0(runs, tmp_path):
+    folder = _copy(runs, tmp_path / "runs")
+    whole = folder / "peg_hole_printed_kpam2_s0_0000.mcap"
+    data = whole.read_bytes()
+    (folder / "half.mcap").write_bytes(data[: len(data) // 2])
+    (folder / "zero.mcap").write_bytes(b"")
+    (folder / "notes.mcap.part").write_text("not an mcap file\n")
+    out = tmp_path / "report"
+    assert report_main([str(folder), "--out", str(out), "--quiet"]) == 0
+    md = (out / "report.md").read_text()
+    problems = md.split("## Incomplete trials and unreadable files")[1]
+    incomplete = problems.split("**Unreadable files**")[0]
+    unreadable = problems.split("**Unreadable files**")[1]
+    assert "| half.mcap |" in incomplete
+    assert "| zero.mcap | empty file (0 bytes), not an MCAP file |" in unreadable
+    assert "| notes.mcap.part | not an MCAP file (bad magic bytes) |" in unreadable
+    df = pd.read_csv(out / "trials.csv")
+    assert len(df) == 7  # 6 trials + the half file, which still has its start metadata
+    assert df.loc[df["file"].str.endswith("half.mcap"), "status"].tolist() == ["incomplete"]
+
+
+def test_no_readable_trial_or_bad_arguments_are_one_line(tmp_path, capsys):
+    (tmp_path / "junk.mcap").write_bytes(b"junk")
+    assert report_main([str(tmp_path), "--out", str(tmp_path / "r"), "--quiet"]) == 1
+    assert report_main([str(tmp_path / "missing"), "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and "no readable trial among 1 trial file(s)" in err[0] and "no such folder" in err[1]
+    proc = subprocess.run([sys.executable, "-m", "reports.cli", str(tmp_path)], capture_output=True, text=True)
+    assert proc.returncode == 2 and "--out" in proc.stderr and "Traceback" not in proc.stderr
+
+
+@pytest.mark.slow
+def test_csv_and_parquet_have_one_row_per_trial(runs, tmp_path):
+    out = tmp_path / "report"
+    assert report_main([str(runs), "--out", str(out), "--quiet"]) == 0
+    files = sorted(str(p) for p in runs.rglob("*.mcap"))
+    for df in (pd.read_csv(out / "trials.csv"), pd.read_parquet(out / "trials.parquet")):
+        assert sorted(df["file"]) == files
+        for col in ("config.perception.error", "instance.instance_id", "instance.split", "q_start.6",
+                    "outcome.reason", "metrics.peak_contact_force_n", "metrics.contact_time_s"):
+            assert col in df.columns, col
+        by_file = df.set_index("file")
+        for f in files:
+            trial = read_trial_info(f).trial
+            assert by_file.at[f, "config.perception.error"] == pytest.approx(trial["config"]["perception"]["error"])
+            assert by_file.at[f, "instance.instance_id"] == trial["instance"]["instance_id"]
+
+
+@pytest.mark.slow
+def test_metrics_cache_is_used_and_invalidated(runs, tmp_path):
+    folder = _copy(runs, tmp_path / "runs")
+    out = tmp_path / "report"
+    assert build_report([folder], out, progress=False).metrics_computed == 6
+    assert build_report([folder], out, progress=False).metrics_computed == 0
+    target = folder / "peg_hole_printed_kpam2_s0_0001.mcap"
+    true_value = pd.read_csv(out / "trials.csv").set_index("file").at[str(target), "metrics.contact_time_s"]
+    # a cached value is what the report shows, as long as the file is unchanged
+    cached = json.loads(cache_path(target).read_text())
+    cached["metrics"]["contact_time_s"] = 1234.5
+    cache_path(target).write_text(json.dumps(cached))
+    assert build_report([folder], out, progress=False).metrics_computed == 0
+    assert pd.read_csv(out / "trials.csv").set_index("file").at[str(target), "metrics.contact_time_s"] == 1234.5
+    # the file changes (new mtime): recomputed
+    st = target.stat()
+    os.utime(target, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000_000))
+    assert build_report([folder], out, progress=False).metrics_computed == 1
+    assert pd.read_csv(out / "trials.csv").set_index("file").at[str(target), "metrics.contact_time_s"] == true_value
+    # a corrupt cache is recomputed
+    cache_path(target).write_text("{not json")
+    assert build_report([folder], out, progress=False).metrics_computed == 1
+    assert json.loads(cache_path(target).read_text())["metrics"]["contact_time_s"] == true_value
+
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(CHROMIUM is None and not os.environ.get("CI"), reason="chromium not installed (required in CI)")
+def test_html_renders_in_headless_chromium(runs, tmp_path):
+    assert CHROMIUM, "chromium must be installed in CI (.ci/run installs it)"
+    out = tmp_path / "report"
+    assert report_main([str(runs), "--out", str(out), "--quiet"]) == 0
+    url = (out / "index.html").resolve().as_uri()
+    flags = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+             "--disable-background-networking", "--disable-component-update", "--disable-sync",
+             f"--user-data-dir={tmp_path / 'chromium'}"]
+    dom = subprocess.run([*flags, "--dump-dom", url], capture_output=True, text=True, timeout=120).stdout
+    for (task, category, agent), (k, n) in _metadata_table_one(sorted(runs.rglob("*.mcap"))).items():
+        row = "".join(f"<td>{c}</td>" for c in (task, category, agent, f"{k}/{n} ({k / n:.0%})"))
+        assert row in dom, row
+    shot = tmp_path / "shot.png"
+    subprocess.run([*flags, f"--screenshot={shot}", "--window-size=1280,2000", url], capture_output=True, timeout=120)
+    import matplotlib.pyplot as plt
+
+    image = plt.imread(shot)
+    assert image.shape[:2] == (2000, 1280) and shot.stat().st_size > 20_000
+    pixels = image[..., :3].reshape(-1, 3)
+    assert len(np.unique((pixels[::7] * 255).astype(np.uint8), axis=0)) > 50  # text, tables and plots, not blank
+    assert (pixels.mean(axis=1) < 0.5).mean() > 0.005  # some dark ink on the page
+
+
+def test_wilson_interval_known_values():
+    assert wilson_interval(5, 10) == pytest.approx((0.2366, 0.7634), abs=1e-4)
+    assert wilson_interval(0, 10) == pytest.approx((0.0, 0.2775), abs=1e-4)
+    assert wilson_interval(10, 10) == pytest.approx((0.7225, 1.0), abs=1e-4)
+    assert all(np.isnan(wilson_interval(0, 0)))
+
+
+def test_flatten_gives_dotted_scalar_columns():
+    assert flatten({"config": {"perception": {"error": 0.004}}, "q": [1, 2], "x": [{"a": 1}], "s": None}) == {
+        "config.perception.error": 0.004, "q.0": 1, "q.1": 2, "x": '[{"a": 1}]', "s": None}
