@@ -26,7 +26,13 @@ def _cell(value) -> str:
     return str(value)
 
 
+EMPTY = "(no finished trials)"
+
+
 def markdown_table(table: pd.DataFrame) -> str:
+    if table.empty:
+        return f"_{EMPTY}_"
+
     def row(cells):
         return "| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |"
 
@@ -36,6 +42,8 @@ def markdown_table(table: pd.DataFrame) -> str:
 
 
 def html_table(table: pd.DataFrame) -> str:
+    if table.empty:
+        return f"<p><em>{EMPTY}</em></p>"
     head = "".join(f"<th>{html.escape(str(c))}</th>" for c in table.columns)
     body = "".join("<tr>" + "".join(f"<td>{html.escape(_cell(v))}</td>" for v in values) + "</tr>\n"
                    for values in table.itertuples(index=False))
