@@ -26,12 +26,18 @@ def _label(key) -> str:
     return " / ".join(str(k) for k in (key if isinstance(key, tuple) else (key,)))
 
 
+def _interval_bars(rates: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    """Failure rate and its Wilson interval as matplotlib's (rate, [below; above]) error bars."""
+    rate = rates["failure_rate"].to_numpy(float)
+    err = np.vstack([rate - rates["wilson_low"].to_numpy(float), rates["wilson_high"].to_numpy(float) - rate])
+    return rate, np.clip(err, 0.0, None)
+
+
 def failure_rate_bars(table_one: pd.DataFrame) -> bytes:
     """Failure rate per category and agent with the 95% Wilson interval."""
     fig, ax = plt.subplots(figsize=(max(4.0, 1.0 + 0.9 * len(table_one)), 3.2))
     x = np.arange(len(table_one))
-    rate = table_one["failure_rate"].to_numpy(float)
-    err = np.vstack([rate - table_one["wilson_low"], table_one["wilson_high"] - rate])
+    rate, err = _interval_bars(table_one)
     colours = [f"C{list(table_one['agent'].unique()).index(a)}" for a in table_one["agent"]]
     ax.bar(x, rate, yerr=err, capsize=4, color=colours)
     ax.set_xticks(x, [f"{c}\n{a}" for c, a in zip(table_one["category"], table_one["agent"])], fontsize=8)
@@ -47,8 +53,7 @@ def failure_rate_vs_error(sweep: pd.DataFrame) -> bytes:
     fig, ax = plt.subplots(figsize=(6.0, 3.6))
     for key, group in sweep.groupby(["task", "category", "agent"], sort=True):
         group = group.sort_values("perception_error_mm")
-        rate = group["failure_rate"].to_numpy(float)
-        err = np.vstack([rate - group["wilson_low"], group["wilson_high"] - rate])
+        rate, err = _interval_bars(group)
         ax.errorbar(group["perception_error_mm"], rate, yerr=err, marker="o", capsize=4, label=_label(key))
     ax.set_xlabel("perception error (mm)")
     ax.set_ylabel("failure rate")

@@ -20,7 +20,8 @@ def wilson_interval(failures: int, trials: int, z: float = 1.96) -> tuple[float,
     denom = 1.0 + z * z / trials
     centre = (p + z * z / (2 * trials)) / denom
     half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / denom
-    return (max(0.0, centre - half), min(1.0, centre + half))
+    # exact at the ends: rounding would put 0/n's low end a hair below 0 and n/n's high end below 1
+    return (0.0 if failures == 0 else max(0.0, centre - half), 1.0 if failures == trials else min(1.0, centre + half))
 
 
 def finished(df: pd.DataFrame) -> pd.DataFrame:

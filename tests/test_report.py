@@ -199,6 +199,23 @@ def test_wilson_interval_known_values():
     assert wilson_interval(0, 10) == pytest.approx((0.0, 0.2775), abs=1e-4)
     assert wilson_interval(10, 10) == pytest.approx((0.7225, 1.0), abs=1e-4)
     assert all(np.isnan(wilson_interval(0, 0)))
+    # exact at the ends (6/6 used to give a high end a hair below 1: a negative error bar in the plot)
+    for n in range(1, 60):
+        assert wilson_interval(0, n)[0] == 0.0 and wilson_interval(n, n)[1] == 1.0
+
+
+def test_failure_rate_plots_take_all_and_none_failed():
+    from reports.plots import failure_rate_bars, failure_rate_vs_error
+    from reports.summary import failure_rates
+
+    df = pd.DataFrame({"task": "peg_hole", "category": ["usb"] * 12, "agent": ["open_loop"] * 6 + ["kpam2"] * 6,
+                       "status": ["failed"] * 6 + ["success"] * 6, "success": [False] * 6 + [True] * 6,
+                       "perception_error_mm": [2.0, 4.0] * 6})
+    rates = failure_rates(df, ["task", "category", "agent"])
+    assert rates["#failure/#trial (rate)"].tolist() == ["0/6 (0%)", "6/6 (100%)"]
+    assert failure_rate_bars(rates)[:4] == b"\x89PNG"
+    sweep = failure_rates(df, ["task", "category", "agent", "perception_error_mm"])
+    assert failure_rate_vs_error(sweep)[:4] == b"\x89PNG"
 
 
 def test_flatten_gives_dotted_scalar_columns():
