@@ -96,8 +96,9 @@ def depth_over_time(curves: list[tuple[str, bool | None, dict]]) -> bytes:
     """Insertion depth against time of a sample of trials: ``(label, success, depth_curve)``."""
     fig, ax = plt.subplots(figsize=(7.0, 3.8))
     for i, (label, success, curve) in enumerate(curves):
-        style = "-" if success else ("--" if success is False else ":")
-        ax.plot(curve["t"], np.asarray(curve["depth_m"]) * 1000.0, style, color=f"C{i % 10}", lw=1.2, label=label)
+        style = ":" if success is None else ("-" if success else "--")
+        ax.plot(curve["t"], np.asarray(curve["depth_m"]) * 1000.0, style, color=plt.cm.tab20(i % 20), lw=1.3,
+                label=label)
     ax.axhline(0.0, color="k", lw=0.6)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("insertion depth (mm)")

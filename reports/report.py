@@ -109,7 +109,8 @@ def contact_section(df: pd.DataFrame, infos: list[TrialInfo], metrics: dict[Path
     have_curve = df[[("depth_curve" in metrics.get(info.path, {})) for info in infos]]
     sample = plots.depth_sample(have_curve)
     if sample:
-        curves = [(f"{df.at[i, 'category']}/{df.at[i, 'agent']} #{df.at[i, 'index']}", df.at[i, "success"],
+        curves = [(f"{df.at[i, 'category']}/{df.at[i, 'agent']} #{df.at[i, 'index']}",
+                   None if pd.isna(df.at[i, "success"]) else bool(df.at[i, "success"]),  # numpy bools are not False
                    metrics[infos[i].path]["depth_curve"]) for i in sample]
         figures.append(("insertion_depth", plots.depth_over_time(curves)))
     text = (f"Contact: the norm of the keypoint wrench's force (/keypoint_wrench) above {CONTACT_FORCE_N:g} N. "
