@@ -127,8 +127,9 @@ def test_no_readable_trial_or_bad_arguments_are_one_line(tmp_path, capsys):
 @pytest.mark.slow
 def test_csv_and_parquet_have_one_row_per_trial(runs, tmp_path):
     out = tmp_path / "report"
-    assert report_main([str(runs), "--out", str(out), "--quiet"]) == 0
-    files = sorted(str(p) for p in runs.rglob("*.mcap"))
+    folder = _copy(runs, tmp_path / "runs")  # no caches yet: the metrics are computed by 2 worker processes
+    assert report_main([str(folder), "--out", str(out), "--quiet", "--workers", "2"]) == 0
+    files = sorted(str(p) for p in folder.rglob("*.mcap"))
     for df in (pd.read_csv(out / "trials.csv"), pd.read_parquet(out / "trials.parquet")):
         assert sorted(df["file"]) == files
         for col in ("config.perception.error", "instance.instance_id", "instance.split", "q_start.6",
