@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # kpam2's two entry points. Each one sets itself up on a fresh machine: it finds Python 3.12, makes
 # .venv beside this script and installs the pinned dependencies (once; again when pyproject.toml changes).
-#   ./run.sh demo    record a small batch of trials with the kpam2 and open-loop agents, print the table
+#   ./run.sh demo    the main job on a small default: record, export, train, evaluate, report
 #   ./run.sh test    run the whole test suite
 set -euo pipefail
 cd "$(dirname "$0")"
@@ -40,17 +40,34 @@ shift || true
 case "$cmd" in
   demo)
     setup
+    # The whole pipeline on a small default: record kpam2 trials on training instances, export the
+    # successful ones to a LeRobot dataset, train ACT briefly, evaluate it beside kpam2 and open-loop
+    # on held-out instances, write the report.
     out=${KPAM2_DEMO_OUT:-runs/demo}
+    n_train=${KPAM2_DEMO_TRAIN_TRIALS:-12}
+    n_eval=${KPAM2_DEMO_EVAL_TRIALS:-6}
+    steps=${KPAM2_DEMO_STEPS:-1500}
+    rec() { .venv/bin/kpam2-record --task peg_hole --workers 2 --quiet --no-table "$@"; }
+    echo "== 1/5 record: kpam2 on training instances, $n_train trials per category"
     for category in printed lego usb; do
-      extra=()
-      [ "$category" = usb ] && extra=(--two-step)
-      for agent in kpam2 open_loop; do
-        .venv/bin/kpam2-record --task peg_hole --category "$category" --agent "$agent" --trials "${KPAM2_DEMO_TRIALS:-3}" \
-          --seed 0 --workers 2 --out "$out" --quiet --no-table "${extra[@]}" "$@"
+      extra=(); [ "$category" = usb ] && extra=(--two-step)
+      rec --category "$category" --agent kpam2 --split train --trials "$n_train" --seed 100 --out "$out/train" "${extra[@]}"
+    done
+    echo "== 2/5 export: successful trials -> LeRobot dataset"
+    rm -rf "$out/dataset" "$out/act" "$out/eval" "$out/report"  # a new model: nothing evaluated before counts
+    .venv/bin/kpam2-export "$out/train" --out "$out/dataset" --repo-id local/kpam2_demo --fps 50 --agent kpam2 --split train --quiet
+    echo "== 3/5 train: LeRobot ACT, $steps steps"
+    .venv/bin/kpam2-train "$out/dataset" --policy act --steps "$steps" --out "$out/act"
+    echo "== 4/5 evaluate on held-out instances: learned, kpam2, open-loop, $n_eval trials per category"
+    for category in printed lego usb; do
+      extra=(); [ "$category" = usb ] && extra=(--two-step)
+      for agent in "lerobot:$out/act/checkpoints/last/pretrained_model" kpam2 open_loop; do
+        rec --category "$category" --agent "$agent" --split heldout --trials "$n_eval" --seed 1000 --out "$out/eval" "${extra[@]}"
       done
     done
-    echo
-    .venv/bin/python -c "from recorders.cli import summarize; from pathlib import Path; print(summarize(Path('$out')))"
+    echo "== 5/5 report"
+    .venv/bin/kpam2-report "$out/eval" --out "$out/report"
+    echo "report: $(pwd)/$out/report/index.html"
     ;;
   test)
     setup

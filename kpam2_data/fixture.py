@@ -76,3 +76,13 @@ def peg_solid(geometry: dict) -> tuple[str, np.ndarray, np.ndarray]:
     if geometry["shape"] in ("square", "rect"):
         return "box", np.array([geometry["peg_x"], geometry["peg_y"], length]), T
     return "cylinder", np.array([geometry["peg_d"] / 2.0, length]), T
+
+
+def inside_opening(geometry: dict, p_in_hole: np.ndarray) -> bool:
+    """Whether a point, in the fixture frame ``p_hole_top``, lies within the hole's cross-section
+    (laterally; any height). A peg tip below the top surface but outside it is beside the fixture."""
+    g = geometry
+    x, y = float(p_in_hole[0]), float(p_in_hole[1])
+    if g["shape"] in ("square", "rect"):
+        return abs(x) <= g["hole_x"] / 2.0 and abs(y) <= g["hole_y"] / 2.0
+    return float(np.hypot(x, y)) <= g["hole_d"] / 2.0

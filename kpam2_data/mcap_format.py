@@ -95,7 +95,7 @@ TRIAL_METADATA = "kpam2.trial"
 OUTCOME_METADATA = "kpam2.outcome"
 _MAGIC = b"\x89MCAP0\r\n"
 #: the failure reasons a ``kpam2.outcome`` record gives (``success`` false).
-REASONS = ("timeout", "jammed", "safety_stop", "joint_limit", "sim_fault")
+REASONS = ("timeout", "jammed", "missed_hole", "safety_stop", "joint_limit", "sim_fault")
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
 WRENCH_STAMPED = "geometry_msgs/msg/WrenchStamped"

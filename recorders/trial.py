@@ -19,6 +19,7 @@ from typing import Callable
 import numpy as np
 
 from kpam2_data import se3
+from kpam2_data.fixture import inside_opening
 from kpam2_data.keypoints import OrientedKeypoint
 from kpam2_data.nominal import NominalFrame
 from kpam2_data.robot import ARM_JOINTS, Q_HOME
@@ -213,6 +214,8 @@ def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: 
     twist_world = np.zeros(6)
     outcome = None
     depth_needed = config.success_depth_fraction * g["depth"]
+    # Below the top surface and outside the opening (deeper than a chamfer) means beside the fixture.
+    below_top_limit = g.get("chamfer", 0.0) + 0.001
     q_lo, q_hi = controller.q_lower + config.joint_limit_margin, controller.q_upper - config.joint_limit_margin
     T_hole_world = se3.T_inv(T_world_hole)
     force_filtered = 0.0
@@ -242,6 +245,7 @@ def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: 
             T_world_peg_true = sim.peg_end_in_world()
             tip_in_hole = T_hole_world @ T_world_peg_true[:, 3]
             depth = float(-tip_in_hole[2])
+            in_opening = inside_opening(g, tip_in_hole)
             J = controller.keypoint_jacobian()
             recorder.agent_tick({
                 "t": t, "reading": reading, "obs": obs, "action": out, "wrench_keypoint": w_nominal,
@@ -251,8 +255,12 @@ def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: 
             phase = out.phase
             alpha = 0.25
             force_filtered += alpha * (float(np.linalg.norm(reading.wrench_wrist[:3] - tare[:3])) - force_filtered)
-            if depth >= depth_needed:
+            if depth >= depth_needed and in_opening:
                 outcome = ("success", f"inserted {depth * 1000:.1f} mm")
+                break
+            if depth > below_top_limit and not in_opening:
+                off = np.hypot(tip_in_hole[0], tip_in_hole[1])
+                outcome = ("missed_hole", f"peg tip {depth * 1000:.1f} mm below the fixture top, {off * 1000:.0f} mm off the hole axis")
                 break
             if force_filtered > config.force_limit:
                 outcome = ("safety_stop", f"contact force {force_filtered:.0f} N over the {config.force_limit:.0f} N guard")

@@ -61,7 +61,7 @@ def _derive(where: str, shape: str, entry: dict, clearance: float, chamfer: floa
         geometry = {"peg_x": x, "peg_y": y, "hole_x": x + clearance, "hole_y": y + clearance}
         span = max(x, y)
     geometry.update(shape=shape, peg_length=length, depth=depth, clearance=clearance, chamfer=chamfer,
-                    fixture_size=span + 2 * chamfer + 0.06)
+                    fixture_size=span + 2 * chamfer + 0.12)  # a plate that reaches 6 cm past the rim: the search starts on it
     return geometry
 
 

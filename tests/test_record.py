@@ -121,3 +121,31 @@ def test_user_objects_file_extends_categories(tmp_path):
     assert cats["hex_keys"][0].geometry["hole_x"] == pytest.approx(0.0103)
     for name in ("printed", "lego", "usb"):
         assert len(load_categories()[name]) >= 4
+
+
+@pytest.mark.slow
+def test_a_peg_that_goes_down_beside_the_fixture_is_not_inserted(tmp_path):
+    """Depth along the hole axis alone would call this a success: perceived 80 mm off, the open-loop
+    peg descends past the plate's edge to the table."""
+    from kpam2_data.trial_arrays import load_trial
+
+    out = tmp_path / "o"
+    assert _record(out, "--category", "printed", "--agent", "open_loop", "--trials", "1", "--seed", "1",
+                   "--perception-error", "80", "--time-limit", "8") == 0
+    f = next(out.glob("*.mcap"))
+    info = read_trial_info(f)
+    assert info.status == "failed" and info.outcome["reason"] == "missed_hole", info.outcome
+    depth = load_trial(f).insertion_depth()
+    assert depth[-1] > 0.001  # it did go below the fixture top, beside the hole
+
+
+def test_inside_opening_is_the_cross_section():
+    import numpy as np
+
+    from kpam2_data.fixture import inside_opening
+
+    rect = {"shape": "rect", "hole_x": 0.012, "hole_y": 0.004}
+    assert inside_opening(rect, np.array([0.0059, -0.0019, -0.01]))
+    assert not inside_opening(rect, np.array([0.0, 0.0021, -0.01]))
+    disc = {"shape": "round", "hole_d": 0.02}
+    assert inside_opening(disc, np.array([0.007, 0.007, 0.0])) and not inside_opening(disc, np.array([0.008, 0.007, 0.0]))

@@ -59,6 +59,9 @@ class Kpam2Config:
     lock_time: float = 0.3  # s the keypoint must stay within lock_still_distance to count as settled
     lock_still_distance: float = 0.0002  # m
     lock_max_time: float = 4.0  # s
+    lock_max_travel: float = 0.005  # m: pushed this far with no descent, the dip was not the hole
+    lock_min_descent: float = 0.0005  # m below the touched surface that a lowest point caught in the opening reaches
+    sink_time: float = 0.3  # s: after a dip, press straight down so the lowest point sinks below the rim
     straighten_rate_deg: float = 4.0  # deg/s
     insert_force: float = 6.0  # N
     wall_backoff: float = 0.00002  # m the peg moves back from the hole's corner before it pushes in
@@ -107,6 +110,7 @@ class Kpam2Agent:
         self.hopping = False
         self.hop_target = None
         self.lock_anchor = None
+        self.lock_start = None
         self.lock_still_since = obs.t
         self.insert_anchor = None
 
@@ -203,7 +207,8 @@ class Kpam2Agent:
         z = float(obs.p_peg_end.position[2])
         if (z < self.z_contact - c.dip_depth or z > self.z_contact + c.catch_rise) and self._elapsed(obs) > 0.1:
             # Dipped into the opening, or (a narrow one) caught its far edge and tipped up over it.
-            self._goto("lock", obs)
+            self.lock_start = obs.p_peg_end.position[:2].copy()
+            self._goto("sink", obs)
         elif resisting > c.stall_force and self._elapsed(obs) > 0.2:
             # Caught on the surface itself (an edge in the fixture's top, debris): hop over it.
             self.hopping = True
@@ -231,10 +236,37 @@ class Kpam2Agent:
         R_target = se3.so3_exp(self.config.rot_compliance * self.f_filtered[3:]) @ R_nominal
         return self._servo(obs, obs.p_peg_end.position, R_target)
 
+    def _sink(self, obs):
+        """A dip of a tenth of a millimetre is the lowest point just over the rim: pressed straight down it
+        slides off the rim's edge into the opening, deep enough for the corner push to catch on the wall."""
+        c = self.config
+        twist = self._servo(obs, obs.p_peg_end.position, self.R_tilt)
+        twist[:2] = 0.0
+        twist[2] = self._press_z(c.press_force)
+        if self._elapsed(obs) > c.sink_time:
+            self._goto("lock", obs)
+        return twist
+
+    def _slid_off(self, obs) -> bool:
+        """The corner push has carried the peg across the surface without it going down: the dip was
+        not the hole. Search on."""
+        c = self.config
+        moved = np.linalg.norm(obs.p_peg_end.position[:2] - self.lock_start)
+        descended = obs.p_peg_end.position[2] < self.z_contact - c.lock_min_descent
+        if moved <= c.lock_max_travel or descended:
+            return False
+        self.lock_anchor = None
+        self.tilt = np.deg2rad(self.config.tilt_deg)
+        self.pass_index = (self.pass_index + 1) % self.config.max_passes
+        self._goto("approach", obs)
+        return True
+
     def _lock(self, obs):
         c = self.config
         twist = self._compliant_servo(obs, self.R_tilt)
         twist[:3] = self._corner_push(obs, c.lock_force, c.lock_down_force)
+        if self._slid_off(obs):
+            return twist
         # Settled once the keypoint has stopped: the lowest point sits in the hole's corner.
         p = obs.p_peg_end.position[:2]
         if self.lock_anchor is None or np.linalg.norm(p - self.lock_anchor) > c.lock_still_distance:
@@ -251,6 +283,8 @@ class Kpam2Agent:
         twist = self._compliant_servo(obs, R_target)
         # Rotate about the contact point, so the lowest point stays where it is.
         twist[:3] = -se3.cross(twist[3:], self.r_contact) + self._corner_push(obs, c.lock_force, c.lock_down_force)
+        if self._slid_off(obs):
+            return twist
         if self.tilt <= 0.0 and np.linalg.norm(se3.so3_log(obs.p_peg_end.rotation)[:2]) < np.deg2rad(0.3):
             self.insert_anchor = None
             self._goto("insert", obs)
