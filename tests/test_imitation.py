@@ -30,12 +30,13 @@ pytestmark = pytest.mark.slow
 def runs(tmp_path_factory):
     """Three successful kpam2 trials, one failed open-loop trial and one killed (incomplete) trial."""
     out = tmp_path_factory.mktemp("runs")
-    assert record_main(["--category", "printed", "--agent", "kpam2", "--split", "train", "--trials", "3",
-                        "--seed", "7", "--workers", "2", "--quiet", "--no-table", "--out", str(out)]) == 0
+    for seed in (3, 4, 8):  # trial 0 of these seeds inserts on a training instance in 13-16 s
+        assert record_main(["--category", "printed", "--agent", "kpam2", "--split", "train", "--trials", "1",
+                            "--seed", str(seed), "--time-limit", "20", "--quiet", "--no-table", "--out", str(out)]) == 0
     assert record_main(["--category", "printed", "--agent", "open_loop", "--trials", "1", "--seed", "7",
                         "--time-limit", "1.0", "--quiet", "--no-table", "--out", str(out)]) == 0
     whole = sorted(out.glob("*kpam2*.mcap"))[0].read_bytes()
-    (out / "peg_hole_printed_kpam2_s7_0099.mcap.part").write_bytes(whole[: len(whole) // 2])
+    (out / "peg_hole_printed_train_kpam2_s9_0000.mcap.part").write_bytes(whole[: len(whole) // 2])
     return out
 
 

@@ -26,7 +26,7 @@ N_STEPS = 1600
 HALF_HOLE = 0.0101
 CORNERS = [np.array([sx * 0.01, sy * 0.01, 0.0]) for sx in (1, -1) for sy in (1, -1)]
 STIFFNESS, FRICTION, VISCOUS, DEPTH = 3000.0, 0.3, 200.0, 0.02
-ALL_PHASES = {"approach", "touch", "measure", "slide", "lock", "straighten", "insert"}
+ALL_PHASES = {"approach", "touch", "measure", "slide", "sink", "lock", "straighten", "insert"}
 
 
 def contact_wrench_world(T_wh, T_wp, twist_w, in_hole):
@@ -123,7 +123,7 @@ def test_the_sequence_exercises_every_phase(recorded):
     sequence, twists, phases, _ = recorded
     order = [p for p, _ in itertools.groupby(phases)]
     assert set(order) == ALL_PHASES, order
-    assert order[:7] == ["approach", "touch", "measure", "slide", "lock", "straighten", "insert"], order
+    assert order[:8] == ["approach", "touch", "measure", "slide", "sink", "lock", "straighten", "insert"], order
     assert max(np.linalg.norm(w[:3]) for _, _, w in sequence) > 3.0  # real contact forces in the run
     assert np.ptp(twists, axis=0).min() > 1e-4  # every twist component moves
 

@@ -20,9 +20,10 @@ from recorders.cli import main as record
 
 @pytest.fixture(scope="module")
 def trial_file(tmp_path_factory) -> Path:
-    """A real successful trial of about 7 s (several 256 KiB chunks)."""
+    """A real successful trial of about 13 s (several 256 KiB chunks)."""
     out = tmp_path_factory.mktemp("runs")
-    assert record(["--category", "printed", "--agent", "kpam2", "--trials", "1", "--seed", "3", "--time-limit", "10",
+    assert record(["--category", "printed", "--agent", "kpam2", "--split", "train", "--trials", "1", "--seed", "3",
+                   "--time-limit", "15",
                    "--quiet", "--no-table", "--out", str(out)]) == 0
     return next(out.glob("*.mcap"))
 

@@ -27,9 +27,11 @@ RERUN_ENV = {**os.environ, "CI": "1"}  # the rerun CLI sends no usage analytics 
 @pytest.fixture(scope="module")
 def trials(tmp_path_factory) -> dict[str, Path]:
     out = tmp_path_factory.mktemp("runs")
-    for agent in ("kpam2", "open_loop"):  # seed 3: kpam2 inserts in about 7 s, open_loop jams into a safety stop
-        assert record(["--category", "printed", "--agent", agent, "--trials", "1", "--seed", "3", "--time-limit", "10",
-                       "--quiet", "--no-table", "--out", str(out)]) == 0
+    # seed 3 on a training instance: kpam2 inserts in about 13 s; open_loop jams into a safety stop
+    assert record(["--category", "printed", "--agent", "kpam2", "--split", "train", "--trials", "1", "--seed", "3",
+                   "--time-limit", "15", "--quiet", "--no-table", "--out", str(out)]) == 0
+    assert record(["--category", "printed", "--agent", "open_loop", "--trials", "1", "--seed", "3", "--time-limit", "10",
+                   "--quiet", "--no-table", "--out", str(out)]) == 0
     files = sorted(out.glob("*.mcap"))
     return {"success": next(f for f in files if "_kpam2_" in f.name), "failed": next(f for f in files if "open-loop" in f.name)}
 
