@@ -37,6 +37,21 @@ def perception_error_mm(trial: dict) -> float | None:
     return None if error is None else round(float(error) * 1000.0, 6)
 
 
+def agent_label(trial: dict) -> str:
+    """How a table names the agent: its spec, a LeRobot checkpoint by its run folder
+    (``lerobot:RUN`` for ``lerobot:.../RUN/checkpoints/...``), and any non-default options, since
+    one agent with other options is another agent."""
+    spec = str(trial.get("agent", "?"))
+    if spec.startswith("lerobot:"):
+        parts = Path(spec.split(":", 1)[1]).parts
+        if "checkpoints" in parts and parts.index("checkpoints") > 0:
+            spec = f"lerobot:{parts[parts.index('checkpoints') - 1]}"
+    options = (trial.get("config") or {}).get("agent_options") or {}
+    if options:
+        spec += " (" + ", ".join(f"{k}={v}" for k, v in sorted(options.items())) + ")"
+    return spec
+
+
 def trial_row(info: TrialInfo, metrics: dict | None) -> dict:
     outcome = info.outcome or {}
     success = outcome.get("success") if info.outcome is not None else None
@@ -50,6 +65,7 @@ def trial_row(info: TrialInfo, metrics: dict | None) -> dict:
         "time_to_insert_s": outcome.get("duration") if success is True else None,
     }
     row.update(flatten(info.trial))
+    row["agent_spec"], row["agent"] = row.get("agent"), agent_label(info.trial)
     row.update(flatten(outcome, "outcome"))
     metrics = dict(metrics or {})
     metrics.pop("depth_curve", None)

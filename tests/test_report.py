@@ -222,3 +222,12 @@ def test_failure_rate_plots_take_all_and_none_failed():
 def test_flatten_gives_dotted_scalar_columns():
     assert flatten({"config": {"perception": {"error": 0.004}}, "q": [1, 2], "x": [{"a": 1}], "s": None}) == {
         "config.perception.error": 0.004, "q.0": 1, "q.1": 2, "x": '[{"a": 1}]', "s": None}
+
+
+def test_agent_label_names_checkpoints_and_options():
+    from reports.trials_table import agent_label
+
+    assert agent_label({"agent": "kpam2", "config": {"agent_options": {}}}) == "kpam2"
+    assert agent_label({"agent": "kpam2", "config": {"agent_options": {"tilt_deg": 6}}}) == "kpam2 (tilt_deg=6)"
+    assert agent_label({"agent": "lerobot:runs/act/checkpoints/last/pretrained_model", "config": {}}) == "lerobot:act"
+    assert agent_label({"agent": "lerobot:/some/model", "config": {}}) == "lerobot:/some/model"
