@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from kpam2_data.lerobot_env import offline_quiet_lerobot
+from kpam2_data.options import parse_key_value
 from policies.agents.lerobot_agent import AGENT_INFO
 
 EXIT_USAGE = 2
@@ -171,16 +172,11 @@ def train(dataset_dir: Path, policy_type: str, steps: int, out: Path, batch_size
 
 
 def _parse_option(text: str):
-    import yaml
-
-    if "=" not in text:
-        raise TrainError(f"--option '{text}' is not KEY=VALUE")
-    key, value = text.split("=", 1)
     try:
-        value = yaml.safe_load(value)
-    except yaml.YAMLError:
-        raise TrainError(f"--option '{text}': cannot read the value") from None
-    return key.strip(), tuple(value) if isinstance(value, list) else value
+        key, value = parse_key_value(text, "--option")
+    except ValueError as err:
+        raise TrainError(str(err)) from None
+    return key, tuple(value) if isinstance(value, list) else value  # LeRobot's configs hold tuples
 
 
 def _parser() -> argparse.ArgumentParser:

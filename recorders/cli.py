@@ -52,15 +52,12 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _parse_option(text: str):
-    import yaml
+    from kpam2_data.options import parse_key_value
 
-    if "=" not in text:
-        raise UsageError(f"--agent-option '{text}' is not KEY=VALUE")
-    key, value = text.split("=", 1)
     try:
-        return key.strip(), yaml.safe_load(value)
-    except yaml.YAMLError:
-        raise UsageError(f"--agent-option '{text}': cannot read the value") from None
+        return parse_key_value(text, "--agent-option")
+    except ValueError as err:
+        raise UsageError(str(err)) from None
 
 
 def _slug(text: str) -> str:
