@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from kpam2_data.mcap_format import TrialFileError, TrialInfo, read_trial_info
+from reports.metrics import CACHE_SUFFIX
 
 TRIAL_SUFFIXES = (".mcap", ".mcap.part")
 
@@ -28,7 +29,19 @@ def find_trial_files(roots: Iterable[str | os.PathLike]) -> list[Path]:
             continue
         for dirpath, _dirs, files in os.walk(root):
             found.update(Path(dirpath) / f for f in files if f.endswith(TRIAL_SUFFIXES))
+            _drop_orphan_caches(Path(dirpath), files)
     return sorted(found)
+
+
+def _drop_orphan_caches(folder: Path, files: list[str]) -> None:
+    """A metrics cache whose trial file is gone (a ``.part`` that finished and was renamed) is removed."""
+    names = set(files)
+    for f in files:
+        if f.endswith(CACHE_SUFFIX) and f[: -len(CACHE_SUFFIX)] not in names:
+            try:
+                (folder / f).unlink()
+            except OSError:
+                pass
 
 
 def read_infos(files: Iterable[Path]) -> tuple[list[TrialInfo], list[Unreadable]]:

@@ -231,3 +231,13 @@ def test_agent_label_names_checkpoints_and_options():
     assert agent_label({"agent": "kpam2", "config": {"agent_options": {"tilt_deg": 6}}}) == "kpam2 (tilt_deg=6)"
     assert agent_label({"agent": "lerobot:runs/act/checkpoints/last/pretrained_model", "config": {}}) == "lerobot:act"
     assert agent_label({"agent": "lerobot:/some/model", "config": {}}) == "lerobot:/some/model"
+
+
+def test_a_cache_left_by_a_finished_part_file_is_dropped(tmp_path):
+    from reports.collect import find_trial_files
+
+    (tmp_path / "a.mcap").write_bytes(b"x")
+    (tmp_path / "a.mcap.metrics.json").write_text("{}")
+    (tmp_path / "a.mcap.part.metrics.json").write_text("{}")  # its trial finished: a.mcap.part became a.mcap
+    assert find_trial_files([tmp_path]) == [tmp_path / "a.mcap"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.mcap", "a.mcap.metrics.json"]
