@@ -83,16 +83,24 @@ def _write_cache(path: Path, key: dict, metrics: dict) -> None:
 
 def compute_metrics(path: Path) -> dict:
     """Decode the file and compute its metrics; cache them. A file whose messages cannot be decoded
-    gives ``{"error": <one line>}`` (cached too: the same file fails the same way)."""
-    key = _file_key(path)
+    gives ``{"error": <one line>}`` (cached too: the same file fails the same way). A ``.part`` that
+    a running recorder renames away meanwhile gives an error and no cache."""
+    gone = {"error": f"{path}: gone while the report ran (a trial in progress that finished)"}
+    try:
+        key = _file_key(path)
+    except FileNotFoundError:
+        return gone
     try:
         metrics = contact_metrics(load_trial(path))
     except TrialFileError as err:
         metrics = {"error": str(err)}
     except Exception as err:  # noqa: BLE001 - damaged data the decoder did not foresee: listed, never fatal
         metrics = {"error": f"{path}: cannot compute metrics ({type(err).__name__}: {err})".splitlines()[0]}
-    if _file_key(path) == key:  # a file still being written is not cached under a stale key
-        _write_cache(path, key, metrics)
+    try:
+        if _file_key(path) == key:  # a file still being written is not cached under a stale key
+            _write_cache(path, key, metrics)
+    except FileNotFoundError:
+        pass
     return metrics
 
 

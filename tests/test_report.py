@@ -241,3 +241,11 @@ def test_a_cache_left_by_a_finished_part_file_is_dropped(tmp_path):
     (tmp_path / "a.mcap.part.metrics.json").write_text("{}")  # its trial finished: a.mcap.part became a.mcap
     assert find_trial_files([tmp_path]) == [tmp_path / "a.mcap"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.mcap", "a.mcap.metrics.json"]
+
+
+def test_a_part_file_renamed_away_during_the_report_is_no_crash(tmp_path):
+    from reports.metrics import compute_metrics
+
+    gone = tmp_path / "trial.mcap.part"  # listed, then finished (renamed) before its metrics were computed
+    assert "gone while the report ran" in compute_metrics(gone)["error"]
+    assert not list(tmp_path.iterdir())
