@@ -17,8 +17,11 @@ Strategy, each step a phase:
    trailing (pushed ahead, a tilted peg wedges under friction). When the lowest point crosses into the
    opening the peg dips, or, in a narrow one, catches the far edge and tips up: that is the hole. Crossing without a dip means the line missed the opening:
    ``approach`` again on the next parallel line.
-5. ``lock``: push back along +d and down under force control: the lowest point, now below the rim,
-   settles into the hole's corner (or against a round wall).
+5. ``sink``: press straight down for a moment, so a lowest point just over the rim slides into the
+   opening far enough to catch on its wall.
+   ``lock``: push back along +d and down under force control: the lowest point, now below the rim,
+   settles into the hole's corner (or against a round wall). Pushed 5 mm along the surface without
+   going down, it was not the hole: ``approach`` the next line.
 6. ``straighten``: rotate upright about the contact point, still pushing into the corner.
 7. ``insert``: push down under compliance in every other direction (translation and rotation), with
    periodic feed-forward pushes.
