@@ -39,13 +39,14 @@ def perception_error_mm(trial: dict) -> float | None:
 
 def agent_label(trial: dict) -> str:
     """How a table names the agent: its spec, a LeRobot checkpoint by its run folder
-    (``lerobot:RUN`` for ``lerobot:.../RUN/checkpoints/...``), and any non-default options, since
+    and checkpoint (``lerobot:RUN/STEP`` for ``lerobot:.../RUN/checkpoints/STEP/pretrained_model``), and any non-default options, since
     one agent with other options is another agent."""
     spec = str(trial.get("agent", "?"))
     if spec.startswith("lerobot:"):
         parts = Path(spec.split(":", 1)[1]).parts
-        if "checkpoints" in parts and parts.index("checkpoints") > 0:
-            spec = f"lerobot:{parts[parts.index('checkpoints') - 1]}"
+        k = parts.index("checkpoints") if "checkpoints" in parts else -1
+        if 0 < k < len(parts) - 1:  # two checkpoints of one run are two agents
+            spec = f"lerobot:{parts[k - 1]}/{parts[k + 1]}"
     options = (trial.get("config") or {}).get("agent_options") or {}
     if options:
         spec += " (" + ", ".join(f"{k}={v}" for k, v in sorted(options.items())) + ")"

@@ -229,7 +229,8 @@ def test_agent_label_names_checkpoints_and_options():
 
     assert agent_label({"agent": "kpam2", "config": {"agent_options": {}}}) == "kpam2"
     assert agent_label({"agent": "kpam2", "config": {"agent_options": {"tilt_deg": 6}}}) == "kpam2 (tilt_deg=6)"
-    assert agent_label({"agent": "lerobot:runs/act/checkpoints/last/pretrained_model", "config": {}}) == "lerobot:act"
+    assert agent_label({"agent": "lerobot:runs/act/checkpoints/last/pretrained_model", "config": {}}) == "lerobot:act/last"
+    assert agent_label({"agent": "lerobot:runs/act/checkpoints/002000/pretrained_model", "config": {}}) == "lerobot:act/002000"
     assert agent_label({"agent": "lerobot:/some/model", "config": {}}) == "lerobot:/some/model"
 
 
