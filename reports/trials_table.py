@@ -38,9 +38,9 @@ def perception_error_mm(trial: dict) -> float | None:
 
 
 def agent_label(trial: dict) -> str:
-    """How a table names the agent: its spec, a LeRobot checkpoint by its run folder
-    and checkpoint (``lerobot:RUN/STEP`` for ``lerobot:.../RUN/checkpoints/STEP/pretrained_model``), and any non-default options, since
-    one agent with other options is another agent."""
+    """How a table names the agent: its spec, a LeRobot checkpoint by its run folder and checkpoint
+    (``lerobot:RUN/STEP`` for ``lerobot:.../RUN/checkpoints/STEP/pretrained_model``), and any
+    non-default options, since one agent with other options is another agent."""
     spec = str(trial.get("agent", "?"))
     if spec.startswith("lerobot:"):
         parts = Path(spec.split(":", 1)[1]).parts
