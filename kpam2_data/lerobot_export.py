@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from kpam2_data.lerobot_env import offline_quiet_lerobot
-from kpam2_data.mcap_format import TrialFileError, TrialInfo, read_trial_info
+from kpam2_data.mcap_format import TrialFileError, TrialInfo, find_trial_files, read_trial_info
 from kpam2_data.state import ACTION_NAMES, POSE_NAMES, STATE_NAMES, WRENCH_NAMES
 from kpam2_data.trial_arrays import load_trial
 
@@ -54,16 +54,11 @@ def task_text(trial: dict) -> str:
 
 
 def trial_files(runs: list[str]) -> list[Path]:
-    files: list[Path] = []
+    """Finished trial files (``*.mcap``) under the runs, in the order given."""
     for run in runs:
-        p = Path(run)
-        if p.is_file():
-            files.append(p)
-        elif p.is_dir():
-            files.extend(sorted(p.rglob("*.mcap")))
-        else:
+        if not Path(run).exists():
             raise ExportError(f"{run}: no such file or folder")
-    return files
+    return find_trial_files(runs, suffixes=(".mcap",))
 
 
 @dataclass

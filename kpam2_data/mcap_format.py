@@ -82,6 +82,9 @@ __all__ = [
     "TrialWriter",
     "TrialFileError",
     "TrialInfo",
+    "TRIAL_SUFFIXES",
+    "trial_stem",
+    "find_trial_files",
     "read_trial_info",
     "read_messages",
     "typestore",
@@ -552,6 +555,32 @@ class TrialInfo:
     schema_version: str | None = None
     complete_file: bool = True  # False: no MCAP summary (killed writer), read by streaming
     warnings: list[str] = field(default_factory=list)
+
+
+#: a finished trial file, and one still being written (or left by a killed writer).
+TRIAL_SUFFIXES = (".mcap", ".mcap.part")
+
+
+def trial_stem(name: str) -> str:
+    """A trial file's name without ``.mcap.part`` or ``.mcap`` (other names unchanged)."""
+    for suffix in (".mcap.part", ".mcap"):
+        if name.endswith(suffix):
+            return name[: -len(suffix)]
+    return name
+
+
+def find_trial_files(roots: Iterable[str | os.PathLike], suffixes: tuple[str, ...] = TRIAL_SUFFIXES) -> list[Path]:
+    """Trial files under the given folders, searched recursively (a file given directly counts too):
+    root by root in the order given, sorted within each, every file once."""
+    found: dict[Path, None] = {}
+    for root in map(Path, roots):
+        if root.is_file():
+            found.setdefault(root)
+            continue
+        below = [Path(d) / f for d, _dirs, files in os.walk(root) for f in files if f.endswith(suffixes)]
+        for path in sorted(below):
+            found.setdefault(path)
+    return list(found)
 
 
 def _open_checked(path: str | os.PathLike) -> tuple[Path, Any, int]:

@@ -31,6 +31,7 @@ from kpam2_data.mcap_format import (
     _open_checked,
     _stream_records,
     _summary_or_none,
+    trial_stem,
 )
 
 RECOVERED_METADATA = "kpam2.recovered"
@@ -51,11 +52,7 @@ class Recovery:
 
 def default_output(src: Path) -> Path:
     """``X.mcap.part`` and ``X.mcap`` -> ``X.recovered.mcap``; anything else gets ``.recovered.mcap`` added."""
-    name = src.name
-    for suffix in (".mcap.part", ".mcap"):
-        if name.endswith(suffix):
-            return src.with_name(name[: -len(suffix)] + ".recovered.mcap")
-    return src.with_name(name + ".recovered.mcap")
+    return src.with_name(trial_stem(src.name) + ".recovered.mcap")
 
 
 def recover_trial(src: str | os.PathLike, dst: str | os.PathLike | None = None, *, in_place: bool = False) -> Recovery:

@@ -8,9 +8,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from kpam2_data.mcap_format import TrialFileError, TrialInfo, read_trial_info
+from kpam2_data.mcap_format import find_trial_files as kpam2_find_trial_files
 from reports.metrics import CACHE_SUFFIX
-
-TRIAL_SUFFIXES = (".mcap", ".mcap.part")
 
 
 @dataclass
@@ -21,16 +20,13 @@ class Unreadable:
 
 def find_trial_files(roots: Iterable[str | os.PathLike]) -> list[Path]:
     """Every ``*.mcap`` and ``*.mcap.part`` under the folders (recursively; a file given directly counts
-    too), sorted, each once."""
-    found: set[Path] = set()
+    too), sorted, each once. Metrics caches left without their trial file are removed on the way."""
+    roots = list(roots)
     for root in map(Path, roots):
-        if root.is_file():
-            found.add(root)
-            continue
-        for dirpath, _dirs, files in os.walk(root):
-            found.update(Path(dirpath) / f for f in files if f.endswith(TRIAL_SUFFIXES))
-            _drop_orphan_caches(Path(dirpath), files)
-    return sorted(found)
+        if root.is_dir():
+            for dirpath, _dirs, files in os.walk(root):
+                _drop_orphan_caches(Path(dirpath), files)
+    return sorted(kpam2_find_trial_files(roots))
 
 
 def _drop_orphan_caches(folder: Path, files: list[str]) -> None:

@@ -31,7 +31,7 @@ from tqdm import tqdm
 
 from kpam2_data import se3
 from kpam2_data.fixture import hole_fixture_boxes, peg_solid
-from kpam2_data.mcap_format import TrialFileError
+from kpam2_data.mcap_format import TrialFileError, trial_stem
 from kpam2_data.trial_arrays import TrialArrays, load_trial
 from reports.robot_model import PandaModel, Primitive, frame_poses, load_panda
 
@@ -67,13 +67,8 @@ class Replay:
 
 def default_output(trial_path: Path) -> Path:
     """``<trial>.rrd`` beside the trial file, or in the working directory where that folder is read-only."""
-    name = trial_path.name
-    for suffix in (".mcap.part", ".mcap"):
-        if name.endswith(suffix):
-            name = name[: -len(suffix)]
-            break
     folder = trial_path.parent if os.access(trial_path.parent, os.W_OK) else Path.cwd()
-    return folder / f"{name}.rrd"
+    return folder / f"{trial_stem(trial_path.name)}.rrd"
 
 
 def display_frames(t: np.ndarray, fps: float) -> np.ndarray:
