@@ -47,14 +47,13 @@ class TrainError(Exception):
 
 
 def policy_config(policy_type: str, device: str, options: dict):
+    from lerobot.configs.policies import PreTrainedConfig
     from lerobot.configs.types import NormalizationMode
     from lerobot.policies.factory import make_policy_config
 
     if policy_type not in POLICIES:
         raise TrainError(f"unknown policy '{policy_type}' (known: {', '.join(POLICIES)})")
     kwargs = {**DEFAULT_OPTIONS[policy_type], **options}
-    from lerobot.configs.policies import PreTrainedConfig
-
     known = {f.name for f in fields(PreTrainedConfig.get_choice_class(policy_type))}
     unknown = sorted(set(kwargs) - known)
     if unknown:

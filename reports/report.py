@@ -120,12 +120,13 @@ def contact_section(df: pd.DataFrame, infos: list[TrialInfo], metrics: dict[Path
     return Section("Contact and insertion", text, tables=[("", summary.contact_summary(df))], figures=figures)
 
 
-def _short_paths(paths: list[str]) -> list[str]:
-    """Paths relative to the folder that holds them all (the report lists many from one runs folder)."""
+def _short_paths(paths: list[str]) -> tuple[str, list[str]]:
+    """The folder that holds all the paths, and each path relative to it (the report lists many from
+    one runs folder)."""
     if not paths:
-        return []
+        return "", []
     base = os.path.commonpath([os.path.dirname(os.path.abspath(p)) for p in paths])
-    return [os.path.relpath(os.path.abspath(p), base) for p in paths]
+    return base, [os.path.relpath(os.path.abspath(p), base) for p in paths]
 
 
 def _without_path(reason: str, path: str) -> str:
@@ -135,7 +136,8 @@ def _without_path(reason: str, path: str) -> str:
 def problems_section(df: pd.DataFrame, unreadable: list[Unreadable]) -> Section:
     incomplete = df[df["status"] == "incomplete"]
     every = [*df["file"], *(str(u.path) for u in unreadable)]
-    short = dict(zip(every, _short_paths(every)))
+    base, relative = _short_paths(every)
+    short = dict(zip(every, relative))
     tables = []
     if len(incomplete):
         tables.append(("Incomplete trials (no outcome record)", pd.DataFrame({
@@ -152,6 +154,6 @@ def problems_section(df: pd.DataFrame, unreadable: list[Unreadable]) -> Section:
         tables.append(("Unreadable files", pd.DataFrame({
             "file": [short[str(u.path)] for u in unreadable],
             "reason": [_without_path(u.reason, str(u.path)) for u in unreadable]})))
-    text = (f"Paths are relative to {os.path.commonpath([os.path.dirname(os.path.abspath(p)) for p in every])}."
+    text = (f"Paths are relative to {base}."
             if tables else "None: every trial file is readable and has an outcome.")
     return Section("Incomplete trials and unreadable files", text, tables=tables)
