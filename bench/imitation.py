@@ -20,17 +20,13 @@ from pathlib import Path
 import numpy as np
 
 
-def _steps_per_s(policy, pre, optimizer, batches, steps: int) -> float:
-    import torch
+def _steps_per_s(policy, pre, optimizer, batches, steps: int, grad_clip: float) -> float:
+    from policies.imitation import optimizer_step
 
     policy.train()
     start = time.perf_counter()
     for _ in range(steps):
-        loss, _ = policy.forward(pre(next(batches)))
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(policy.parameters(), 10.0)
-        optimizer.step()
-        optimizer.zero_grad()
+        optimizer_step(policy, pre, optimizer, next(batches), grad_clip)
     return steps / (time.perf_counter() - start)
 
 
@@ -95,8 +91,9 @@ def main() -> None:
         while True:
             yield from loader
 
-    fast = _steps_per_s(*fresh(), ours(), args.steps)
-    slow = _steps_per_s(*fresh(), theirs(), args.steps)
+    grad_clip = cfg.get_optimizer_preset().grad_clip_norm
+    fast = _steps_per_s(*fresh(), ours(), args.steps, grad_clip)
+    slow = _steps_per_s(*fresh(), theirs(), args.steps, grad_clip)
     print(f"train (ACT, batch {args.batch_size}, {args.steps} steps): numpy windows {fast:.1f} steps/s, "
           f"LeRobotDataset + delta_timestamps {slow:.1f} steps/s; ratio {fast / slow:.2f}")
 

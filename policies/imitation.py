@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from dataclasses import fields
 from pathlib import Path
@@ -112,6 +113,18 @@ def load_columns(dataset_dir: Path, repo_id: str):
     return ds.meta, columns, np.asarray(table["episode_index"])
 
 
+def optimizer_step(policy, preprocessor, optimizer, batch: dict, grad_clip: float) -> float:
+    """One step on a batch: forward through the preprocessor, backward, clip, update. Returns the loss."""
+    import torch
+
+    loss, _ = policy.forward(preprocessor(batch))
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(policy.parameters(), grad_clip)
+    optimizer.step()
+    optimizer.zero_grad()
+    return loss.item()
+
+
 def train(dataset_dir: Path, policy_type: str, steps: int, out: Path, batch_size: int = 64, seed: int = 0,
           device: str = "cpu", options: dict | None = None, save_every: int = 0, progress: bool = True) -> Path:
     offline_quiet_lerobot()
@@ -147,17 +160,13 @@ def train(dataset_dir: Path, policy_type: str, steps: int, out: Path, batch_size
     last_dir = None
     for step in bar:
         batch = {k: torch.from_numpy(v) for k, v in sampler.batch(batch_size).items()}
-        loss, _ = policy.forward(preprocessor(batch))
-        if not torch.isfinite(loss):
-            raise TrainError(f"loss became {loss.item()} at step {step}")
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(policy.parameters(), grad_clip)
-        optimizer.step()
-        optimizer.zero_grad()
+        loss = optimizer_step(policy, preprocessor, optimizer, batch, grad_clip)
+        if not math.isfinite(loss):
+            raise TrainError(f"loss became {loss} at step {step}")
         if scheduler is not None:
             scheduler.step()
         if step % 10 == 0 or step == steps:
-            bar.set_postfix(loss=f"{loss.item():.4f}")
+            bar.set_postfix(loss=f"{loss:.4f}")
         if step == steps or (save_every and step % save_every == 0):
             last_dir = get_step_checkpoint_dir(out, steps, step)
             save_checkpoint(last_dir, step, cfg, policy, optimizer, scheduler, preprocessor, postprocessor)
