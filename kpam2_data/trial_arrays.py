@@ -60,14 +60,6 @@ class TrialArrays:
         tips = self.peg_end_in_world()[:, :, 3]
         return -(tips @ T_hole_world.T)[:, 2]
 
-    def phase_at(self, times: np.ndarray) -> list[str]:
-        """The agent's phase at each time (the last change at or before it)."""
-        if not self.phases:
-            return [""] * len(times)
-        change_t = np.array([p[0] for p in self.phases])
-        idx = np.searchsorted(change_t, np.asarray(times), side="right") - 1
-        return [self.phases[i][1] if i >= 0 else "" for i in idx]
-
 
 def _vec3(v) -> list[float]:
     return [v.x, v.y, v.z]

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from kpam2_data.lerobot_env import offline_quiet_lerobot
-from kpam2_data.lerobot_export import PROVENANCE_FILE, main as export_main
+from kpam2_data.lerobot_export import main as export_main, read_provenance
 from kpam2_data.mcap_format import read_trial_info
 from kpam2_data.state import ACTION_NAMES, POSE_NAMES, WRENCH_NAMES
 from recorders.cli import main as record_main
@@ -70,7 +70,7 @@ def test_export_loads_as_a_plain_lerobot_dataset(runs, dataset):
         assert sel.sum() == n
         assert np.all(np.diff(ts[sel]) > 0) and np.allclose(ts[sel], fi[sel] / FPS, atol=1e-6)
     assert ds[0]["task"] == "peg_hole: insert the printed peg into its hole"
-    prov = __import__("pandas").read_parquet(dataset / PROVENANCE_FILE)
+    prov = read_provenance(dataset)
     assert sorted(prov.source_file) == sorted(str(f.resolve()) for f in ok)
     assert set(prov.instance_split) == {"train"} and list(prov.n_frames) == expected
 
@@ -80,7 +80,7 @@ def test_export_state_is_what_the_agent_saw(runs, dataset):
     from kpam2_data.trial_arrays import load_trial
 
     ds = LeRobotDataset(REPO, root=dataset)
-    prov = __import__("pandas").read_parquet(dataset / PROVENANCE_FILE)
+    prov = read_provenance(dataset)
     a = load_trial(prov.source_file[0])
     k = 10  # frame 10 at 0.2 s = agent tick 20
     item = ds[k]
