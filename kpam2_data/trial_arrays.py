@@ -54,11 +54,16 @@ class TrialArrays:
         """(N, 4, 4) true ``p_peg_end`` in world: the hand pose times the true grasp."""
         return self.T_world_hand @ self.static("panda_hand", "p_peg_end")
 
-    def insertion_depth(self) -> np.ndarray:
-        """(N,) m: how far the true peg tip is below the true ``p_hole_top``, along the hole axis."""
+    def tip_in_hole(self) -> np.ndarray:
+        """(N, 3) m: the true peg tip (``p_peg_end``) in the true ``p_hole_top`` frame: x, y across
+        the opening from the hole axis, z up out of the hole (negative: below the top surface)."""
         T_hole_world = se3.T_inv(self.static("world", "p_hole_top"))
         tips = self.peg_end_in_world()[:, :, 3]
-        return -(tips @ T_hole_world.T)[:, 2]
+        return (tips @ T_hole_world.T)[:, :3]
+
+    def insertion_depth(self) -> np.ndarray:
+        """(N,) m: how far the true peg tip is below the true ``p_hole_top``, along the hole axis."""
+        return -self.tip_in_hole()[:, 2]
 
 
 def _vec3(v) -> list[float]:
