@@ -23,15 +23,20 @@ from kpam2_data.trial_arrays import TrialArrays, load_trial
 #: |force| of the keypoint wrench above which the peg is "in contact" (N). The tared virtual sensor
 #: reads up to ~0.6 N in free motion (sensor noise and dynamics), contacts push 2-10 N.
 CONTACT_FORCE_N = 1.0
+#: height of the true peg tip above the true hole top (m) up to which a tick counts for the closest
+#: approach to the hole axis: the tip at the fixture's surface or below it. Far above the fixture the
+#: tip's distance to the axis says nothing about the search (it passes over the axis on the way down).
+SURFACE_BAND_M = 0.001
 #: bump when the metrics change: every cache is recomputed.
-METRICS_VERSION = 1
+METRICS_VERSION = 2
 CACHE_SUFFIX = ".metrics.json"
 #: points kept of the insertion-depth curve (for the depth-over-time plot without decoding again).
 DEPTH_CURVE_POINTS = 200
 
 
 def contact_metrics(arrays: TrialArrays) -> dict:
-    """Contact force, contact time and insertion depth of one decoded trial (SI units)."""
+    """Contact force, contact time, insertion depth, the closest approach to the hole axis at the
+    fixture's surface and the agent's last phase of one decoded trial (SI units)."""
     force = np.linalg.norm(arrays.wrench_keypoint[:, :3], axis=1)
     contact = force > CONTACT_FORCE_N
     dt = float(np.median(np.diff(arrays.t))) if len(arrays.t) > 1 else 0.0
@@ -47,8 +52,19 @@ def contact_metrics(arrays: TrialArrays) -> dict:
         "first_contact_s": float(arrays.t[np.argmax(contact)]) if contact.any() else None,
         "max_insertion_depth_m": float(depth.max()),
         "final_insertion_depth_m": float(depth[-1]),
+        "closest_axis_approach_m": closest_axis_approach(arrays.tip_in_hole()),
+        "last_phase": arrays.phases[-1][1] if arrays.phases else None,
         "depth_curve": {"t": arrays.t[::step].round(4).tolist(), "depth_m": depth[::step].round(6).tolist()},
     }
+
+
+def closest_axis_approach(tip_in_hole: np.ndarray) -> float | None:
+    """Least lateral distance (m) of the tip from the hole axis, ``hypot(x, y)`` in ``p_hole_top``,
+    over the ticks where the tip is at most ``SURFACE_BAND_M`` above the hole top; None if it never was."""
+    low = tip_in_hole[:, 2] <= SURFACE_BAND_M
+    if not low.any():
+        return None
+    return float(np.hypot(tip_in_hole[low, 0], tip_in_hole[low, 1]).min())
 
 
 def cache_path(path: Path) -> Path:
