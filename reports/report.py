@@ -16,7 +16,7 @@ import pandas as pd
 from kpam2_data.mcap_format import TrialInfo
 from reports import plots, summary
 from reports.collect import Unreadable, find_trial_files, read_infos
-from reports.metrics import CONTACT_FORCE_N, metrics_for
+from reports.metrics import CONTACT_FORCE_N, SURFACE_BAND_M, metrics_for
 from reports.render import Section, write_html, write_markdown
 from reports.trials_table import trials_frame, write_tables
 
@@ -83,6 +83,7 @@ def report_sections(df: pd.DataFrame, infos: list[TrialInfo], unreadable: list[U
             tables=[("", sweep[[*summary.GROUP, "perception_error_mm", "#failure/#trial (rate)", "95% interval"]]
                      .rename(columns={"perception_error_mm": "perception error (mm)"}))],
             figures=[("failure_vs_perception_error", plots.failure_rate_vs_error(sweep))]))
+    sections.append(failures_section(df))
     sections.append(contact_section(df, infos, metrics))
     sections.append(problems_section(df, unreadable))
     return sections
@@ -118,6 +119,25 @@ def contact_section(df: pd.DataFrame, infos: list[TrialInfo], metrics: dict[Path
             f"The depth plot shows a sample of at most {plots.DEPTH_SAMPLE} trials (depth of the true peg tip "
             "below the true hole top).")
     return Section("Contact and insertion", text, tables=[("", summary.contact_summary(df))], figures=figures)
+
+
+def failures_section(df: pd.DataFrame) -> Section:
+    """Where the failed trials ended: one row per failure, then the failures counted by category,
+    last phase and reason."""
+    fails = summary.failed_trials(df)
+    if fails.empty:
+        return Section("Where failures end", "None: no finished trial failed.")
+    base, relative = _short_paths(list(fails["file"]))
+    text = (f"Failed trials (incomplete ones are not failures); paths are relative to {base}. Last phase: the "
+            "outcome's phase, else the last /agent/phase message. Closest approach: least distance of the true "
+            "peg tip from the true hole axis over the ticks where the tip was at most "
+            f"{SURFACE_BAND_M * 1000:g} mm above the hole top ('-': it never came that low). Deepest insertion: "
+            "the true tip's greatest depth below the hole top (negative: it stayed above). Peak contact force: "
+            f"the greatest norm of the keypoint wrench's force, over the ticks above {CONTACT_FORCE_N:g} N "
+            "('-': no contact).")
+    return Section("Where failures end", text, tables=[
+        ("Failed trials", fails.assign(file=relative)),
+        ("Failures by category, last phase and reason", summary.failures_by_phase(df))])
 
 
 def _short_paths(paths: list[str]) -> tuple[str, list[str]]:

@@ -128,3 +128,45 @@ def contact_summary(df: pd.DataFrame) -> pd.DataFrame:
 
 def _stat(values: pd.Series, fn) -> str:
     return f"{fn(values.to_numpy()):.2f}" if len(values) else "-"
+
+
+def last_phase(df: pd.DataFrame) -> pd.Series:
+    """The agent's phase when each trial ended: the outcome's ``phase`` where the file has one, else
+    the last /agent/phase message (``metrics.last_phase``); None where neither says."""
+    missing = pd.Series(None, index=df.index, dtype=object)
+    phase = df.get("outcome.phase", missing).astype(object)
+    phase = phase.where(phase.notna() & (phase != ""), df.get("metrics.last_phase", missing)).astype(object)
+    return phase.where(phase.notna(), None)
+
+
+def _number(df: pd.DataFrame, column: str) -> pd.Series:
+    """A metrics column as floats (NaN where missing: no metrics, or a column no trial has)."""
+    return pd.to_numeric(df.get(column, pd.Series(np.nan, index=df.index)), errors="coerce")
+
+
+def _mm(df: pd.DataFrame, column: str, decimals: int) -> pd.Series:
+    return (_number(df, column) * 1000.0).round(decimals)
+
+
+def failed_trials(df: pd.DataFrame) -> pd.DataFrame:
+    """One row per failed trial (incomplete ones are not failures): where it ended and how close it came.
+    Lengths in mm, force in N; ``file`` as in ``df``."""
+    fails = df[df["status"] == "failed"]
+    table = pd.DataFrame({
+        "file": fails["file"], "category": fails["category"], "instance": fails["instance.instance_id"],
+        "agent": fails["agent"], "split": fails["instance.split"], "last phase": last_phase(fails),
+        "reason": fails["reason"],
+        "closest approach to axis (mm)": _mm(fails, "metrics.closest_axis_approach_m", 2),
+        "deepest insertion (mm)": _mm(fails, "metrics.max_insertion_depth_m", 1),
+        "peak contact force (N)": _number(fails, "metrics.peak_contact_force_n").round(1)})
+    return table.sort_values(["category", "agent", "file"], kind="stable").reset_index(drop=True)
+
+
+def failures_by_phase(df: pd.DataFrame) -> pd.DataFrame:
+    """Failed trials counted by (category, last phase, reason), the most common first."""
+    fails = df[df["status"] == "failed"]
+    keys = pd.DataFrame({"category": fails["category"], "last phase": last_phase(fails).fillna("-"),
+                         "reason": fails["reason"].fillna("-")})
+    counts = keys.value_counts(dropna=False).rename("failures").reset_index()
+    return counts.sort_values(["failures", "category", "last phase", "reason"],
+                              ascending=[False, True, True, True], kind="stable").reset_index(drop=True)
