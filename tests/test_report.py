@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from mcap.reader import make_reader
+from rosbags.highlevel import AnyReader
 
 from kpam2_data.mcap_format import read_trial_info
 from recorders.cli import main as record_main
@@ -36,6 +37,16 @@ def runs(tmp_path_factory) -> Path:
     assert record_main([*SHORT, *SWEEP, "--out", str(out)]) == 0
     assert record_main([*SHORT, "--category", "lego", "--agent", "open_loop", "--trials", "2",
                         "--out", str(out / "baseline")]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def landed(tmp_path_factory) -> Path:
+    """Two open-loop printed trials of 4 s that fail with the peg tip down at the fixture (on the plate or
+    in the hole): the short trials of ``runs`` never get there."""
+    out = tmp_path_factory.mktemp("landed")
+    assert record_main(["--time-limit", "4", "--quiet", "--no-table", "--seed", "0", "--category", "printed",
+                        "--agent", "open_loop", "--trials", "2", "--out", str(out)]) == 0
     return out
 
 
@@ -250,3 +261,149 @@ def test_a_part_file_renamed_away_during_the_report_is_no_crash(tmp_path):
     gone = tmp_path / "trial.mcap.part"  # listed, then finished (renamed) before its metrics were computed
     assert "gone while the report ran" in compute_metrics(gone)["error"]
     assert not list(tmp_path.iterdir())
+
+
+def _quat_rot(q) -> np.ndarray:
+    """Rotation matrix of a unit quaternion [x, y, z, w] (written out here, not kpam2_data.se3)."""
+    x, y, z, w = np.asarray(q, dtype=float) / np.linalg.norm(q)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def _raw_tip_in_hole(path: Path) -> tuple[np.ndarray, str | None]:
+    """The true peg tip in the true hole frame per /tf tick, straight from the raw messages (rosbags):
+    hand pose from /tf, the true grasp panda_hand -> p_peg_end from /tf_static, the hole from the metadata's
+    ``hole_pose``; and the last /agent/phase."""
+    hand, grasp, phase = [], None, None
+    with AnyReader([path]) as reader:
+        for conn, _, raw in reader.messages():
+            if conn.topic not in ("/tf", "/tf_static", "/agent/phase"):
+                continue
+            msg = reader.deserialize(raw, conn.msgtype)
+            if conn.topic == "/agent/phase":
+                phase = msg.phase
+                continue
+            for tf in msg.transforms:
+                p, r = tf.transform.translation, tf.transform.rotation
+                pose = (np.array([p.x, p.y, p.z]), _quat_rot([r.x, r.y, r.z, r.w]))
+                if conn.topic == "/tf" and tf.child_frame_id == "panda_hand":
+                    hand.append(pose)
+                elif (tf.header.frame_id, tf.child_frame_id) == ("panda_hand", "p_peg_end"):
+                    grasp = pose[0]
+    hole = read_trial_info(path).trial["hole_pose"]
+    p_hole, R_hole = np.array(hole["position"]), _quat_rot(hole["quaternion_xyzw"])
+    tips_world = np.array([p + R @ grasp for p, R in hand])
+    return (tips_world - p_hole) @ R_hole, phase
+
+
+def _section(md: str, title: str) -> str:
+    return md.split(f"## {title}\n")[1].split("\n## ")[0]
+
+
+def _table_rows(text: str, caption: str) -> list[list[str]]:
+    """The body rows of the markdown table under ``**caption**``."""
+    lines = text.split(f"**{caption}**")[1].strip().splitlines()
+    rows = []
+    for line in lines[2:]:
+        if not line.startswith("|"):
+            break
+        rows.append([c.strip() for c in line.strip("|").split("|")])
+    return rows
+
+
+@pytest.mark.slow
+def test_closest_approach_and_deepest_insertion_match_the_raw_messages(landed, tmp_path):
+    out = tmp_path / "report"
+    assert report_main([str(landed), "--out", str(out), "--quiet"]) == 0
+    df = pd.read_csv(out / "trials.csv").set_index("file")
+    rows = {r[0]: r for r in _table_rows(_section((out / "report.md").read_text(), "Where failures end"),
+                                         "Failed trials")}
+    files = sorted(landed.glob("*.mcap"))
+    assert len(files) == 2 and all(read_trial_info(f).status == "failed" for f in files)
+    for f in files:
+        tips, _ = _raw_tip_in_hole(f)
+        low = tips[:, 2] <= 0.001
+        assert low.any(), f"{f.name}: the tip never came down to the fixture: no test of the value"
+        closest = float(np.hypot(tips[low, 0], tips[low, 1]).min())
+        deepest = float(-tips[:, 2].min())
+        assert df.at[str(f), "metrics.closest_axis_approach_m"] == pytest.approx(closest, abs=1e-9)
+        assert df.at[str(f), "metrics.max_insertion_depth_m"] == pytest.approx(deepest, abs=1e-9)
+        # the rendered table in mm
+        row = rows[f.name]
+        assert float(row[7]) == pytest.approx(round(closest * 1000, 2), abs=1e-9)
+        assert float(row[8]) == pytest.approx(round(deepest * 1000, 1), abs=1e-9)
+
+
+@pytest.mark.slow
+def test_failures_tables_list_every_failure_once(runs, landed, tmp_path):
+    out = tmp_path / "report"
+    assert report_main([str(runs), str(landed), "--out", str(out), "--quiet"]) == 0
+    files = sorted([*runs.rglob("*.mcap"), *landed.glob("*.mcap")])
+    failed = [f for f in files if read_trial_info(f).status == "failed"]
+    assert len(failed) == 8  # every short trial times out or jams
+    expected: dict[tuple[str, str, str], int] = {}
+    for f in failed:
+        info = read_trial_info(f)
+        key = (info.trial["category"], _raw_tip_in_hole(f)[1], info.outcome["reason"])
+        expected[key] = expected.get(key, 0) + 1
+    section = _section((out / "report.md").read_text(), "Where failures end")
+    per_trial = _table_rows(section, "Failed trials")
+    base = os.path.commonpath([str(runs), str(landed)])
+    assert sorted(r[0] for r in per_trial) == sorted(os.path.relpath(f, base) for f in failed)
+    grouped = _table_rows(section, "Failures by category, last phase and reason")
+    counts = [int(r[3]) for r in grouped]
+    assert sum(counts) == len(failed) and counts == sorted(counts, reverse=True)
+    assert {tuple(r[:3]): int(r[3]) for r in grouped} == expected
+    assert len(expected) > 1  # several groups, so the order is tested
+    df = pd.read_csv(out / "trials.csv")
+    assert set(df.loc[df["status"] == "failed", "metrics.last_phase"]) == {k[1] for k in expected}
+    html = (out / "index.html").read_text()
+    assert "<h2>Where failures end</h2>" in html and "<th>closest approach to axis (mm)</th>" in html
+
+
+@pytest.mark.slow
+def test_closest_approach_is_empty_when_the_tip_never_came_down(runs, tmp_path):
+    out = tmp_path / "report"
+    assert report_main([str(runs), "--out", str(out), "--quiet"]) == 0
+    df = pd.read_csv(out / "trials.csv").set_index("file")
+    rows = {r[0]: r for r in _table_rows(_section((out / "report.md").read_text(), "Where failures end"),
+                                         "Failed trials")}
+    files = sorted(runs.glob("peg_hole_printed_kpam2_*.mcap"))
+    for f in files:
+        tips, _ = _raw_tip_in_hole(f)
+        assert tips[:, 2].min() > 0.001  # 1.5 s: still approaching, well above the fixture
+        assert np.isnan(df.at[str(f), "metrics.closest_axis_approach_m"])
+        assert rows[f.name][7] == "-"
+    # ... although high above it the tip passed within a fraction of a millimetre of the axis
+    assert min(np.hypot(*_raw_tip_in_hole(f)[0][:, :2].T).min() for f in files) < 0.001
+
+
+def test_closest_approach_counts_only_ticks_at_most_1mm_above_the_top():
+    from reports.metrics import SURFACE_BAND_M, closest_axis_approach
+
+    assert SURFACE_BAND_M == 0.001
+    tips = np.array([[0.0001, 0.0, 0.0011],  # nearest the axis, but 1.1 mm above the top: not counted
+                     [0.003, 0.004, 0.001],  # exactly 1 mm above: counted
+                     [0.006, 0.008, -0.002]])  # in the hole's wall region, 2 mm down
+    assert closest_axis_approach(tips) == pytest.approx(0.005)
+    assert closest_axis_approach(tips[:1]) is None
+
+
+def test_last_phase_prefers_the_outcome_and_no_failures_say_so():
+    from reports.report import failures_section
+    from reports.render import markdown_table
+    from reports.summary import failed_trials, failures_by_phase
+
+    df = pd.DataFrame({"file": ["a", "b", "c", "d"], "status": ["failed", "failed", "incomplete", "success"],
+                       "category": "usb", "instance.instance_id": "usb_a", "agent": "kpam2", "instance.split": "train",
+                       "reason": ["jammed", "jammed", "incomplete", ""], "outcome.phase": ["insert", None, None, None],
+                       "metrics.last_phase": ["slide", "sink", "touch", "insert"],
+                       "metrics.closest_axis_approach_m": [0.0012345, None, 0.0, 0.0]})
+    table = failed_trials(df)
+    assert table["file"].tolist() == ["a", "b"] and table["last phase"].tolist() == ["insert", "sink"]
+    assert table["closest approach to axis (mm)"].tolist()[0] == 1.23
+    assert "| a | usb | usb_a | kpam2 | train | insert | jammed | 1.23 | - | - |" in markdown_table(table)
+    assert failures_by_phase(df).values.tolist() == [["usb", "insert", "jammed", 1], ["usb", "sink", "jammed", 1]]
+    none = failures_section(df[df["status"] != "failed"])
+    assert none.tables == [] and none.text == "None: no finished trial failed."
