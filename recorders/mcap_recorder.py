@@ -40,5 +40,7 @@ class McapRecorder(Recorder):
         w.phase(t, tick["action"].phase)
 
     def finish(self, outcome: dict) -> None:
-        self.writer.finish({k: outcome[k] for k in ("success", "reason", "insertion_depth", "duration", "detail")})
+        # The last phase goes into the outcome metadata too: the report's "where failures end" reads it
+        # there without decoding /agent/phase.
+        self.writer.finish({k: outcome[k] for k in ("success", "reason", "insertion_depth", "duration", "detail", "phase")})
         self.writer = None

@@ -26,9 +26,10 @@ CONTACT_FORCE_N = 1.0
 #: height of the true peg tip above the true hole top (m) up to which a tick counts for the closest
 #: approach to the hole axis: the tip at the fixture's surface or below it. Far above the fixture the
 #: tip's distance to the axis says nothing about the search (it passes over the axis on the way down).
-SURFACE_BAND_M = 0.001
+#: 3 mm: a peg tilted to search rests on the plate with its tip centre 1-3 mm up (radius x sin(tilt)).
+SURFACE_BAND_M = 0.003
 #: bump when the metrics change: every cache is recomputed.
-METRICS_VERSION = 2
+METRICS_VERSION = 3
 CACHE_SUFFIX = ".metrics.json"
 #: points kept of the insertion-depth curve (for the depth-over-time plot without decoding again).
 DEPTH_CURVE_POINTS = 200

@@ -323,7 +323,7 @@ def test_closest_approach_and_deepest_insertion_match_the_raw_messages(landed, t
     assert len(files) == 2 and all(read_trial_info(f).status == "failed" for f in files)
     for f in files:
         tips, _ = _raw_tip_in_hole(f)
-        low = tips[:, 2] <= 0.001
+        low = tips[:, 2] <= 0.003
         assert low.any(), f"{f.name}: the tip never came down to the fixture: no test of the value"
         closest = float(np.hypot(tips[low, 0], tips[low, 1]).min())
         deepest = float(-tips[:, 2].min())
@@ -372,19 +372,19 @@ def test_closest_approach_is_empty_when_the_tip_never_came_down(runs, tmp_path):
     files = sorted(runs.glob("peg_hole_printed_kpam2_*.mcap"))
     for f in files:
         tips, _ = _raw_tip_in_hole(f)
-        assert tips[:, 2].min() > 0.001  # 1.5 s: still approaching, well above the fixture
+        assert tips[:, 2].min() > 0.003  # 1.5 s: still approaching, well above the fixture
         assert np.isnan(df.at[str(f), "metrics.closest_axis_approach_m"])
         assert rows[f.name][7] == "-"
     # ... although high above it the tip passed within a fraction of a millimetre of the axis
     assert min(np.hypot(*_raw_tip_in_hole(f)[0][:, :2].T).min() for f in files) < 0.001
 
 
-def test_closest_approach_counts_only_ticks_at_most_1mm_above_the_top():
+def test_closest_approach_counts_only_ticks_at_most_3mm_above_the_top():
     from reports.metrics import SURFACE_BAND_M, closest_axis_approach
 
-    assert SURFACE_BAND_M == 0.001
-    tips = np.array([[0.0001, 0.0, 0.0011],  # nearest the axis, but 1.1 mm above the top: not counted
-                     [0.003, 0.004, 0.001],  # exactly 1 mm above: counted
+    assert SURFACE_BAND_M == 0.003
+    tips = np.array([[0.0001, 0.0, 0.0031],  # nearest the axis, but 3.1 mm above the top: not counted
+                     [0.003, 0.004, 0.003],  # exactly 3 mm above: counted
                      [0.006, 0.008, -0.002]])  # in the hole's wall region, 2 mm down
     assert closest_axis_approach(tips) == pytest.approx(0.005)
     assert closest_axis_approach(tips[:1]) is None
