@@ -114,12 +114,49 @@ def _load_panda() -> dart.dynamics.Skeleton:
     return robot
 
 
-def build_world(instance: Instance, T_world_hole: np.ndarray, T_hand_peg: np.ndarray, q_arm: np.ndarray) -> PegHoleWorld:
-    world = dart.simulation.World("kpam2_peg_hole")
+def make_peg_body(peg: dart.dynamics.BodyNode, instance: Instance) -> dart.dynamics.ShapeNode:
+    """Give ``peg`` (its frame is ``p_peg_end``) the instance's peg solid, friction and mass. Trials call
+    it on the body welded in the hand; the contact tests call it on a peg of their own."""
+    g = instance.geometry
+    kind, size, T_peg_solid = peg_solid(g)
+    if kind == "box":
+        shape = dart.dynamics.BoxShape(size)
+        volume = float(np.prod(size))
+    else:
+        shape = dart.dynamics.CylinderShape(size[0], size[1])
+        volume = np.pi * size[0] ** 2 * size[1]
+    node = _add_shape(peg, shape, T_peg_solid, instance.friction, [0.2, 0.4, 0.9])
+    mass = float(instance.density * volume)
+    inertia = dart.dynamics.Inertia()
+    inertia.setMass(mass)
+    inertia.setLocalCOM(np.array([0.0, 0.0, g["peg_length"] / 2.0]))
+    inertia.setMoment(shape.computeInertia(mass))
+    peg.setInertia(inertia)
+    return node
+
+
+def build_fixture(instance: Instance, T_world_hole: np.ndarray) -> tuple[dart.dynamics.Skeleton, dart.dynamics.BodyNode]:
+    """The hole fixture of an instance as a static skeleton with its frame at ``T_world_hole``
+    (``p_hole_top``): one body welded to the world, one box shape per box of ``hole_fixture_boxes``.
+    Trials and the contact tests both build it here."""
+    fixture, fixture_body = _static_skeleton("hole_fixture", T_world_hole)
+    for size, T_fixture_box in hole_fixture_boxes(instance.geometry):
+        _add_shape(fixture_body, dart.dynamics.BoxShape(size), T_fixture_box, instance.friction, [0.8, 0.3, 0.3])
+    return fixture, fixture_body
+
+
+def make_world(name: str = "kpam2_peg_hole") -> dart.simulation.World:
+    """An empty world with the trials' physics settings: time step, gravity, collision detector, no sleeping."""
+    world = dart.simulation.World(name)
     world.setTimeStep(TIME_STEP)
     world.setGravity(np.array([0.0, 0.0, -9.81]))
     world.getConstraintSolver().setCollisionDetector(dart.collision.BulletCollisionDetector())
     _disable_sleeping(world)
+    return world
+
+
+def build_world(instance: Instance, T_world_hole: np.ndarray, T_hand_peg: np.ndarray, q_arm: np.ndarray) -> PegHoleWorld:
+    world = make_world()
 
     table, table_body = _static_skeleton("table", se3.make_T(None, [TABLE_CENTER_XY[0], TABLE_CENTER_XY[1], -TABLE_SIZE[2] / 2]))
     _add_shape(table_body, dart.dynamics.BoxShape(np.array(TABLE_SIZE)), np.eye(4), 0.5, [0.6, 0.5, 0.4])
@@ -143,30 +180,13 @@ def build_world(instance: Instance, T_world_hole: np.ndarray, T_hand_peg: np.nda
     robot.setVelocities(np.zeros(robot.getNumDofs()))
 
     hand = robot.getBodyNode(HAND_FRAME)
-    g = instance.geometry
     weld, peg = hand.createWeldJointAndBodyNodePair()
     weld.setName("hand_to_peg")
     weld.setTransformFromParentBodyNode(_iso(T_hand_peg))
     peg.setName("peg")
-    length = g["peg_length"]
-    kind, size, T_peg_solid = peg_solid(g)
-    if kind == "box":
-        shape = dart.dynamics.BoxShape(size)
-        volume = float(np.prod(size))
-    else:
-        shape = dart.dynamics.CylinderShape(size[0], size[1])
-        volume = np.pi * size[0] ** 2 * size[1]
-    _add_shape(peg, shape, T_peg_solid, instance.friction, [0.2, 0.4, 0.9])
-    mass = float(instance.density * volume)
-    inertia = dart.dynamics.Inertia()
-    inertia.setMass(mass)
-    inertia.setLocalCOM(np.array([0.0, 0.0, length / 2.0]))
-    inertia.setMoment(shape.computeInertia(mass))
-    peg.setInertia(inertia)
+    make_peg_body(peg, instance)
 
-    fixture, fixture_body = _static_skeleton("hole_fixture", T_world_hole)
-    for size, T_fixture_box in hole_fixture_boxes(g):
-        _add_shape(fixture_body, dart.dynamics.BoxShape(size), T_fixture_box, instance.friction, [0.8, 0.3, 0.3])
+    fixture, fixture_body = build_fixture(instance, T_world_hole)
 
     for skel in (table, robot, fixture):
         world.addSkeleton(skel)
