@@ -1,0 +1,261 @@
+"""Contact fidelity: the simulator must report peg-wall contact where the geometry puts it, to 10 um.
+
+The fixture is the trials' own (``sim_dart.world.build_fixture``, the code ``build_world`` calls) in a world
+with the trials' settings (``sim_dart.world.make_world``); the peg is a free body of its own skeleton with
+the trials' peg solid (``make_peg_body``). A probe sets the peg's pose, runs one ``world.step()`` and reads
+``world.getLastCollisionResult()``: the contacts the constraint solver acts on, computed at the set pose.
+
+Geometry: ``clearance`` is the total play, so an upright peg centred below any chamfer first touches a
+wall at a lateral offset of clearance / 2. Tilted pegs and pegs in the chamfer band have their thresholds
+computed here from the peg's corners and the walls' planes. Each check asks for no contact 10 um inside
+the threshold and contact 10 um beyond it.
+
+The trials' detector (Bullet) must pass every static check. DART's other detectors are checked too; a
+known defect is an ``xfail(strict=True)``, so a fix shows up as a failure to be looked at.
+
+The last tests are about contacts reported where the geometry has none. Bullet keeps contact points from
+earlier steps (persistent manifolds) and updates their distance along the old normal against the old
+surface point, i.e. against the surface's plane extended past its edge. DART drops the points with
+positive distance, but a point kept after the peg slid past an edge can show a *penetration*: a peg lifted
+above the rim still touches the wall, a peg that slid off the chamfer is still pushed by the slope's plane.
+"""
+
+from __future__ import annotations
+
+import dartpy as dart
+import numpy as np
+import pytest
+
+from kpam2_data import se3
+from sim_dart.objects import load_categories
+from sim_dart.world import _iso, build_fixture, make_peg_body, make_world
+
+TOL = 10e-6  # m: how close to the geometry contact must start
+DETECTORS = {
+    "bullet": dart.collision.BulletCollisionDetector,
+    "fcl": dart.collision.FCLCollisionDetector,
+    "ode": dart.collision.OdeCollisionDetector,
+    "dart": dart.collision.DARTCollisionDetector,
+}
+TRIAL_DETECTOR = make_world().getConstraintSolver().getCollisionDetector().getType()
+
+
+def _instance(instance_id: str):
+    return next(i for insts in load_categories().values() for i in insts if i.instance_id == instance_id)
+
+
+def _detectors(known_bad: dict[str, str] | None = None):
+    """Parameters over all detectors; ``known_bad`` maps a detector to the defect that makes it fail."""
+    known_bad = known_bad or {}
+    assert TRIAL_DETECTOR not in known_bad, "the trials' detector must pass"
+    return [pytest.param(name, id=name, marks=pytest.mark.xfail(reason=known_bad[name], strict=True))
+            if name in known_bad else pytest.param(name, id=name) for name in DETECTORS]
+
+
+class Probe:
+    """The trials' fixture at a trial-like pose and a free peg, in a world of the trials' settings."""
+
+    def __init__(self, instance, detector: str):
+        self.world = make_world("contact_probe")
+        if detector != TRIAL_DETECTOR:
+            self.world.getConstraintSolver().setCollisionDetector(DETECTORS[detector]())
+        assert self.world.getConstraintSolver().getCollisionDetector().getType() == detector
+        self.T_world_hole = se3.make_T(None, [0.5, 0.0, instance.geometry["depth"]])
+        self.fixture, self.fixture_body = build_fixture(instance, self.T_world_hole)
+        self.skel = dart.dynamics.Skeleton("probe_peg")
+        _, self.peg = self.skel.createFreeJointAndBodyNodePair()
+        make_peg_body(self.peg, instance)
+        self.world.addSkeleton(self.fixture)
+        self.world.addSkeleton(self.skel)
+
+    def contacts(self, T_hole_peg: np.ndarray) -> list:
+        """Contacts (point and normal in the hole frame, penetration depth) of one step from this pose at rest."""
+        T = self.T_world_hole @ T_hole_peg
+        self.skel.setPositions(dart.dynamics.FreeJoint.convertToPositions(_iso(T)))
+        self.skel.setVelocities(np.zeros(6))
+        self.world.step()
+        R, p = self.T_world_hole[:3, :3].T, self.T_world_hole[:3, 3]
+        return [(R @ (c.point - p), R @ c.normal, c.penetrationDepth)
+                for c in self.world.getLastCollisionResult().getContacts()]
+
+
+def _in_contact(instance, detector: str, T_hole_peg: np.ndarray) -> bool:
+    return bool(Probe(instance, detector).contacts(T_hole_peg))  # a fresh world: no history
+
+
+def _pose(x: float = 0.0, y: float = 0.0, tip_depth: float = 0.005, R=None) -> np.ndarray:
+    """p_peg_end (the tip) in the hole frame: tip ``tip_depth`` below the top surface."""
+    return se3.make_T(np.eye(3) if R is None else R, [x, y, -tip_depth])
+
+
+def _check_threshold(instance, detector, make_T, threshold: float, what: str) -> None:
+    """No contact at ``threshold - TOL``, contact at ``threshold + TOL`` along the offset of ``make_T``."""
+    inside, beyond = threshold - TOL, threshold + TOL
+    assert not _in_contact(instance, detector, make_T(inside)), f"{what}: contact at {inside * 1e6:.1f} um, geometry {threshold * 1e6:.1f} um"
+    assert _in_contact(instance, detector, make_T(beyond)), f"{what}: no contact at {beyond * 1e6:.1f} um, geometry {threshold * 1e6:.1f} um"
+
+
+def _box_extent_below(g: dict, T_hole_peg: np.ndarray, z_top: float) -> tuple[np.ndarray, np.ndarray]:
+    """(min, max) of x and y over the box peg clipped to z <= z_top (exact: a clipped convex polytope's
+    extremes are its corners below the plane and its edges' crossings of it)."""
+    a, b, L = g["peg_x"], g["peg_y"], g["peg_length"]
+    corners = np.array([[sx * a / 2, sy * b / 2, sz * L] for sx in (-1, 1) for sy in (-1, 1) for sz in (0, 1)])
+    P = corners @ T_hole_peg[:3, :3].T + T_hole_peg[:3, 3]
+    points = [p for p in P if p[2] <= z_top]
+    for i in range(8):
+        for j in range(i + 1, 8):
+            if bin(i ^ j).count("1") == 1 and (P[i, 2] - z_top) * (P[j, 2] - z_top) < 0:  # an edge across the plane
+                t = (z_top - P[i, 2]) / (P[j, 2] - P[i, 2])
+                points.append(P[i] + t * (P[j] - P[i]))
+    points = np.array(points)[:, :2]
+    return points.min(axis=0), points.max(axis=0)
+
+
+# --- upright pegs below the chamfer --------------------------------------------------------------------
+
+SQUARE_DIRECTIONS = {"+x": (1, 0), "-x": (-1, 0), "+y": (0, 1), "-y": (0, -1),
+                     "corner": (1, 1)}  # towards the hole's corner, where the x wall and the y wall boxes meet
+
+
+@pytest.mark.parametrize("detector", _detectors())
+@pytest.mark.parametrize("instance_id", ["square_20", "brick_2x2", "usb_a"])
+def test_box_peg_touches_walls_at_half_clearance(instance_id, detector):
+    inst = _instance(instance_id)
+    half = inst.geometry["clearance"] / 2
+    for name, (ux, uy) in SQUARE_DIRECTIONS.items():
+        _check_threshold(inst, detector, lambda s: _pose(ux * s, uy * s), half, f"{instance_id} {name}")
+
+
+def _round_threshold(g: dict, angle: float) -> float:
+    """The round hole is a polygon of wall faces tangent to the hole's circle; along ``angle`` a centred
+    cylinder first touches the nearest face, at clearance / 2 / cos(angle to that face's normal) (within
+    1 um of the circle's clearance / 2 for 24 faces)."""
+    n = 24
+    delta = (angle + np.pi / n) % (2 * np.pi / n) - np.pi / n
+    return g["clearance"] / 2 / np.cos(delta)
+
+
+@pytest.mark.parametrize("detector", _detectors({"dart": "DART's own detector misses cylinder-box contact on most "
+                                                          "of the round hole's wall boxes (only +x is found)"}))
+def test_round_peg_touches_walls_at_half_clearance(detector):
+    inst = _instance("round_20")
+    for deg in (0.0, 90.0, 180.0, 270.0, 7.5, 52.5):  # 7.5 and 52.5: at a seam between two wall boxes
+        u = np.array([np.cos(np.radians(deg)), np.sin(np.radians(deg))])
+        _check_threshold(inst, detector, lambda s: _pose(*(s * u)), _round_threshold(inst.geometry, np.radians(deg)),
+                         f"round_20 at {deg} deg")
+
+
+# --- tilted box ----------------------------------------------------------------------------------------
+
+TILTS = {  # (R_hole_peg, tip depth)
+    "edge_3deg": (se3.so3_exp([0.0, np.radians(3.0), 0.0]), 0.003),  # about y: the -x lower edge leads
+    # 3.5 degrees about a horizontal axis 75 degrees from x: one lower corner leads
+    "corner_3.5deg": (se3.so3_exp(np.radians(3.5) * np.array([np.cos(np.radians(75)), np.sin(np.radians(75)), 0.0])), 0.002),
+}
+
+
+def test_tilt_geometry_matches_the_closed_form():
+    """The clipped-corner extents give the textbook edge-tilt thresholds (a check of the test's geometry)."""
+    g = _instance("square_20").geometry
+    th, d, a, H = np.radians(3.0), 0.003, g["peg_x"], g["hole_x"]
+    lo, hi = _box_extent_below(g, _pose(0.0, 0.0, d, TILTS["edge_3deg"][0]), 0.0)
+    assert -H / 2 - lo[0] == pytest.approx(-(H / 2 - a / 2 * np.cos(th)), abs=1e-12)  # lower -x edge meets the -x wall
+    assert H / 2 - hi[0] == pytest.approx(H / 2 - a / 2 * np.cos(th) - (d + a / 2 * np.sin(th)) * np.tan(th), abs=1e-12)
+
+
+@pytest.mark.parametrize("detector", _detectors())
+@pytest.mark.parametrize("tilt", list(TILTS))
+def test_tilted_box_touches_wall_and_rim_where_geometry_says(tilt, detector):
+    """A square peg tilted a few degrees, tip 2-3 mm deep, moved along x: its leading lower edge or corner
+    meets the -x wall, and its +x face meets the +x rim edge (the wall's top edge), each where the corners
+    say (free window: edge tilt -113.7 to -70.9 um, corner tilt -112.7 to -40.3 um; upright: +-100 um)."""
+    inst = _instance("square_20")
+    g, (R, depth) = inst.geometry, TILTS[tilt]
+    lo, hi = _box_extent_below(g, _pose(0.0, 0.0, depth, R), 0.0)
+    lower, upper = -g["hole_x"] / 2 - lo[0], g["hole_x"] / 2 - hi[0]  # the free window of x offsets
+    assert upper - lower > 4 * TOL and abs(lower) > g["clearance"] / 2 + TOL  # a window the tilt changes measurably
+    assert -g["hole_y"] / 2 - lo[1] < -TOL and g["hole_y"] / 2 - hi[1] > TOL  # y = 0 is clear of the y walls
+    # Past the -x wall the offset is negative: "beyond" the threshold is more negative.
+    _check_threshold(inst, detector, lambda s: _pose(-s, 0.0, depth, R), -lower, f"{tilt} lower edge on -x wall")
+    _check_threshold(inst, detector, lambda s: _pose(s, 0.0, depth, R), upper, f"{tilt} face on +x rim")
+
+
+# --- the chamfer band ----------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("detector", _detectors())
+@pytest.mark.parametrize("instance_id", ["brick_2x2", "usb_a"])
+def test_peg_in_chamfer_band_touches_the_slope(instance_id, detector):
+    """Tip halfway down the 45-degree chamfer: its lower edge meets the slope at clearance / 2 + chamfer / 2;
+    tip at the chamfer's foot (where the slope plate meets the wall box): clearance / 2."""
+    inst = _instance(instance_id)
+    g = inst.geometry
+    half, ch = g["clearance"] / 2, g["chamfer"]
+    for tip, threshold in ((ch / 2, half + ch / 2), (ch, half)):
+        for name, (ux, uy) in SQUARE_DIRECTIONS.items():
+            _check_threshold(inst, detector, lambda s: _pose(ux * s, uy * s, tip), threshold,
+                             f"{instance_id} tip {tip * 1e3:.2f} mm deep, {name}")
+
+
+# --- contacts where the geometry has none ----------------------------------------------------------------
+
+@pytest.mark.parametrize("instance_id", ["square_20", "usb_a"])
+def test_points_kept_at_positive_distance_are_not_contacts(instance_id):
+    """Bullet keeps a touched wall's points in its manifold after the peg moves 1-80 um away (visible with
+    ``allowNegativePenetrationDepthContacts``), but the solver's step must not report them."""
+    inst = _instance(instance_id)
+    half = inst.geometry["clearance"] / 2
+    probe = Probe(inst, "bullet")
+    solver = probe.world.getConstraintSolver()
+    assert not solver.getCollisionOption().allowNegativePenetrationDepthContacts
+    keep_all = dart.collision.CollisionOption(True, 1000, solver.getCollisionOption().collisionFilter, True)
+    assert probe.contacts(_pose(half + 5e-6))
+    for away in (1e-6, 20e-6, 50e-6, 80e-6):
+        assert probe.contacts(_pose(half - away)) == [], f"contact {away * 1e6:.0f} um from the wall"
+        result = dart.collision.CollisionResult()
+        solver.getCollisionGroup().collide(keep_all, result)
+        depths = [c.penetrationDepth for c in result.getContacts()]
+        assert depths and max(depths) == pytest.approx(-away, abs=0.2e-6)  # kept, at the true distance
+
+
+STALE = "Bullet keeps manifold points after the peg slid past the surface's edge and measures them against the extended plane"
+
+
+@pytest.mark.parametrize("detector", _detectors({"bullet": STALE}) if TRIAL_DETECTOR != "bullet" else
+                         [pytest.param("bullet", marks=pytest.mark.xfail(reason=STALE, strict=True))]
+                         + [pytest.param(d, id=d) for d in DETECTORS if d != "bullet"])
+def test_no_wall_contact_once_lifted_above_the_rim(detector):
+    """An upright square peg touching the +x wall (2 um into its plane), tip 0.3 mm below the rim, lifted in
+    0.1 mm steps: from the top surface up the tip is above the wall, and must not touch it."""
+    inst = _instance("square_20")
+    x = inst.geometry["clearance"] / 2 + 2e-6
+    probe = Probe(inst, detector)
+    assert probe.contacts(_pose(x, 0.0, 0.3e-3))
+    phantom = []
+    for tip in np.arange(-0.2e-3, 0.61e-3, 0.1e-3):  # tip height above the top surface
+        contacts = probe.contacts(_pose(x, 0.0, -tip))
+        if tip > 1e-6 and contacts:
+            phantom.append(f"tip {tip * 1e3:.1f} mm above: {len(contacts)} at {max(c[2] for c in contacts) * 1e6:.1f} um")
+        if abs(tip) > 1e-6:  # a fresh world (no history) agrees with the geometry
+            assert _in_contact(inst, detector, _pose(x, 0.0, -tip)) == (tip < 0)
+    assert not phantom, "; ".join(phantom)
+
+
+@pytest.mark.parametrize("detector", [pytest.param("bullet", marks=pytest.mark.xfail(reason=STALE, strict=True))]
+                         + [pytest.param(d, id=d) for d in DETECTORS if d != "bullet"])
+def test_no_slope_contact_once_past_the_chamfer(detector):
+    """A brick_2x2 peg slides 1 um into the +x chamfer slope down to the chamfer's foot, then goes straight down
+    20 um from the +x wall (it has 25 um each side): no contact anywhere below the chamfer."""
+    inst = _instance("brick_2x2")
+    g = inst.geometry
+    half, ch = g["clearance"] / 2, g["chamfer"]
+    probe = Probe(inst, detector)
+    for tip in np.arange(0.8 * ch, ch, 10e-6):
+        probe.contacts(_pose(half + ch - tip + 1e-6, 0.0, tip))
+    phantom = []
+    for tip in np.arange(ch + 10e-6, ch + 0.6e-3, 10e-6):
+        contacts = probe.contacts(_pose(half - 20e-6, 0.0, tip))
+        if contacts:
+            phantom.append((tip - ch, max(c[2] for c in contacts)))
+    assert not _in_contact(inst, detector, _pose(half - 20e-6, 0.0, ch + 0.1e-3))
+    assert not phantom, (f"{len(phantom)} steps with contact from {phantom[0][0] * 1e6:.0f} to {phantom[-1][0] * 1e6:.0f} um below the "
+                         f"chamfer, reported penetration up to {max(p[1] for p in phantom) * 1e6:.0f} um")
