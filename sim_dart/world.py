@@ -2,7 +2,10 @@
 fixture on the table.
 
 World frame: origin at the robot base on the table top, z up. The table top is z = 0.
-Physics: Bullet collision detector, 1 ms step, sleeping (deactivation) off.
+Physics: ODE collision detector, 1 ms step, sleeping (deactivation) off. ODE, not Bullet: Bullet keeps
+contact points from earlier steps and measures them against a surface's plane extended past its edge, so a
+peg lifted above the rim or slid off the chamfer was still pushed by the wall (tests/test_contact_fidelity.py);
+ODE places first contact as exactly as Bullet and has no such memory.
 """
 
 from __future__ import annotations
@@ -150,7 +153,7 @@ def make_world(name: str = "kpam2_peg_hole") -> dart.simulation.World:
     world = dart.simulation.World(name)
     world.setTimeStep(TIME_STEP)
     world.setGravity(np.array([0.0, 0.0, -9.81]))
-    world.getConstraintSolver().setCollisionDetector(dart.collision.BulletCollisionDetector())
+    world.getConstraintSolver().setCollisionDetector(dart.collision.OdeCollisionDetector())
     _disable_sleeping(world)
     return world
 

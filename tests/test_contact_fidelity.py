@@ -10,7 +10,7 @@ wall at a lateral offset of clearance / 2. Tilted pegs and pegs in the chamfer b
 computed here from the peg's corners and the walls' planes. Each check asks for no contact 10 um inside
 the threshold and contact 10 um beyond it.
 
-The trials' detector (Bullet) must pass every static check. DART's other detectors are checked too; a
+The trials' detector (``make_world``'s) must pass every check. DART's other detectors are checked too; a
 known defect is an ``xfail(strict=True)``, so a fix shows up as a failure to be looked at.
 
 The last tests are about contacts reported where the geometry has none. Bullet keeps contact points from
