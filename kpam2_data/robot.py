@@ -12,6 +12,12 @@ HAND_FRAME = "panda_hand"
 # A comfortable configuration above the table in front of the robot (rad).
 Q_HOME = (0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.785398)
 FINGER_OPENING = 0.02  # m per finger, holding the peg
+TCP_OFFSET = 0.1034  # m, panda_hand -> fingertip centre (panda_hand_tcp)
+# The collision fingers of panda_collision.urdf end in spheres of radius 15 mm centred at the TCP's
+# height, 15 mm outside each finger's joint: they reach this far past the TCP along the hand axis,
+# and stand this far off it sideways (centres), at FINGER_OPENING.
+FINGER_REACH = 0.015  # m
+FINGER_SPHERE_OFFSET = FINGER_OPENING + 0.015  # m
 
 
 @lru_cache(maxsize=1)

@@ -22,7 +22,7 @@ from kpam2_data import se3
 from kpam2_data.fixture import inside_opening
 from kpam2_data.keypoints import OrientedKeypoint
 from kpam2_data.nominal import NominalFrame
-from kpam2_data.robot import ARM_JOINTS, Q_HOME
+from kpam2_data.robot import ARM_JOINTS, FINGER_REACH, FINGER_SPHERE_OFFSET, Q_HOME, TCP_OFFSET
 from kpam2_data.wrench import estimate_wrench_from_joint_torques, wrench_at_keypoint
 from kpam2_data.state import KeypointObservation
 from policies.agents import make_agent
@@ -60,6 +60,13 @@ class TrialConfig:
     grasp_lateral: float = 0.002  # m, max offset of the peg axis from the hand axis
     grasp_yaw_deg: float = 60.0  # max rotation of the peg about its axis in the hand
     grasp_tilt_deg: float = 3.0  # max tilt of the peg axis against the hand axis
+    # How far the peg sticks out of the fingers: enough that fully inserted the fingers stay
+    # grasp_finger_clearance above the fixture, and tilted by grasp_tilt_room_deg about its tip they still
+    # clear the surface the tip touches (the collision fingers reach FINGER_REACH past the TCP); the
+    # rest, at least grasp_min_held, is in the hand.
+    grasp_finger_clearance: float = 0.005  # m
+    grasp_tilt_room_deg: float = 10.0
+    grasp_min_held: float = 0.012  # m
 
     def as_metadata(self) -> dict:
         d = asdict(self)
@@ -123,12 +130,14 @@ def draw_setup(config: TrialConfig, instances: list[Instance], rng: np.random.Ge
     T_world_hole = se3.make_T(se3.rot_z(hole_yaw), [hole_xy[0], hole_xy[1], g["depth"]])
 
     # Grasp: the peg axis (its z, pointing from the tip into the peg) against the hand's approach axis.
-    tcp = 0.1034  # m, panda_hand -> fingertip centre
-    stick_out = rng.uniform(g["depth"] + 0.008, max(g["depth"] + 0.009, g["peg_length"] - 0.012))
+    room = np.deg2rad(config.grasp_tilt_room_deg)
+    shortest = max(g["depth"] + FINGER_REACH + config.grasp_finger_clearance,
+                   (FINGER_REACH + FINGER_SPHERE_OFFSET * np.sin(room) + config.grasp_finger_clearance) / np.cos(room))
+    stick_out = rng.uniform(shortest, max(shortest + 0.001, g["peg_length"] - config.grasp_min_held))
     R_grasp = (np.diag([1.0, -1.0, -1.0]) @ se3.rot_z(np.deg2rad(rng.uniform(-1, 1) * config.grasp_yaw_deg))
                @ se3.random_rotation_of_angle(rng, np.deg2rad(rng.uniform(0, config.grasp_tilt_deg))))
     lateral = np.append(rng.uniform(-1, 1, 2) * config.grasp_lateral, 0.0)
-    T_hand_peg = se3.make_T(R_grasp, lateral + [0.0, 0.0, tcp + stick_out])
+    T_hand_peg = se3.make_T(R_grasp, lateral + [0.0, 0.0, TCP_OFFSET + stick_out])
 
     # Perception: one detection of each keypoint (the peg with the arm at home).
     q_home = np.array(Q_HOME)
