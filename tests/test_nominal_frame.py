@@ -123,7 +123,9 @@ def test_the_sequence_exercises_every_phase(recorded):
     sequence, twists, phases, _ = recorded
     order = [p for p, _ in itertools.groupby(phases)]
     assert set(order) == ALL_PHASES, order
-    assert order[:8] == ["approach", "touch", "measure", "slide", "sink", "lock", "straighten", "insert"], order
+    # the lowest point measured tilted one way, then the other (the tip centre), then the search
+    assert order[:13] == ["approach", "touch", "measure"] * 2 + ["approach", "touch", "slide", "sink", "lock",
+                                                                 "straighten", "insert"], order
     assert max(np.linalg.norm(w[:3]) for _, _, w in sequence) > 3.0  # real contact forces in the run
     assert np.ptp(twists, axis=0).min() > 1e-4  # every twist component moves
 

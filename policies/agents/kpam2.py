@@ -10,21 +10,27 @@ Strategy, each step a phase:
 1. ``approach``: tilt the peg so its lowest point (a corner, or the rim of a round peg) points along
    ``d`` in the hole's plane, and go above a spot well outside the believed opening, on the +d side.
 2. ``touch``: guarded descent until the filtered contact force passes ``touch_force``.
-3. ``measure``: press lightly and read where the contact is from the wrench at the keypoint
+3. ``measure``: press, free sideways, and read where the contact is from the wrench at the keypoint
    (tau = r x f): that is the lowest point relative to p_peg_end. It absorbs the peg's own
-   perception error, since the keypoint is tracked with that same error.
+   perception error, since the keypoint is tracked with that same error. Then lift, tilt the other
+   way (-d) and measure again: the end of a peg is centrally symmetric, so the two lowest points lie
+   symmetric about its centre, and every compliance from then on acts about that centre instead of
+   about the keypoint, which is off by the perception error.
 4. ``slide``: drag the peg along -d through the believed centre, pressing lightly, the lowest point
    trailing (pushed ahead, a tilted peg wedges under friction). When the lowest point crosses into the
-   opening the peg dips, or, in a narrow one, catches the far edge and tips up: that is the hole. Crossing without a dip means the line missed the opening:
-   ``approach`` again on the next parallel line.
+   opening the peg dips (a drop within a short window, so a slow drift of the tracked keypoint is no
+   dip), or, in a narrow one, catches the far edge and tips up: that is the hole. Crossing without a
+   dip means the line missed the opening: ``approach`` again on the next parallel line.
 5. ``sink``: press straight down for a moment, so a lowest point just over the rim slides into the
    opening far enough to catch on its wall.
    ``lock``: push back along +d and down under force control: the lowest point, now below the rim,
-   settles into the hole's corner (or against a round wall). Pushed 5 mm along the surface without
-   going down, it was not the hole: ``approach`` the next line.
+   settles into the hole's corner (or against a round wall). If it rises instead, it is riding up a
+   chamfer: that is the lead-in, and from then on the peg is only pressed down, free sideways. Pushed
+   5 mm along the surface without going down, it was not the hole: ``approach`` the next line.
 6. ``straighten``: rotate upright about the contact point, still pushing into the corner.
-7. ``insert``: push down under compliance in every other direction (translation and rotation), with
-   periodic feed-forward pushes.
+7. ``insert``: push down under compliance in every other direction (translation and rotation, about
+   the tip centre), no faster than ``insert_speed``, the lateral anchor circling by a tenth of a
+   millimetre, with periodic feed-forward pushes.
 """
 
 from __future__ import annotations
@@ -44,7 +50,7 @@ class Kpam2Config:
     tilt_deg: float = 8.0
     corner_direction_deg: float = 225.0  # d, in the nominal x-y plane
     approach_height: float = 0.02  # m above the believed hole top
-    touch_distance: float = 0.045  # m from the believed centre, on the +d side, where the search begins
+    touch_distance: float = 0.06  # m from the believed centre, on the +d side, where the search begins
     expected_error: float = 0.012  # m: how far past the believed centre a slide goes before it counts as a miss
     pass_spacing: float = 0.002  # m between parallel search lines
     max_passes: int = 9
@@ -53,7 +59,9 @@ class Kpam2Config:
     press_force: float = 3.0  # N, normal force while searching
     slide_speed: float = 0.01  # m/s
     stall_force: float = 3.5  # N of lateral resistance: the slide is caught on something
-    dip_depth: float = 0.0001  # m below the surface where it was touched: the lowest point is in the opening
+    dip_depth: float = 0.0001  # m: a drop this deep within dip_window means the lowest point is in the opening
+    dip_window: float = 0.3  # s: the drop is taken against the highest point of this window, so a slow
+    # drift of the tracked keypoint over a long slide (0.1 mm in 1.3 s was seen) is not a dip
     catch_rise: float = 0.0005  # m above the surface: the dragged lowest point caught in the opening
     hop_height: float = 0.0006  # m: lift over a bump in the surface
     hop_length: float = 0.0015  # m
@@ -64,19 +72,26 @@ class Kpam2Config:
     lock_max_time: float = 4.0  # s
     lock_max_travel: float = 0.005  # m: pushed this far with no descent, the dip was not the hole
     lock_min_descent: float = 0.0005  # m below the touched surface that a lowest point caught in the opening reaches
+    climb_rise: float = 0.0003  # m: pushed into the corner, a lowest point that rises this much rides up a
+    # chamfer (a wall would stop it): the chamfer is the lead-in, so the peg is only pressed down from then on
     sink_time: float = 0.3  # s: after a dip, press straight down so the lowest point sinks below the rim
     straighten_rate_deg: float = 4.0  # deg/s
     insert_force: float = 6.0  # N
+    insert_speed: float = 0.004  # m/s: the most the insertion descends; faster, a peg a few tenths of a
+    # degree off the axis wedges before the contact torque has turned it
     wall_backoff: float = 0.00002  # m the peg moves back from the hole's corner before it pushes in
     insert_lateral_admittance: float = 0.004  # m/s per N sideways while inserting
     rot_compliance: float = 0.15  # rad per N m of contact torque, in contact with the hole
+    insert_dither: float = 0.0001  # m: radius of the small circle the lateral anchor runs while inserting
+    insert_dither_hz: float = 2.0
     admittance: float = 0.004  # m/s per N of force error
     position_gain: float = 4.0  # 1/s
     rotation_gain: float = 3.0  # 1/s
     max_speed: float = 0.03  # m/s
     max_rot_speed: float = 0.5  # rad/s
     filter_time: float = 0.03  # s, low-pass on the wrench before any threshold
-    measure_time: float = 0.3  # s
+    measure_time: float = 0.8  # s: wrist force noise (0.1 N at ~0.15 m) is ~0.015 N m at the keypoint per reading
+    measure_force: float = 5.0  # N pressed while measuring where the contact is
     switch_period: float = 0.5  # s: closed-loop, then feed-forward for feedforward_time
     feedforward_time: float = 0.1  # s
     feedforward_speed: float = 0.004  # m/s down
@@ -98,6 +113,7 @@ class Kpam2Agent:
         self.n = np.array([-self.d[1], self.d[0], 0.0])  # across the search lines
         self.u = np.cross([0.0, 0.0, 1.0], self.d)  # tilt axis: rotating +tilt about it lowers the d side
         self.R_tilt = se3.so3_exp(self.u * np.deg2rad(config.tilt_deg))
+        self.R_tilt_back = se3.so3_exp(-self.u * np.deg2rad(config.tilt_deg))  # lowest point on the -d side
 
     # --- interface --------------------------------------------------------------------------------
     def reset(self, obs: KeypointObservation) -> None:
@@ -105,6 +121,11 @@ class Kpam2Agent:
         self.phase_start = obs.t
         self.f_filtered = np.zeros(6)
         self.r_contact = None  # lowest point relative to p_peg_end (nominal axes)
+        self.r_back = None  # the lowest point with the peg tilted the other way (nominal axes)
+        self.c_tip = np.zeros(3)  # centre of the peg's end relative to p_peg_end, in the keypoint frame
+        self.R_search = self.R_tilt
+        self.recent_z: list[tuple[float, float]] = []
+        self.R_hold = np.eye(3)
         self.z_contact = None
         self.pass_index = 0
         self.samples: list[np.ndarray] = []
@@ -114,8 +135,11 @@ class Kpam2Agent:
         self.hop_target = None
         self.lock_anchor = None
         self.lock_start = None
+        self.lock_low_z = np.inf
+        self.on_chamfer = False
         self.lock_still_since = obs.t
         self.insert_anchor = None
+        self.insert_z0 = 0.0
 
     def config_dict(self) -> dict:
         return asdict(self.config)
@@ -135,6 +159,7 @@ class Kpam2Agent:
     def _goto(self, phase: str, obs: KeypointObservation) -> None:
         self.phase, self.phase_start = phase, obs.t
         self.samples = []
+        self.recent_z = []
 
     def _elapsed(self, obs) -> float:
         return obs.t - self.phase_start
@@ -164,39 +189,51 @@ class Kpam2Agent:
     # --- phases -----------------------------------------------------------------------------------
     def _approach(self, obs):
         c = self.config
-        if self.r_contact is None:
+        if self.r_back is None:
             target = c.touch_distance * self.d
         else:
             target = self._line_start() - self.r_contact
         target = target + np.array([0.0, 0.0, c.approach_height if self.z_contact is None else self.z_contact + 0.003])
-        twist = self._servo(obs, target, self.R_tilt)
+        twist = self._servo(obs, target, self.R_search)
         if np.linalg.norm(target - obs.p_peg_end.position) < 1e-3 and np.linalg.norm(twist[3:]) < c.rotation_gain * 0.01:
             self._goto("touch", obs)
         return twist
 
     def _touch(self, obs):
         c = self.config
-        twist = self._servo(obs, obs.p_peg_end.position, self.R_tilt)
+        twist = self._servo(obs, obs.p_peg_end.position, self.R_search)
         twist[2] = -c.touch_speed
         if self.f_filtered[2] > c.touch_force:
             if not self.hopping:
                 self.z_contact = float(obs.p_peg_end.position[2])
             self.hopping = False
-            self._goto("measure" if self.r_contact is None else "slide", obs)
+            self._goto("measure" if self.r_back is None else "slide", obs)
         return twist
 
     def _measure(self, obs):
+        """Read where the lowest point is (tau = r x f), tilted towards +d, then towards -d. A peg's end is
+        centrally symmetric (square, rectangle, disc), so the two lowest points lie symmetric about its
+        centre: their midpoint is the true centre of the end relative to the tracked keypoint, which
+        carries the peg's perception error. Compliance acts about that centre (``_tip_wrench``)."""
         c = self.config
-        twist = self._servo(obs, obs.p_peg_end.position, self.R_tilt)
-        twist[:2] = 0.0
-        twist[2] = self._press_z(c.press_force)
-        if self._elapsed(obs) > 0.1:
+        twist = self._servo(obs, obs.p_peg_end.position, self.R_search)
+        # Sideways free: a lateral force below the keypoint (by an unknown height) would bias r.
+        twist[:2] = c.admittance * self.f_filtered[:2]
+        twist[2] = self._press_z(c.measure_force)
+        if self._elapsed(obs) > 0.2:
             self.samples.append(obs.wrench.copy())
         if self._elapsed(obs) > c.measure_time:
             f = np.mean(self.samples, axis=0)
             fz = max(f[2], 1e-3)
-            self.r_contact = np.array([-f[4] / fz, f[3] / fz, 0.0])
-            self._goto("slide", obs)
+            r = np.array([-f[4] / fz, f[3] / fz, 0.0])
+            if self.r_back is None and self.R_search is self.R_tilt:
+                self.r_contact, self.R_search = r, self.R_tilt_back
+                self._goto("approach", obs)  # lift, tilt the other way, touch again
+            else:
+                self.r_back = r
+                self.c_tip = (self.r_contact + self.r_back) / 2.0  # upright: nominal axes = keypoint axes
+                self.R_search = self.R_tilt
+                self._goto("approach", obs)
         return twist
 
     def _slide(self, obs):
@@ -208,9 +245,12 @@ class Kpam2Agent:
         twist[2] = self._press_z(c.press_force)
         resisting = float(self.f_filtered[:3] @ self.d)
         z = float(obs.p_peg_end.position[2])
-        if (z < self.z_contact - c.dip_depth or z > self.z_contact + c.catch_rise) and self._elapsed(obs) > 0.1:
+        self.recent_z = [(t, zz) for t, zz in self.recent_z if obs.t - t <= c.dip_window] + [(obs.t, z)]
+        dipped = z < max(zz for _, zz in self.recent_z) - c.dip_depth
+        if (dipped or z > self.z_contact + c.catch_rise) and self._elapsed(obs) > 0.1:
             # Dipped into the opening, or (a narrow one) caught its far edge and tipped up over it.
             self.lock_start = obs.p_peg_end.position[:2].copy()
+            self.lock_low_z, self.on_chamfer = np.inf, False
             self._goto("sink", obs)
         elif resisting > c.stall_force and self._elapsed(obs) > 0.2:
             # Caught on the surface itself (an edge in the fixture's top, debris): hop over it.
@@ -228,15 +268,25 @@ class Kpam2Agent:
             self._goto("touch", obs)
         return twist
 
-    def _corner_push(self, obs, lateral_force: float, down_force: float) -> np.ndarray:
+    def _corner_push(self, obs) -> np.ndarray:
+        """Into the hole's corner along +d, pressing lightly; on a chamfer, straight down and free sideways."""
         c = self.config
-        f_des = np.concatenate([-lateral_force * self.d[:2], [down_force]])
+        lateral, down = (0.0, c.press_force) if self.on_chamfer else (c.lock_force, c.lock_down_force)
+        f_des = np.concatenate([-lateral * self.d[:2], [down]])
         return c.admittance * (self.f_filtered[:3] - f_des)
+
+    def _tip_wrench(self, obs) -> np.ndarray:
+        """The filtered contact wrench about the measured centre of the peg's end instead of the tracked
+        keypoint: about a point 5 mm off, a 6 N push alone reads as 0.03 N m and the compliance turns
+        the peg by a fraction of a degree, more than a 0.05 mm clearance allows."""
+        f = self.f_filtered
+        c = obs.p_peg_end.rotation @ self.c_tip
+        return np.concatenate([f[:3], f[3:] - se3.cross(c, f[:3])])
 
     def _compliant_servo(self, obs, R_nominal: np.ndarray) -> np.ndarray:
         """Hold a rotation, yielding to the contact torque like a spring (bounded: the peg cannot walk
         itself into a jam), translation left to the caller."""
-        R_target = se3.so3_exp(self.config.rot_compliance * self.f_filtered[3:]) @ R_nominal
+        R_target = se3.so3_exp(self.config.rot_compliance * self._tip_wrench(obs)[3:]) @ R_nominal
         return self._servo(obs, obs.p_peg_end.position, R_target)
 
     def _sink(self, obs):
@@ -267,7 +317,12 @@ class Kpam2Agent:
     def _lock(self, obs):
         c = self.config
         twist = self._compliant_servo(obs, self.R_tilt)
-        twist[:3] = self._corner_push(obs, c.lock_force, c.lock_down_force)
+        twist[:3] = self._corner_push(obs)
+        z = float(obs.p_peg_end.position[2])
+        self.lock_low_z = min(self.lock_low_z, z)
+        if z > self.lock_low_z + c.climb_rise and not self.on_chamfer:
+            self.on_chamfer = True
+            self.lock_anchor = None
         if self._slid_off(obs):
             return twist
         # Settled once the keypoint has stopped: the lowest point sits in the hole's corner.
@@ -285,7 +340,7 @@ class Kpam2Agent:
         R_target = se3.so3_exp(self.u * self.tilt)
         twist = self._compliant_servo(obs, R_target)
         # Rotate about the contact point, so the lowest point stays where it is.
-        twist[:3] = -se3.cross(twist[3:], self.r_contact) + self._corner_push(obs, c.lock_force, c.lock_down_force)
+        twist[:3] = -se3.cross(twist[3:], self.r_contact) + self._corner_push(obs)
         if self._slid_off(obs):
             return twist
         if self.tilt <= 0.0 and np.linalg.norm(se3.so3_log(obs.p_peg_end.rotation)[:2]) < np.deg2rad(0.3):
@@ -303,11 +358,21 @@ class Kpam2Agent:
         if self.insert_anchor is None:
             # Off the walls by a hair: flush against them the peg catches on the edges at the rim.
             self.insert_anchor = obs.p_peg_end.position[:2] - c.wall_backoff * self.d[:2]
-        lateral = c.position_gain * (self.insert_anchor - obs.p_peg_end.position[:2])
+            self.R_hold = obs.p_peg_end.rotation.copy()
+            self.insert_z0 = float(obs.p_peg_end.position[2])
+        # A peg whose end rests on the edge where chamfer meets bore, a few hundredths of a millimetre
+        # too far out, feels only a vertical force: no compliance moves it. The anchor circles the
+        # believed centre so the end passes over the bore and drops in.
+        phase = 2 * np.pi * c.insert_dither_hz * self._elapsed(obs)
+        anchor = self.insert_anchor + c.insert_dither * np.array([np.cos(phase) - 1.0, np.sin(phase)])
+        lateral = c.position_gain * (anchor - obs.p_peg_end.position[:2])
         twist[:2] = lateral + c.insert_lateral_admittance * self.f_filtered[:2]
-        twist[2] = self._press_z(c.insert_force)
-        twist[3:] = self._compliant_servo(obs, np.eye(3))[3:]
-        stuck_on_top = self._elapsed(obs) > 3.0 and obs.p_peg_end.position[2] > self.z_contact - 0.001
+        twist[2] = max(self._press_z(c.insert_force), -c.insert_speed)
+        # Yield to the contact torque about the tip centre around the orientation the insertion began
+        # with (straightened against the walls), not the perceived axis, off by the perception's error.
+        twist[3:] = self._compliant_servo(obs, self.R_hold)[3:]
+        # Not 1 mm further down after 3 s: standing on the rim (or stuck at the entrance): search again.
+        stuck_on_top = self._elapsed(obs) > 3.0 and obs.p_peg_end.position[2] > self.insert_z0 - 0.001
         if obs.p_peg_end.position[2] > self.z_contact + 0.004 or stuck_on_top:
             self.pass_index = (self.pass_index + 1) % c.max_passes
             self._goto("approach", obs)
