@@ -27,12 +27,13 @@ pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
+def runs(tmp_path_factory, record_first):
     """Three successful kpam2 trials, one failed open-loop trial and one killed (incomplete) trial."""
     out = tmp_path_factory.mktemp("runs")
-    for seed in (3, 4, 8):  # trial 0 of these seeds inserts on a training instance in 13-16 s
-        assert record_main(["--category", "printed", "--agent", "kpam2", "--split", "train", "--trials", "1",
-                            "--seed", str(seed), "--time-limit", "20", "--quiet", "--no-table", "--out", str(out)]) == 0
+    kpam2 = ["--category", "printed", "--agent", "kpam2", "--split", "train", "--time-limit", "25"]
+    seeds = iter(range(60))  # three different successful trials, whichever seeds the judge passes
+    for _ in range(3):
+        record_first(out, "success", kpam2, seeds=seeds)
     assert record_main(["--category", "printed", "--agent", "open_loop", "--trials", "1", "--seed", "7",
                         "--time-limit", "1.0", "--quiet", "--no-table", "--out", str(out)]) == 0
     whole = sorted(out.glob("*kpam2*.mcap"))[0].read_bytes()

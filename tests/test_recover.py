@@ -15,17 +15,14 @@ from rosbags.highlevel import AnyReader
 from kpam2_data.mcap_format import TrialFileError, read_trial_info
 from kpam2_data.recover import RECOVERED_METADATA, default_output, main, recover_trial
 from kpam2_data.trial_arrays import load_trial
-from recorders.cli import main as record
 
 
 @pytest.fixture(scope="module")
-def trial_file(tmp_path_factory) -> Path:
-    """A real successful trial of about 13 s (several 256 KiB chunks)."""
+def trial_file(tmp_path_factory, record_first) -> Path:
+    """A real successful trial (10-25 s: several 256 KiB chunks)."""
     out = tmp_path_factory.mktemp("runs")
-    assert record(["--category", "printed", "--agent", "kpam2", "--split", "train", "--trials", "1", "--seed", "3",
-                   "--time-limit", "15",
-                   "--quiet", "--no-table", "--out", str(out)]) == 0
-    return next(out.glob("*.mcap"))
+    return record_first(out, "success", ["--category", "printed", "--agent", "kpam2", "--split", "train",
+                                         "--time-limit", "25"])
 
 
 def cut_copy(trial: Path, folder: Path, fraction: float) -> Path:

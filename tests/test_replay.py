@@ -16,7 +16,6 @@ import pytest
 
 from kpam2_data import se3
 from kpam2_data.trial_arrays import load_trial
-from recorders.cli import main as record
 from reports.replay import ENTITIES, display_frames, main, replay_trial
 from reports.robot_model import frame_poses, load_panda
 
@@ -25,15 +24,12 @@ RERUN_ENV = {**os.environ, "CI": "1"}  # the rerun CLI sends no usage analytics 
 
 
 @pytest.fixture(scope="module")
-def trials(tmp_path_factory) -> dict[str, Path]:
+def trials(tmp_path_factory, record_first) -> dict[str, Path]:
     out = tmp_path_factory.mktemp("runs")
-    # seed 3 on a training instance: kpam2 inserts in about 13 s; open_loop jams into a safety stop
-    assert record(["--category", "printed", "--agent", "kpam2", "--split", "train", "--trials", "1", "--seed", "3",
-                   "--time-limit", "15", "--quiet", "--no-table", "--out", str(out)]) == 0
-    assert record(["--category", "printed", "--agent", "open_loop", "--trials", "1", "--seed", "3", "--time-limit", "10",
-                   "--quiet", "--no-table", "--out", str(out)]) == 0
-    files = sorted(out.glob("*.mcap"))
-    return {"success": next(f for f in files if "_kpam2_" in f.name), "failed": next(f for f in files if "open-loop" in f.name)}
+    # a kpam2 trial that inserts and an open-loop one that fails (jams, a safety stop), as the judge says
+    return {"success": record_first(out, "success", ["--category", "printed", "--agent", "kpam2", "--split", "train",
+                                                     "--time-limit", "25"]),
+            "failed": record_first(out, "failed", ["--category", "printed", "--agent", "open_loop", "--time-limit", "10"])}
 
 
 def rrd_chunks(path: Path) -> Counter:
