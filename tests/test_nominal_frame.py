@@ -22,10 +22,10 @@ from kpam2_data.state import KeypointObservation
 from policies.agents import make_agent
 
 DT = 0.01  # the agent's 100 Hz
-N_STEPS = 1600
+N_STEPS = 2500  # 25 s: the search measures twice and descends slowly near the surface
 HALF_HOLE = 0.0101
 CORNERS = [np.array([sx * 0.01, sy * 0.01, 0.0]) for sx in (1, -1) for sy in (1, -1)]
-STIFFNESS, FRICTION, VISCOUS, DEPTH = 3000.0, 0.3, 200.0, 0.02
+STIFFNESS, FRICTION, VISCOUS, DEPTH = 10000.0, 0.3, 200.0, 0.02  # N/m: a softer top lets a corner pushed sideways rise like one on a chamfer
 ALL_PHASES = {"approach", "touch", "measure", "slide", "sink", "lock", "straighten", "insert"}
 
 

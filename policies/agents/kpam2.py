@@ -55,6 +55,9 @@ class Kpam2Config:
     pass_spacing: float = 0.002  # m between parallel search lines
     max_passes: int = 9
     touch_speed: float = 0.008  # m/s
+    touch_slow_speed: float = 0.003  # m/s near the surface: at 8 mm/s a stiff arm's touch-down read 100-170 N
+    slow_above: float = 0.0015  # m above the height of the last touch where the slow descent begins
+    first_slow_height: float = 0.010  # m above the believed hole top where the first descent slows
     touch_force: float = 2.0  # N
     press_force: float = 3.0  # N, normal force while searching
     slide_speed: float = 0.01  # m/s
@@ -69,13 +72,19 @@ class Kpam2Config:
     lock_down_force: float = 0.3  # N: just enough to keep the lowest point below the rim
     lock_time: float = 0.3  # s the keypoint must stay within lock_still_distance to count as settled
     lock_still_distance: float = 0.0002  # m
+    lock_force_tolerance: float = 1.0  # N between the wanted and the measured corner force, sideways
     lock_max_time: float = 4.0  # s
     lock_max_travel: float = 0.005  # m: pushed this far with no descent, the dip was not the hole
     lock_min_descent: float = 0.0005  # m below the touched surface that a lowest point caught in the opening reaches
     climb_rise: float = 0.0003  # m: pushed into the corner, a lowest point that rises this much rides up a
-    # chamfer (a wall would stop it): the chamfer is the lead-in, so the peg is only pressed down from then on
+    # chamfer (a wall would stop it): from then on the push into the corner is as hard down as sideways
+    # (45 deg), which no friction lets ride up a 45-deg chamfer, while it still slides along one
+    chamfer_push: float = 3.0  # N, sideways and down each, on a chamfer
     sink_time: float = 0.3  # s: after a dip, press straight down so the lowest point sinks below the rim
     straighten_rate_deg: float = 4.0  # deg/s
+    straighten_extra_time: float = 2.0  # s past upright that the rotation may take to settle before inserting
+    push_speed: float = 0.004  # m/s, the most the corner push moves: the peg meets the wall no faster (an
+    # uncapped 5 N push ran at 20 mm/s and the wall read 100-170 N for a tick)
     insert_force: float = 6.0  # N
     insert_speed: float = 0.004  # m/s: the most the insertion descends; faster, a peg a few tenths of a
     # degree off the axis wedges before the contact torque has turned it
@@ -183,8 +192,12 @@ class Kpam2Agent:
         offset = self.config.pass_spacing * ((k + 1) // 2) * (1 if k % 2 else -1) if k else 0.0
         return self._reach() * self.d + offset * self.n
 
-    def _press_z(self, force: float) -> float:
-        return self.config.admittance * (self.f_filtered[2] - force)
+    def _press_z(self, force: float, max_descent: float | None = None) -> float:
+        """Vertical speed that presses with ``force``, descending no faster than ``max_descent``
+        (default the slow touch speed): a corner that drops into the opening loses its contact force,
+        and an uncapped admittance sent it down at 12 mm/s into a 100 N landing."""
+        c = self.config
+        return max(c.admittance * (self.f_filtered[2] - force), -(max_descent or c.touch_slow_speed))
 
     # --- phases -----------------------------------------------------------------------------------
     def _approach(self, obs):
@@ -195,6 +208,8 @@ class Kpam2Agent:
             target = self._line_start() - self.r_contact
         target = target + np.array([0.0, 0.0, c.approach_height if self.z_contact is None else self.z_contact + 0.003])
         twist = self._servo(obs, target, self.R_search)
+        if obs.p_peg_end.position[2] < target[2] - 0.001:
+            twist[:2] = 0.0  # off the surface first: dragged sideways at speed, the lowest point struck edges
         if np.linalg.norm(target - obs.p_peg_end.position) < 1e-3 and np.linalg.norm(twist[3:]) < c.rotation_gain * 0.01:
             self._goto("touch", obs)
         return twist
@@ -202,7 +217,8 @@ class Kpam2Agent:
     def _touch(self, obs):
         c = self.config
         twist = self._servo(obs, obs.p_peg_end.position, self.R_search)
-        twist[2] = -c.touch_speed
+        slow_below = c.first_slow_height if self.z_contact is None else self.z_contact + c.slow_above
+        twist[2] = -(c.touch_slow_speed if obs.p_peg_end.position[2] < slow_below else c.touch_speed)
         if self.f_filtered[2] > c.touch_force:
             if not self.hopping:
                 self.z_contact = float(obs.p_peg_end.position[2])
@@ -268,12 +284,16 @@ class Kpam2Agent:
             self._goto("touch", obs)
         return twist
 
-    def _corner_push(self, obs) -> np.ndarray:
-        """Into the hole's corner along +d, pressing lightly; on a chamfer, straight down and free sideways."""
+    def _corner_force(self) -> np.ndarray:
+        """The contact force wanted from the hole's corner: along -d (the peg pushes along +d), pressing
+        lightly; on a chamfer, as much down as sideways."""
         c = self.config
-        lateral, down = (0.0, c.press_force) if self.on_chamfer else (c.lock_force, c.lock_down_force)
-        f_des = np.concatenate([-lateral * self.d[:2], [down]])
-        return c.admittance * (self.f_filtered[:3] - f_des)
+        lateral, down = (c.chamfer_push, c.chamfer_push) if self.on_chamfer else (c.lock_force, c.lock_down_force)
+        return np.concatenate([-lateral * self.d[:2], [down]])
+
+    def _corner_push(self, obs) -> np.ndarray:
+        c = self.config
+        return _clip_norm(c.admittance * (self.f_filtered[:3] - self._corner_force()), c.push_speed)
 
     def _tip_wrench(self, obs) -> np.ndarray:
         """The filtered contact wrench about the measured centre of the peg's end instead of the tracked
@@ -325,9 +345,11 @@ class Kpam2Agent:
             self.lock_anchor = None
         if self._slid_off(obs):
             return twist
-        # Settled once the keypoint has stopped: the lowest point sits in the hole's corner.
+        # Settled once the keypoint has stopped with the walls pushing back as asked: the lowest point
+        # sits in the hole's corner (stopped short of that force, friction holds it: push on).
         p = obs.p_peg_end.position[:2]
-        if self.lock_anchor is None or np.linalg.norm(p - self.lock_anchor) > c.lock_still_distance:
+        pushed_back = np.linalg.norm(self.f_filtered[:2] - self._corner_force()[:2]) < c.lock_force_tolerance
+        if self.lock_anchor is None or np.linalg.norm(p - self.lock_anchor) > c.lock_still_distance or not pushed_back:
             self.lock_anchor, self.lock_still_since = p.copy(), obs.t
         if obs.t - self.lock_still_since > c.lock_time or self._elapsed(obs) > c.lock_max_time:
             self.lock_anchor = None
@@ -343,7 +365,10 @@ class Kpam2Agent:
         twist[:3] = -se3.cross(twist[3:], self.r_contact) + self._corner_push(obs)
         if self._slid_off(obs):
             return twist
-        if self.tilt <= 0.0 and np.linalg.norm(se3.so3_log(obs.p_peg_end.rotation)[:2]) < np.deg2rad(0.3):
+        upright = np.linalg.norm(se3.so3_log(obs.p_peg_end.rotation)[:2]) < np.deg2rad(0.3)
+        # A peg the rim keeps from turning fully upright goes on to insert, which searches again if it is stuck.
+        settled_time = c.tilt_deg / c.straighten_rate_deg + c.straighten_extra_time
+        if self.tilt <= 0.0 and (upright or self._elapsed(obs) > settled_time):
             self.insert_anchor = None
             self._goto("insert", obs)
         return twist
@@ -367,7 +392,7 @@ class Kpam2Agent:
         anchor = self.insert_anchor + c.insert_dither * np.array([np.cos(phase) - 1.0, np.sin(phase)])
         lateral = c.position_gain * (anchor - obs.p_peg_end.position[:2])
         twist[:2] = lateral + c.insert_lateral_admittance * self.f_filtered[:2]
-        twist[2] = max(self._press_z(c.insert_force), -c.insert_speed)
+        twist[2] = self._press_z(c.insert_force, c.insert_speed)
         # Yield to the contact torque about the tip centre around the orientation the insertion began
         # with (straightened against the walls), not the perceived axis, off by the perception's error.
         twist[3:] = self._compliant_servo(obs, self.R_hold)[3:]
