@@ -46,7 +46,7 @@ class TrialConfig:
     sensor_noise: SensorNoise = SensorNoise()
     split: str | None = None  # draw only instances of this split ("train" / "heldout"), or any
     time_limit: float = 40.0  # s of sim time
-    force_limit: float = 60.0  # N on the tared wrist force: the force guard
+    force_limit: float = 60.0  # N on the tared wrist force, every reading (no filter), as a runner's guard sees it
     joint_limit_margin: float = 0.01  # rad
     success_depth_fraction: float = 0.8  # success: the peg tip this fraction of the hole depth inside
     start_height: float = 0.03  # m: pick-and-place target of the perceived peg above the perceived hole
@@ -227,7 +227,6 @@ def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: 
     below_top_limit = g.get("chamfer", 0.0) + 0.001
     q_lo, q_hi = controller.q_lower + config.joint_limit_margin, controller.q_upper - config.joint_limit_margin
     T_hole_world = se3.T_inv(T_world_hole)
-    force_filtered = 0.0
     depth = 0.0
     phase = ""
     for step in range(n_steps + 1):
@@ -262,8 +261,9 @@ def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: 
                 "T_world_hand": sim.hand_in_world(), "T_world_peg_true": T_world_peg_true, "insertion_depth": depth,
             })
             phase = out.phase
-            alpha = 0.25
-            force_filtered += alpha * (float(np.linalg.norm(reading.wrench_wrist[:3] - tare[:3])) - force_filtered)
+            # The guard acts on each F/T reading, as a real runner's does: a low-pass of 35 ms let
+            # one-tick contact peaks of 100-170 N through.
+            force = float(np.linalg.norm(reading.wrench_wrist[:3] - tare[:3]))
             if depth >= depth_needed and in_opening:
                 outcome = ("success", f"inserted {depth * 1000:.1f} mm")
                 break
@@ -271,8 +271,8 @@ def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: 
                 off = np.hypot(tip_in_hole[0], tip_in_hole[1])
                 outcome = ("missed_hole", f"peg tip {depth * 1000:.1f} mm below the fixture top, {off * 1000:.0f} mm off the hole axis")
                 break
-            if force_filtered > config.force_limit:
-                outcome = ("safety_stop", f"contact force {force_filtered:.0f} N over the {config.force_limit:.0f} N guard")
+            if force > config.force_limit:
+                outcome = ("safety_stop", f"contact force {force:.0f} N over the {config.force_limit:.0f} N guard")
                 break
             if np.any(reading.q < q_lo) or np.any(reading.q > q_hi):
                 j = int(np.argmax(np.maximum(q_lo - reading.q, reading.q - q_hi)))
