@@ -21,7 +21,7 @@ from rosbags.highlevel import AnyReader
 from kpam2_data.mcap_format import read_trial_info
 from recorders.cli import main as record_main
 from reports.cli import main as report_main
-from reports.metrics import cache_path
+from reports.metrics import SURFACE_BAND_M, cache_path
 from reports.report import build_report
 from reports.summary import wilson_interval
 from reports.trials_table import flatten
@@ -312,18 +312,24 @@ def _table_rows(text: str, caption: str) -> list[list[str]]:
     return rows
 
 
-@pytest.mark.slow
-def test_closest_approach_and_deepest_insertion_match_the_raw_messages(landed, tmp_path):
+def _report_failures(root: Path, tmp_path: Path) -> tuple[pd.DataFrame, dict[str, list[str]]]:
+    """kpam2-report over ``root``: trials.csv by file, and the failed-trial table's rows by file name."""
     out = tmp_path / "report"
-    assert report_main([str(landed), "--out", str(out), "--quiet"]) == 0
+    assert report_main([str(root), "--out", str(out), "--quiet"]) == 0
     df = pd.read_csv(out / "trials.csv").set_index("file")
     rows = {r[0]: r for r in _table_rows(_section((out / "report.md").read_text(), "Where failures end"),
                                          "Failed trials")}
+    return df, rows
+
+
+@pytest.mark.slow
+def test_closest_approach_and_deepest_insertion_match_the_raw_messages(landed, tmp_path):
+    df, rows = _report_failures(landed, tmp_path)
     files = sorted(landed.glob("*.mcap"))
     assert len(files) == 2 and all(read_trial_info(f).status == "failed" for f in files)
     for f in files:
         tips, _ = _raw_tip_in_hole(f)
-        low = tips[:, 2] <= 0.003
+        low = tips[:, 2] <= SURFACE_BAND_M
         assert low.any(), f"{f.name}: the tip never came down to the fixture: no test of the value"
         closest = float(np.hypot(tips[low, 0], tips[low, 1]).min())
         deepest = float(-tips[:, 2].min())
@@ -364,15 +370,11 @@ def test_failures_tables_list_every_failure_once(runs, landed, tmp_path):
 
 @pytest.mark.slow
 def test_closest_approach_is_empty_when_the_tip_never_came_down(runs, tmp_path):
-    out = tmp_path / "report"
-    assert report_main([str(runs), "--out", str(out), "--quiet"]) == 0
-    df = pd.read_csv(out / "trials.csv").set_index("file")
-    rows = {r[0]: r for r in _table_rows(_section((out / "report.md").read_text(), "Where failures end"),
-                                         "Failed trials")}
+    df, rows = _report_failures(runs, tmp_path)
     files = sorted(runs.glob("peg_hole_printed_kpam2_*.mcap"))
     for f in files:
         tips, _ = _raw_tip_in_hole(f)
-        assert tips[:, 2].min() > 0.003  # 1.5 s: still approaching, well above the fixture
+        assert tips[:, 2].min() > SURFACE_BAND_M  # 1.5 s: still approaching, well above the fixture
         assert np.isnan(df.at[str(f), "metrics.closest_axis_approach_m"])
         assert rows[f.name][7] == "-"
     # ... although high above it the tip passed within a fraction of a millimetre of the axis
@@ -380,7 +382,7 @@ def test_closest_approach_is_empty_when_the_tip_never_came_down(runs, tmp_path):
 
 
 def test_closest_approach_counts_only_ticks_at_most_3mm_above_the_top():
-    from reports.metrics import SURFACE_BAND_M, closest_axis_approach
+    from reports.metrics import closest_axis_approach
 
     assert SURFACE_BAND_M == 0.003
     tips = np.array([[0.0001, 0.0, 0.0031],  # nearest the axis, but 3.1 mm above the top: not counted
