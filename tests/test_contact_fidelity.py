@@ -27,6 +27,7 @@ import numpy as np
 import pytest
 
 from kpam2_data import se3
+from kpam2_data.fixture import ROUND_SEGMENTS
 from sim_dart.objects import load_categories
 from sim_dart.world import _iso, build_fixture, make_peg_body, make_world
 
@@ -69,13 +70,14 @@ class Probe:
         self.world.addSkeleton(self.skel)
 
     def contacts(self, T_hole_peg: np.ndarray) -> list:
-        """Contacts (point and normal in the hole frame, penetration depth) of one step from this pose at rest."""
+        """Contacts (point and normal in the hole frame, penetration depth, and the contact force the step's
+        constraint solver applied, in the hole frame) of one step from this pose at rest."""
         T = self.T_world_hole @ T_hole_peg
         self.skel.setPositions(dart.dynamics.FreeJoint.convertToPositions(_iso(T)))
         self.skel.setVelocities(np.zeros(6))
         self.world.step()
         R, p = self.T_world_hole[:3, :3].T, self.T_world_hole[:3, 3]
-        return [(R @ (c.point - p), R @ c.normal, c.penetrationDepth)
+        return [(R @ (c.point - p), R @ c.normal, c.penetrationDepth, R @ c.force)
                 for c in self.world.getLastCollisionResult().getContacts()]
 
 
@@ -194,6 +196,84 @@ def test_peg_in_chamfer_band_touches_the_slope(instance_id, detector):
         for name, (ux, uy) in SQUARE_DIRECTIONS.items():
             _check_threshold(inst, detector, lambda s: _pose(ux * s, uy * s, tip), threshold,
                              f"{instance_id} tip {tip * 1e3:.2f} mm deep, {name}")
+
+
+# --- a tilted round peg's rim on a flat surface ---------------------------------------------------------
+
+RIM_TILT = np.radians(8.0)
+RIM_LATERAL_TOL = 0.2e-3  # m: the agent locates the touch from the wrench (tau = r x f)
+RIM_SOLID_TOL = 1e-6  # m: how far outside the peg's solid, or the fixture's, a reported point may lie
+RIM_AZIMUTHS_DEG = (0.0, 30.0, 45.0, 90.0, 135.0, 225.0, 1.0, 1.8, 100.3, 212.6)  # of the lowest rim point, peg frame
+ODE_CYLINDER_RIM = ("ODE's cylinder-box collider: a cylinder's tilted rim pressed 10 um into a box face gets force-carrying "
+                    "points 1.4-3.5 mm from the lowest rim point and points at radius R / cos(22.5 deg) (10.82 mm for "
+                    "R = 10 mm), as if the cap were clipped as a circumscribed octagon")
+
+
+# Kept as a CylinderShape for now: regular N-gon prisms (vertices on the circle) pass this test once the vertex
+# spacing is under 0.4 mm (N >= pi R / 0.2 mm: 168 for round_20; the solver puts the force on the deepest vertex, so
+# the error is up to R pi / N) and pass the wall tests, but under ODE every such model measured was over 2x slower per
+# step than the cylinder (triangle mesh: 40-66 contacts; a union of 42 thin boxes: 42 x 24 wall-box pairs; the same
+# boxes as a 2 mm tip band under a shortened cylinder: no faster), and far slower still with the face flat on a surface.
+
+
+def _trial_peg_is_cylinder() -> bool:
+    skel = dart.dynamics.Skeleton("shape_check")
+    _, body = skel.createFreeJointAndBodyNodePair()
+    make_peg_body(body, _instance("round_20"))
+    return any(isinstance(n.getShape(), dart.dynamics.CylinderShape) for n in body.getShapeNodes())
+
+
+def _tilted_rim_pose(radius: float, azimuth: float, penetration: float, at_xy) -> tuple[np.ndarray, np.ndarray]:
+    """(T_hole_peg, lowest rim point): the peg tilted ``RIM_TILT`` about the horizontal axis normal to the
+    azimuth, so that its tip rim's point at ``azimuth`` (peg frame) is lowest, placed ``penetration`` below the
+    top surface at ``at_xy`` (hole frame)."""
+    d = np.array([np.cos(azimuth), np.sin(azimuth), 0.0])
+    R = se3.so3_exp(np.cross([0.0, 0.0, 1.0], d) * RIM_TILT)  # tips d downwards
+    lowest = np.array([at_xy[0], at_xy[1], -penetration])
+    return se3.make_T(R, lowest - R @ (radius * d)), lowest
+
+
+@pytest.mark.xfail(_trial_peg_is_cylinder(), reason=ODE_CYLINDER_RIM, strict=True)
+@pytest.mark.parametrize("instance_id", ["round_12", "round_20"])
+def test_tilted_round_rim_on_the_fixture_top_touches_at_its_lowest_point(instance_id):
+    """A round peg tilted 8 degrees, its lowest tip-rim point pressed into the fixture's top surface (clear of
+    the hole, the plate's edge and the wall boxes' seams), at azimuths on and off any polygon's vertices.
+    Every reported point must lie in both solids (the peg's true cylinder, the fixture's top); at 10 um, every
+    point that carries force must lie within 0.2 mm laterally of the lowest rim point (the true rim's overlap
+    with the face is a lens of half-width sqrt(2 R h / tan(tilt)), 1.2 mm for R = 10 mm, h = 10 um: being in
+    both solids alone is not enough). At 0.1 mm only the points' place in both solids is checked."""
+    inst = _instance(instance_id)
+    g = inst.geometry
+    radius, length = g["peg_d"] / 2, g["peg_length"]
+    # On wall box 0's top (centred on +x), where the whole overlap lens (half-width at 0.1 mm below) stays 1 mm
+    # clear of the seams with the neighbouring boxes: their overlap has internal faces that give sideways contacts.
+    at_xy = (0.045, 0.0)
+    lens = np.sqrt(2 * radius * 100e-6 / np.tan(RIM_TILT))
+    assert at_xy[0] * np.sin(np.pi / ROUND_SEGMENTS) > lens + 1e-3
+    assert at_xy[0] - 2 * radius > g["hole_d"] / 2 and at_xy[0] + 2 * radius < g["fixture_size"] / 2
+    missing, outside, off = [], (0.0, ""), (0.0, "")  # (worst value, where)
+    for penetration in (10e-6, 100e-6):
+        for deg in RIM_AZIMUTHS_DEG:
+            T, lowest = _tilted_rim_pose(radius, np.radians(deg), penetration, at_xy)
+            contacts = Probe(inst, TRIAL_DETECTOR).contacts(T)
+            where = f"{penetration * 1e6:.0f} um deep, azimuth {deg} deg"
+            points = np.array([c[0] for c in contacts]).reshape(-1, 3)
+            normal_force = np.array([max(float(c[3][2]), 0.0) for c in contacts])
+            if not contacts or normal_force.sum() <= 0.0:
+                missing.append(where)
+                continue
+            in_peg = points @ T[:3, :3] - T[:3, 3] @ T[:3, :3]  # hole frame -> peg frame
+            out = max(float(np.max(np.hypot(in_peg[:, 0], in_peg[:, 1]) - radius)), float(np.max(-in_peg[:, 2])),
+                      float(np.max(in_peg[:, 2] - length)), float(np.max(points[:, 2])),
+                      float(np.max(-points[:, 2] - penetration)))
+            outside = max(outside, (out, where))
+            if penetration < 20e-6:
+                carrying = normal_force > 1e-3 * normal_force.sum()
+                off = max(off, (float(np.max(np.hypot(*(points[carrying, :2] - lowest[:2]).T))), where))
+    assert not missing, f"{instance_id}: no contact force at {missing}"
+    assert outside[0] <= RIM_SOLID_TOL and off[0] <= RIM_LATERAL_TOL, (
+        f"{instance_id}: a reported point {outside[0] * 1e6:.1f} um outside the peg's solid or the fixture's ({outside[1]}); "
+        f"a force-carrying point {off[0] * 1e3:.2f} mm from the lowest rim point ({off[1]})")
 
 
 # --- contacts where the geometry has none ----------------------------------------------------------------
