@@ -50,6 +50,7 @@ class Kpam2Config:
     tilt_deg: float = 8.0
     corner_direction_deg: float = 225.0  # d, in the nominal x-y plane
     approach_height: float = 0.02  # m above the believed hole top
+    approach_tolerance: float = 0.0003  # m from its target where an approach ends
     touch_distance: float = 0.06  # m from the believed centre, on the +d side, where the search begins
     expected_error: float = 0.012  # m: how far past the believed centre a slide goes before it counts as a miss
     pass_spacing: float = 0.002  # m between parallel search lines
@@ -83,6 +84,7 @@ class Kpam2Config:
     sink_time: float = 0.3  # s: after a dip, press straight down so the lowest point sinks below the rim
     straighten_rate_deg: float = 4.0  # deg/s
     straighten_extra_time: float = 2.0  # s past upright that the rotation may take to settle before inserting
+    catch_fraction: float = 0.3  # of the pressing force: a reading below it, with the filtered force above, is a lost support
     push_speed: float = 0.004  # m/s, the most the corner push moves: the peg meets the wall no faster (an
     # uncapped 5 N push ran at 20 mm/s and the wall read 100-170 N for a tick)
     insert_force: float = 6.0  # N
@@ -129,6 +131,7 @@ class Kpam2Agent:
         self.phase = "approach"
         self.phase_start = obs.t
         self.f_filtered = np.zeros(6)
+        self.fz_raw = 0.0
         self.r_contact = None  # lowest point relative to p_peg_end (nominal axes)
         self.r_back = None  # the lowest point with the peg tilted the other way (nominal axes)
         self.c_tip = np.zeros(3)  # centre of the peg's end relative to p_peg_end, in the keypoint frame
@@ -159,6 +162,7 @@ class Kpam2Agent:
         self.last_t = obs.t
         alpha = dt / (c.filter_time + dt)
         self.f_filtered = self.f_filtered + alpha * (obs.wrench - self.f_filtered)
+        self.fz_raw = float(obs.wrench[2])
         twist = getattr(self, f"_{self.phase}")(obs)
         twist[:3] = _clip_norm(twist[:3], c.max_speed)
         twist[3:] = _clip_norm(twist[3:], c.max_rot_speed)
@@ -197,6 +201,10 @@ class Kpam2Agent:
         (default the slow touch speed): a corner that drops into the opening loses its contact force,
         and an uncapped admittance sent it down at 12 mm/s into a 100 N landing."""
         c = self.config
+        if self.fz_raw < c.catch_fraction * force < self.f_filtered[2]:
+            # The support just went (a corner off the rim): the arm's servo, pressed down, springs after
+            # it at 10-20 mm/s and lands with 100-250 N. Hold it up for this tick instead.
+            return c.touch_slow_speed
         return max(c.admittance * (self.f_filtered[2] - force), -(max_descent or c.touch_slow_speed))
 
     # --- phases -----------------------------------------------------------------------------------
@@ -210,7 +218,9 @@ class Kpam2Agent:
         twist = self._servo(obs, target, self.R_search)
         if obs.p_peg_end.position[2] < target[2] - 0.001:
             twist[:2] = 0.0  # off the surface first: dragged sideways at speed, the lowest point struck edges
-        if np.linalg.norm(target - obs.p_peg_end.position) < 1e-3 and np.linalg.norm(twist[3:]) < c.rotation_gain * 0.01:
+        # Close (0.3 mm: the servo then moves at about 1 mm/s), or the touch starts with the approach's
+        # speed and lands at 10 mm/s whatever it commands.
+        if np.linalg.norm(target - obs.p_peg_end.position) < c.approach_tolerance and np.linalg.norm(twist[3:]) < c.rotation_gain * 0.01:
             self._goto("touch", obs)
         return twist
 
