@@ -123,7 +123,7 @@ def contact_section(df: pd.DataFrame, infos: list[TrialInfo], metrics: dict[Path
 
 def failures_section(df: pd.DataFrame) -> Section:
     """Where the failed trials ended: one row per failure, then the failures counted by category,
-    last phase and reason."""
+    agent, last phase and reason."""
     fails = summary.failed_trials(df)
     if fails.empty:
         return Section("Where failures end", "None: no finished trial failed.")
@@ -137,7 +137,7 @@ def failures_section(df: pd.DataFrame) -> Section:
             "('-': no contact).")
     return Section("Where failures end", text, tables=[
         ("Failed trials", fails.assign(file=relative)),
-        ("Failures by category, last phase and reason", summary.failures_by_phase(df))])
+        ("Failures by category, agent, last phase and reason", summary.failures_by_phase(df))])
 
 
 def _short_paths(paths: list[str]) -> tuple[str, list[str]]:

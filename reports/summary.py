@@ -163,10 +163,11 @@ def failed_trials(df: pd.DataFrame) -> pd.DataFrame:
 
 
 def failures_by_phase(df: pd.DataFrame) -> pd.DataFrame:
-    """Failed trials counted by (category, last phase, reason), the most common first."""
+    """Failed trials counted by (category, agent, last phase, reason), the most common first: phases are
+    the agent's own, so one agent's are never counted with another's."""
     fails = df[df["status"] == "failed"]
-    keys = pd.DataFrame({"category": fails["category"], "last phase": last_phase(fails).fillna("-"),
-                         "reason": fails["reason"].fillna("-")})
+    keys = pd.DataFrame({"category": fails["category"], "agent": fails["agent"],
+                         "last phase": last_phase(fails).fillna("-"), "reason": fails["reason"].fillna("-")})
     counts = keys.value_counts(dropna=False).rename("failures").reset_index()
-    return counts.sort_values(["failures", "category", "last phase", "reason"],
-                              ascending=[False, True, True, True], kind="stable").reset_index(drop=True)
+    order = ["failures", "category", "agent", "last phase", "reason"]
+    return counts.sort_values(order, ascending=[False, True, True, True, True], kind="stable").reset_index(drop=True)

@@ -348,22 +348,22 @@ def test_failures_tables_list_every_failure_once(runs, landed, tmp_path):
     files = sorted([*runs.rglob("*.mcap"), *landed.glob("*.mcap")])
     failed = [f for f in files if read_trial_info(f).status == "failed"]
     assert len(failed) == 8  # every short trial times out or jams
-    expected: dict[tuple[str, str, str], int] = {}
+    expected: dict[tuple[str, str, str, str], int] = {}
     for f in failed:
         info = read_trial_info(f)
-        key = (info.trial["category"], _raw_tip_in_hole(f)[1], info.outcome["reason"])
+        key = (info.trial["category"], info.trial["agent"], _raw_tip_in_hole(f)[1], info.outcome["reason"])
         expected[key] = expected.get(key, 0) + 1
     section = _section((out / "report.md").read_text(), "Where failures end")
     per_trial = _table_rows(section, "Failed trials")
     base = os.path.commonpath([str(runs), str(landed)])
     assert sorted(r[0] for r in per_trial) == sorted(os.path.relpath(f, base) for f in failed)
-    grouped = _table_rows(section, "Failures by category, last phase and reason")
-    counts = [int(r[3]) for r in grouped]
+    grouped = _table_rows(section, "Failures by category, agent, last phase and reason")
+    counts = [int(r[4]) for r in grouped]
     assert sum(counts) == len(failed) and counts == sorted(counts, reverse=True)
-    assert {tuple(r[:3]): int(r[3]) for r in grouped} == expected
+    assert {tuple(r[:4]): int(r[4]) for r in grouped} == expected
     assert len(expected) > 1  # several groups, so the order is tested
     df = pd.read_csv(out / "trials.csv")
-    assert set(df.loc[df["status"] == "failed", "metrics.last_phase"]) == {k[1] for k in expected}
+    assert set(df.loc[df["status"] == "failed", "metrics.last_phase"]) == {k[2] for k in expected}
     html = (out / "index.html").read_text()
     assert "<h2>Where failures end</h2>" in html and "<th>closest approach to axis (mm)</th>" in html
 
@@ -406,6 +406,7 @@ def test_last_phase_prefers_the_outcome_and_no_failures_say_so():
     assert table["file"].tolist() == ["a", "b"] and table["last phase"].tolist() == ["insert", "sink"]
     assert table["closest approach to axis (mm)"].tolist()[0] == 1.23
     assert "| a | usb | usb_a | kpam2 | train | insert | jammed | 1.23 | - | - |" in markdown_table(table)
-    assert failures_by_phase(df).values.tolist() == [["usb", "insert", "jammed", 1], ["usb", "sink", "jammed", 1]]
+    assert failures_by_phase(df).values.tolist() == [["usb", "kpam2", "insert", "jammed", 1],
+                                                     ["usb", "kpam2", "sink", "jammed", 1]]
     none = failures_section(df[df["status"] != "failed"])
     assert none.tables == [] and none.text == "None: no finished trial failed."
