@@ -30,7 +30,7 @@ pytestmark = pytest.mark.slow
 def runs(tmp_path_factory, record_first):
     """Three successful kpam2 trials, one failed open-loop trial and one killed (incomplete) trial."""
     out = tmp_path_factory.mktemp("runs")
-    kpam2 = ["--category", "printed", "--agent", "kpam2", "--split", "train", "--time-limit", "25"]
+    kpam2 = ["--category", "printed", "--agent", "kpam2", "--split", "train", "--time-limit", "40"]
     seeds = iter(range(60))  # three different successful trials, whichever seeds the judge passes
     for _ in range(3):
         record_first(out, "success", kpam2, seeds=seeds)

@@ -19,10 +19,10 @@ from kpam2_data.trial_arrays import load_trial
 
 @pytest.fixture(scope="module")
 def trial_file(tmp_path_factory, record_first) -> Path:
-    """A real successful trial (10-25 s: several 256 KiB chunks)."""
+    """A real successful trial (20-40 s: several 256 KiB chunks)."""
     out = tmp_path_factory.mktemp("runs")
     return record_first(out, "success", ["--category", "printed", "--agent", "kpam2", "--split", "train",
-                                         "--time-limit", "25"])
+                                         "--time-limit", "40"])
 
 
 def cut_copy(trial: Path, folder: Path, fraction: float) -> Path:

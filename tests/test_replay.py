@@ -28,7 +28,7 @@ def trials(tmp_path_factory, record_first) -> dict[str, Path]:
     out = tmp_path_factory.mktemp("runs")
     # a kpam2 trial that inserts and an open-loop one that fails (jams, a safety stop), as the judge says
     return {"success": record_first(out, "success", ["--category", "printed", "--agent", "kpam2", "--split", "train",
-                                                     "--time-limit", "25"]),
+                                                     "--time-limit", "40"]),
             "failed": record_first(out, "failed", ["--category", "printed", "--agent", "open_loop", "--time-limit", "10"])}
 
 
