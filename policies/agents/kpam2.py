@@ -25,7 +25,8 @@ Strategy, each step a phase:
    opening far enough to catch on its wall.
    ``lock``: push back along +d and down under force control: the lowest point, now below the rim,
    settles into the hole's corner (or against a round wall). If it rises instead, it is riding up a
-   chamfer: that is the lead-in, and from then on the peg is only pressed down, free sideways. Pushed
+   chamfer: from then on the push is as hard down as sideways (45 degrees), which no friction lets
+   ride up a 45-degree chamfer; settled means the walls push back as asked. Pushed
    5 mm along the surface without going down, it was not the hole: ``approach`` the next line.
 6. ``straighten``: rotate upright about the contact point, still pushing into the corner.
 7. ``insert``: push down under compliance in every other direction (translation and rotation, about
@@ -252,14 +253,13 @@ class Kpam2Agent:
             f = np.mean(self.samples, axis=0)
             fz = max(f[2], 1e-3)
             r = np.array([-f[4] / fz, f[3] / fz, 0.0])
-            if self.r_back is None and self.R_search is self.R_tilt:
+            if self.r_contact is None:  # lift, tilt the other way, touch again
                 self.r_contact, self.R_search = r, self.R_tilt_back
-                self._goto("approach", obs)  # lift, tilt the other way, touch again
             else:
                 self.r_back = r
                 self.c_tip = (self.r_contact + self.r_back) / 2.0  # upright: nominal axes = keypoint axes
                 self.R_search = self.R_tilt
-                self._goto("approach", obs)
+            self._goto("approach", obs)
         return twist
 
     def _slide(self, obs):
