@@ -5,7 +5,8 @@ World frame: origin at the robot base on the table top, z up. The table top is z
 Physics: ODE collision detector, 1 ms step, sleeping (deactivation) off. ODE, not Bullet: Bullet keeps
 contact points from earlier steps and measures them against a surface's plane extended past its edge, so a
 peg lifted above the rim or slid off the chamfer was still pushed by the wall (tests/test_contact_fidelity.py);
-ODE places first contact as exactly as Bullet and has no such memory.
+ODE places first contact as exactly as Bullet and has no such memory. Its own fault: a tilted cylinder's rim
+on a face gets contact points 1.4-3.5 mm from the lowest rim point (a strict xfail in the same tests).
 """
 
 from __future__ import annotations
