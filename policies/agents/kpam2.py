@@ -175,6 +175,11 @@ class Kpam2Agent:
         self.samples = []
         self.recent_z = []
 
+    def _next_pass(self, obs) -> None:
+        """This line found no hole (or lost it): approach the next parallel line."""
+        self.pass_index = (self.pass_index + 1) % self.config.max_passes
+        self._goto("approach", obs)
+
     def _elapsed(self, obs) -> float:
         return obs.t - self.phase_start
 
@@ -284,8 +289,7 @@ class Kpam2Agent:
             self.hop_target = obs.p_peg_end.position - c.hop_length * self.d + [0.0, 0.0, c.hop_height]
             self._goto("hop", obs)
         elif float(low @ self.d) < -self._reach():
-            self.pass_index = (self.pass_index + 1) % c.max_passes
-            self._goto("approach", obs)
+            self._next_pass(obs)
         return twist
 
     def _hop(self, obs):
@@ -340,8 +344,7 @@ class Kpam2Agent:
             return False
         self.lock_anchor = None
         self.tilt = np.deg2rad(self.config.tilt_deg)
-        self.pass_index = (self.pass_index + 1) % self.config.max_passes
-        self._goto("approach", obs)
+        self._next_pass(obs)
         return True
 
     def _lock(self, obs):
@@ -409,8 +412,7 @@ class Kpam2Agent:
         # Not 1 mm further down after 3 s: standing on the rim (or stuck at the entrance): search again.
         stuck_on_top = self._elapsed(obs) > 3.0 and obs.p_peg_end.position[2] > self.insert_z0 - 0.001
         if obs.p_peg_end.position[2] > self.z_contact + 0.004 or stuck_on_top:
-            self.pass_index = (self.pass_index + 1) % c.max_passes
-            self._goto("approach", obs)
+            self._next_pass(obs)
         return twist
 
 
