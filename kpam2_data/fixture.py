@@ -30,7 +30,9 @@ def hole_fixture_boxes(geometry: dict) -> list[tuple[np.ndarray, np.ndarray]]:
     ``sim_dart.objects.Instance.geometry``; the trial metadata's ``instance`` holds the same keys): a
     plate of thickness ``depth`` on the table with the hole through it and, when the instance has one, a 45-degree chamfer at the rim. The fixture
     frame is ``p_hole_top``: centred on the opening, at the top surface, z up. Below the chamfer the
-    walls are at the hole's size; beside the chamfer they stand back by ``chamfer``."""
+    walls are at the hole's size; beside the chamfer they stand back by ``chamfer``. A square or
+    rectangular hole's plate is a square of side ``fixture_size``; a round hole's is a polygon of
+    ``ROUND_SEGMENTS`` wall boxes around the hole that covers that square."""
     g = geometry
     depth, chamfer, outer = g["depth"], g.get("chamfer", 0.0), g["fixture_size"]
     bands = [(lo, hi, grow) for lo, hi, grow in ((-depth, -chamfer, 0.0), (-chamfer, 0.0, chamfer)) if hi - lo > 1e-9]
@@ -53,9 +55,13 @@ def hole_fixture_boxes(geometry: dict) -> list[tuple[np.ndarray, np.ndarray]]:
                     boxes.append(_chamfer_plate(e_out, half[axis], chamfer, 2 * (half[1 - axis] + chamfer)))
     else:
         r, n = g["hole_d"] / 2.0, ROUND_SEGMENTS
+        # The round plate covers the square plate of side ``outer``: a disc of radius outer / 2 ended
+        # 6 cm past the rim along the search's diagonal too, and the first touch (6 cm out plus the
+        # perception error) came down on its edge, half of the time.
+        plate_radius = outer / np.sqrt(2.0)
         for lo, hi, grow in bands:
             inner = r + grow
-            thick = outer / 2.0 - inner
+            thick = plate_radius - inner
             for k in range(n):
                 R = se3.rot_z(2 * np.pi * k / n)
                 width = 2 * (inner + thick) * np.tan(np.pi / n) * 1.02

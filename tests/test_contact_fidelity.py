@@ -11,7 +11,8 @@ computed here from the peg's corners and the walls' planes. Each check asks for 
 the threshold and contact 10 um beyond it.
 
 The trials' detector (``make_world``'s) must pass every check. DART's other detectors are checked too; a
-known defect is an ``xfail(strict=True)``, so a fix shows up as a failure to be looked at.
+known defect is an ``xfail(raises=AssertionError, strict=True)``: a fix shows up as a failure to be looked
+at, and an error in the test itself is not taken for the defect.
 
 The last tests are about contacts reported where the geometry has none. Bullet keeps contact points from
 earlier steps (persistent manifolds) and updates their distance along the old normal against the old
@@ -49,7 +50,7 @@ def _detectors(known_bad: dict[str, str] | None = None):
     """Parameters over all detectors; ``known_bad`` maps a detector to the defect that makes it fail."""
     known_bad = known_bad or {}
     assert TRIAL_DETECTOR not in known_bad, "the trials' detector must pass"
-    return [pytest.param(name, id=name, marks=pytest.mark.xfail(reason=known_bad[name], strict=True))
+    return [pytest.param(name, id=name, marks=pytest.mark.xfail(reason=known_bad[name], raises=AssertionError, strict=True))
             if name in known_bad else pytest.param(name, id=name) for name in DETECTORS]
 
 
@@ -214,6 +215,11 @@ ODE_CYLINDER_RIM = ("ODE's cylinder-box collider: a cylinder's tilted rim presse
 # the error is up to R pi / N) and pass the wall tests, but under ODE every such model measured was over 2x slower per
 # step than the cylinder (triangle mesh: 40-66 contacts; a union of 42 thin boxes: 42 x 24 wall-box pairs; the same
 # boxes as a 2 mm tip band under a shortened cylinder: no faster), and far slower still with the face flat on a surface.
+# Measured again in trials: a mesh prism with vertices 0.3 mm apart passes this test (force within 0.13 mm of the lowest
+# point) and the wall tests under ODE, but gives 75-110 contacts for a rim 10 um into a face, 33 for an upright peg
+# 5 um into a wall, and 1000-1800 contacts in the bore (DART's default cap is 1000); a 16-trial batch of round pegs ran
+# 3-4x slower. A 0.5 mm mesh disc at the tip under a raised cylinder cut the wall contacts to 12 but still hit 1000+
+# in trials and ran about 2x slower, so the trials keep the cylinder and its fault.
 
 
 def _trial_peg_is_cylinder() -> bool:
@@ -233,7 +239,7 @@ def _tilted_rim_pose(radius: float, azimuth: float, penetration: float, at_xy) -
     return se3.make_T(R, lowest - R @ (radius * d)), lowest
 
 
-@pytest.mark.xfail(_trial_peg_is_cylinder(), reason=ODE_CYLINDER_RIM, strict=True)
+@pytest.mark.xfail(_trial_peg_is_cylinder(), reason=ODE_CYLINDER_RIM, raises=AssertionError, strict=True)
 @pytest.mark.parametrize("instance_id", ["round_12", "round_20"])
 def test_tilted_round_rim_on_the_fixture_top_touches_at_its_lowest_point(instance_id):
     """A round peg tilted 8 degrees, its lowest tip-rim point pressed into the fixture's top surface (clear of
@@ -301,7 +307,7 @@ STALE = "Bullet keeps manifold points after the peg slid past the surface's edge
 
 
 @pytest.mark.parametrize("detector", _detectors({"bullet": STALE}) if TRIAL_DETECTOR != "bullet" else
-                         [pytest.param("bullet", marks=pytest.mark.xfail(reason=STALE, strict=True))]
+                         [pytest.param("bullet", marks=pytest.mark.xfail(reason=STALE, raises=AssertionError, strict=True))]
                          + [pytest.param(d, id=d) for d in DETECTORS if d != "bullet"])
 def test_no_wall_contact_once_lifted_above_the_rim(detector):
     """An upright square peg touching the +x wall (2 um into its plane), tip 0.3 mm below the rim, lifted in
@@ -320,7 +326,7 @@ def test_no_wall_contact_once_lifted_above_the_rim(detector):
     assert not phantom, "; ".join(phantom)
 
 
-@pytest.mark.parametrize("detector", [pytest.param("bullet", marks=pytest.mark.xfail(reason=STALE, strict=True))]
+@pytest.mark.parametrize("detector", [pytest.param("bullet", marks=pytest.mark.xfail(reason=STALE, raises=AssertionError, strict=True))]
                          + [pytest.param(d, id=d) for d in DETECTORS if d != "bullet"])
 def test_no_slope_contact_once_past_the_chamfer(detector):
     """A brick_2x2 peg slides 1 um into the +x chamfer slope down to the chamfer's foot, then goes straight down

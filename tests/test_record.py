@@ -149,3 +149,34 @@ def test_inside_opening_is_the_cross_section():
     assert not inside_opening(rect, np.array([0.0, 0.0021, -0.01]))
     disc = {"shape": "round", "hole_d": 0.02}
     assert inside_opening(disc, np.array([0.007, 0.007, 0.0])) and not inside_opening(disc, np.array([0.008, 0.007, 0.0]))
+
+
+def _in_box(size, T_fixture_box, p) -> bool:
+    import numpy as np
+
+    q = T_fixture_box[:3, :3].T @ (p - T_fixture_box[:3, 3])
+    return bool(np.all(np.abs(q) <= np.asarray(size) / 2 + 1e-9))
+
+
+def test_every_plate_covers_the_square_of_its_fixture_size():
+    """The search's first touch comes down about 6 cm out along the nominal frame's diagonal (plus the
+    perception error): every fixture's top must reach there. A round hole's plate once was a disc of
+    radius fixture_size / 2, and half of the round-peg trials measured their contact on its edge."""
+    import numpy as np
+
+    from kpam2_data.fixture import hole_fixture_boxes, inside_opening
+    from sim_dart.objects import load_categories
+
+    for instances in load_categories().values():
+        for inst in instances:
+            g = inst.geometry
+            boxes = hole_fixture_boxes(g)
+            half = g["fixture_size"] / 2 * 0.999
+            grown = dict(g, hole_x=g.get("hole_x", 0) + 2 * g["chamfer"], hole_y=g.get("hole_y", 0) + 2 * g["chamfer"],
+                         hole_d=g.get("hole_d", 0) + 2 * g["chamfer"])
+            for x in np.linspace(-half, half, 41):
+                for y in np.linspace(-half, half, 41):
+                    p = np.array([x, y, -1e-6])
+                    if inside_opening(grown, p):
+                        continue
+                    assert any(_in_box(size, T, p) for size, T in boxes), f"{inst.instance_id}: no plate at {p[:2]}"
