@@ -31,7 +31,10 @@ Strategy, each step a phase:
 6. ``straighten``: rotate upright about the contact point, still pushing into the corner.
 7. ``insert``: push down under compliance in every other direction (translation and rotation, about
    the tip centre), no faster than ``insert_speed``, the lateral anchor circling by a tenth of a
-   millimetre, with periodic feed-forward pushes.
+   millimetre and following the peg (a chamfer carries it to the bore), with periodic feed-forward
+   pushes.
+Every press (touch, measure, slide, sink, insert) holds the arm up when its support gives way: the arm's
+joint servo, its reference run ahead while pressed, would spring after it and land hard.
 """
 
 from __future__ import annotations
@@ -86,6 +89,8 @@ class Kpam2Config:
     straighten_rate_deg: float = 4.0  # deg/s
     straighten_extra_time: float = 2.0  # s past upright that the rotation may take to settle before inserting
     catch_fraction: float = 0.3  # of the pressing force: a reading below it, with the filtered force above, is a lost support
+    overrun_factor: float = 1.5  # the keypoint falling this many times faster than a press may descend is a lost support
+    overrun_window: float = 0.05  # s over which that speed is measured
     push_speed: float = 0.004  # m/s, the most the corner push moves: the peg meets the wall no faster (an
     # uncapped 5 N push ran at 20 mm/s and the wall read 100-170 N for a tick)
     insert_force: float = 6.0  # N
@@ -93,6 +98,7 @@ class Kpam2Config:
     # degree off the axis wedges before the contact torque has turned it
     wall_backoff: float = 0.00002  # m the peg moves back from the hole's corner before it pushes in
     insert_lateral_admittance: float = 0.004  # m/s per N sideways while inserting
+    insert_anchor_follow_time: float = 1.0  # s: the lateral anchor of the insertion follows the peg this slowly
     rot_compliance: float = 0.15  # rad per N m of contact torque, in contact with the hole
     insert_dither: float = 0.0001  # m: radius of the small circle the lateral anchor runs while inserting
     insert_dither_hz: float = 2.0
@@ -144,6 +150,8 @@ class Kpam2Agent:
         self.samples: list[np.ndarray] = []
         self.tilt = np.deg2rad(self.config.tilt_deg)
         self.last_t = obs.t
+        self.z_history: list[tuple[float, float]] = []
+        self.vz = 0.0
         self.hopping = False
         self.hop_target = None
         self.lock_anchor = None
@@ -164,6 +172,10 @@ class Kpam2Agent:
         alpha = dt / (c.filter_time + dt)
         self.f_filtered = self.f_filtered + alpha * (obs.wrench - self.f_filtered)
         self.fz_raw = float(obs.wrench[2])
+        # Descent speed over a few ticks: differenced per tick, joint-encoder noise alone reads ~3 mm/s.
+        self.z_history = [(t, z) for t, z in self.z_history if obs.t - t <= c.overrun_window] + [(obs.t, float(obs.p_peg_end.position[2]))]
+        (t0, z0), (t1, z1) = self.z_history[0], self.z_history[-1]
+        self.vz = (z1 - z0) / (t1 - t0) if t1 > t0 else 0.0
         twist = getattr(self, f"_{self.phase}")(obs)
         twist[:3] = _clip_norm(twist[:3], c.max_speed)
         twist[3:] = _clip_norm(twist[3:], c.max_rot_speed)
@@ -207,11 +219,13 @@ class Kpam2Agent:
         (default the slow touch speed): a corner that drops into the opening loses its contact force,
         and an uncapped admittance sent it down at 12 mm/s into a 100 N landing."""
         c = self.config
-        if self.fz_raw < c.catch_fraction * force < self.f_filtered[2]:
-            # The support just went (a corner off the rim): the arm's servo, pressed down, springs after
-            # it at 10-20 mm/s and lands with 100-250 N. Hold it up for this tick instead.
+        max_descent = max_descent or c.touch_slow_speed
+        if self.fz_raw < c.catch_fraction * force < self.f_filtered[2] or self.vz < -c.overrun_factor * max_descent:
+            # The support just went (a corner off the rim, a brick past its chamfer's foot): the arm's servo,
+            # its reference run ahead while pressed, springs after it at 6-20 mm/s and lands with 100-700 N.
+            # Hold it up instead, while it falls faster than it may descend.
             return c.touch_slow_speed
-        return max(c.admittance * (self.f_filtered[2] - force), -(max_descent or c.touch_slow_speed))
+        return max(c.admittance * (self.f_filtered[2] - force), -max_descent)
 
     # --- phases -----------------------------------------------------------------------------------
     def _approach(self, obs):
@@ -393,16 +407,23 @@ class Kpam2Agent:
             # Feed-forward ("indirect") segment: a plain push, no feedback.
             return np.array([0.0, 0.0, -c.feedforward_speed, 0.0, 0.0, 0.0])
         twist = np.zeros(6)
+        # A peg whose end rests on the edge where chamfer meets bore, a few hundredths of a millimetre
+        # too far out, feels only a vertical force: no compliance moves it. The anchor circles the
+        # believed centre so the end passes over the bore and drops in.
+        phase = 2 * np.pi * c.insert_dither_hz * self._elapsed(obs)
+        dither = c.insert_dither * np.array([np.cos(phase) - 1.0, np.sin(phase)])
         if self.insert_anchor is None:
             # Off the walls by a hair: flush against them the peg catches on the edges at the rim.
             self.insert_anchor = obs.p_peg_end.position[:2] - c.wall_backoff * self.d[:2]
             self.R_hold = obs.p_peg_end.rotation.copy()
             self.insert_z0 = float(obs.p_peg_end.position[2])
-        # A peg whose end rests on the edge where chamfer meets bore, a few hundredths of a millimetre
-        # too far out, feels only a vertical force: no compliance moves it. The anchor circles the
-        # believed centre so the end passes over the bore and drops in.
-        phase = 2 * np.pi * c.insert_dither_hz * self._elapsed(obs)
-        anchor = self.insert_anchor + c.insert_dither * np.array([np.cos(phase) - 1.0, np.sin(phase)])
+        else:
+            # The anchor follows the peg (less its circle): a chamfer that pushes the peg towards the bore
+            # moves it as far as it must. A fixed anchor held a 3 mm-chamfered brick 0.1-0.3 mm off the
+            # bore, 2.9 mm deep, its spring against the chamfer's 2-3 N.
+            follow = min(1.0, (1.0 / self.rate_hz) / c.insert_anchor_follow_time)
+            self.insert_anchor = self.insert_anchor + follow * (obs.p_peg_end.position[:2] - dither - self.insert_anchor)
+        anchor = self.insert_anchor + dither
         lateral = c.position_gain * (anchor - obs.p_peg_end.position[:2])
         twist[:2] = lateral + c.insert_lateral_admittance * self.f_filtered[:2]
         twist[2] = self._press_z(c.insert_force, c.insert_speed)
