@@ -23,7 +23,7 @@ import argparse
 import os
 import shutil
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -65,6 +65,7 @@ def trial_files(runs: list[str]) -> list[Path]:
 class Selected:
     infos: list[TrialInfo]
     skipped: dict[str, int]  # why a file was not taken -> count
+    damaged: list[str] = field(default_factory=list)  # "path: reason" of each unreadable or damaged file
 
 
 def select_trials(files: list[Path], task=None, category=None, agent=None, split=None) -> Selected:
@@ -74,11 +75,13 @@ def select_trials(files: list[Path], task=None, category=None, agent=None, split
     def skip(why):
         skipped[why] = skipped.get(why, 0) + 1
 
+    damaged = []
     for f in files:
         try:
             info = read_trial_info(f)
-        except TrialFileError:
+        except TrialFileError as err:
             skip("unreadable")
+            damaged.append(str(err))
             continue
         t = info.trial
         if info.status != "success":
@@ -90,7 +93,7 @@ def select_trials(files: list[Path], task=None, category=None, agent=None, split
             skip("filtered out")
         else:
             infos.append(info)
-    return Selected(infos, skipped)
+    return Selected(infos, skipped, damaged)
 
 
 def resample(t: np.ndarray, values: np.ndarray, fps: float, path) -> np.ndarray:
@@ -151,8 +154,11 @@ def export(files: list[Path], out: Path, repo_id: str, fps: int, progress: bool 
     for info in tqdm(selected.infos, desc="resample", unit="trial", disable=not progress):
         try:
             episodes.append(episode_frames(info.path, fps))
-        except TrialFileError as err:
-            raise ExportError(str(err)) from None
+        except TrialFileError as err:  # damaged in its messages (a chunk's CRC, a torn record): never exported
+            selected.skipped["damaged"] = selected.skipped.get("damaged", 0) + 1
+            selected.damaged.append(str(err))
+    if not episodes:
+        raise ExportError(f"no undamaged successful trial to export ({len(selected.damaged)} damaged)")
 
     offline_quiet_lerobot()
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -172,7 +178,8 @@ def export(files: list[Path], out: Path, repo_id: str, fps: int, progress: bool 
     except BaseException:  # no half-written dataset is left to be mistaken for a whole one
         shutil.rmtree(out, ignore_errors=True)
         raise
-    return {"episodes": len(rows), "frames": sum(r["n_frames"] for r in rows), "skipped": selected.skipped}
+    return {"episodes": len(rows), "frames": sum(r["n_frames"] for r in rows), "skipped": selected.skipped,
+            "damaged": selected.damaged}
 
 
 def read_provenance(root: str | os.PathLike):
@@ -215,6 +222,8 @@ def main(argv: list[str] | None = None) -> int:
     skipped = ", ".join(f"{v} {k}" for k, v in sorted(summary["skipped"].items()))
     print(f"kpam2-export: {summary['episodes']} episode(s), {summary['frames']} frames at {args.fps} fps -> {out}"
           f"{f' (not exported: {skipped})' if skipped else ''}")
+    for why in summary["damaged"]:
+        print(f"  not exported: {why}")
     return 0
 
 

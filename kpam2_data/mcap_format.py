@@ -65,6 +65,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import zstandard
 
 from kpam2_data import se3
 from mcap.exceptions import McapError
@@ -211,7 +212,11 @@ if __doc__:  # None under python -OO
 
 
 class TrialFileError(Exception):
-    """A trial file that cannot be read; ``str()`` is a one-line human message."""
+    """A trial file that cannot be read; ``str()`` is a one-line human message (a multi-line cause, such as
+    a schema parser's, is folded onto it)."""
+
+    def __init__(self, message: object):
+        super().__init__(" ".join(str(message).split()))
 
 
 # --------------------------------------------------------------------------------------------------
@@ -283,14 +288,29 @@ def _encode_metadata(data: dict) -> dict[str, str]:
     return out
 
 
-def _decode_metadata(data: dict[str, str]) -> dict:
+def _decode_metadata(data: dict[str, str], where: str) -> dict:
+    """Every value was written as JSON (``_encode_metadata``): one that does not parse is damage."""
     out: dict = {}
     for key, value in data.items():
         try:
             out[key] = json.loads(value)
         except ValueError:
-            out[key] = value
+            raise TrialFileError(f"{where}: metadata field {key!r} is not valid JSON (damaged file)") from None
     return out
+
+
+_NUMBER = (int, float)
+#: the outcome fields ``TrialWriter.finish`` writes, with their types (a bool is no number here).
+_OUTCOME_FIELD_TYPES = {"success": bool, "reason": str, "insertion_depth": _NUMBER, "duration": _NUMBER}
+
+
+def _check_fields(record: dict, types: dict, where: str, name: str) -> None:
+    for key, kind in types.items():
+        if key not in record:
+            continue
+        value = record[key]
+        if not isinstance(value, kind) or (kind is not bool and isinstance(value, bool)):
+            raise TrialFileError(f"{where}: {name} field {key!r} is a {type(value).__name__} (damaged file)")
 
 
 def _ns(t: float) -> int:
@@ -606,6 +626,12 @@ def _open_checked(path: str | os.PathLike) -> tuple[Path, Any, int]:
     return p, f, size
 
 
+#: what the mcap reader raises on damaged bytes: its own errors, a failed chunk CRC (a ValueError), a torn
+#: record, a length field flipped past any index (OverflowError), a chunk zstd cannot decompress.
+CORRUPT_DATA_ERRORS = (McapError, struct.error, ValueError, OSError, EOFError, OverflowError, IndexError, KeyError,
+                       zstandard.ZstdError)
+
+
 def _summary_or_none(f, size: int):
     """The summary of a complete MCAP file, or None where the file has no (readable) footer."""
     if size < 2 * len(_MAGIC) + 30:
@@ -615,9 +641,9 @@ def _summary_or_none(f, size: int):
         return None
     f.seek(0)
     try:
-        reader = make_reader(f)
+        reader = make_reader(f, validate_crcs=True)
         summary = reader.get_summary()
-    except (McapError, struct.error, ValueError, OSError, EOFError):
+    except CORRUPT_DATA_ERRORS:
         return None
     if summary is None:
         return None
@@ -627,7 +653,7 @@ def _summary_or_none(f, size: int):
 def _stream_records(f, size: int) -> Iterator[object]:
     """Records of the file in order, stopping quietly at the first unreadable byte (truncation)."""
     f.seek(0)
-    records = StreamReader(f, record_size_limit=max(size, 1)).records
+    records = StreamReader(f, validate_crcs=True, record_size_limit=max(size, 1)).records
     while True:
         try:
             record = next(records)
@@ -665,7 +691,7 @@ def read_trial_info(path: str | os.PathLike) -> TrialInfo:
             try:
                 for rec in reader.iter_metadata():
                     metadata.setdefault(rec.name, dict(rec.metadata))
-            except (McapError, struct.error, ValueError, OSError, EOFError) as err:
+            except CORRUPT_DATA_ERRORS as err:
                 raise TrialFileError(f"{p}: corrupt MCAP metadata: {err}") from None
         else:
             complete = found is not None  # a footer without statistics: still a complete file
@@ -691,8 +717,10 @@ def read_trial_info(path: str | os.PathLike) -> TrialInfo:
         raise TrialFileError(f"{p}: not a kpam2 trial file (no {TRIAL_METADATA!r} metadata record)")
     trial_raw = dict(metadata[TRIAL_METADATA])
     schema_version = trial_raw.pop("schema_version", None)
-    trial = _decode_metadata(trial_raw)
-    outcome = _decode_metadata(metadata[OUTCOME_METADATA]) if OUTCOME_METADATA in metadata else None
+    trial = _decode_metadata(trial_raw, str(p))
+    outcome = _decode_metadata(metadata[OUTCOME_METADATA], str(p)) if OUTCOME_METADATA in metadata else None
+    if outcome is not None:
+        _check_fields(outcome, _OUTCOME_FIELD_TYPES, str(p), OUTCOME_METADATA)
     if outcome is None:
         status = "incomplete"
     else:
@@ -743,7 +771,8 @@ class _Decoders:
                     own = get_typestore(Stores.EMPTY)
                     own.register(get_types_from_msg(text, schema.name))
                 except Exception as err:  # noqa: BLE001
-                    raise TrialFileError(f"{self.path}: cannot parse schema {schema.name}: {err}") from None
+                    cause = str(err).splitlines()[0][:120]
+                    raise TrialFileError(f"{self.path}: cannot parse schema {schema.name} (damaged?): {cause}") from None
                 self.by_schema[schema.id] = (own, schema.name)
         return self.by_schema[schema.id]
 
@@ -779,11 +808,11 @@ def _iter_messages(p: Path, size: int, has_index: bool, wanted: set[str] | None)
 
     with open(p, "rb") as f:
         if has_index:
-            reader = make_reader(f)
+            reader = make_reader(f, validate_crcs=True)
             try:
                 for schema, channel, message in reader.iter_messages(topics=wanted, log_time_order=True):
                     yield channel.topic, message.log_time / 1e9, decode(schema, channel, message)
-            except (McapError, struct.error, ValueError, OSError, EOFError) as err:
+            except CORRUPT_DATA_ERRORS as err:
                 raise TrialFileError(f"{p}: corrupt MCAP data: {err}") from None
             return
         schemas: dict[int, Schema] = {}

@@ -18,7 +18,7 @@ from reports import plots, summary
 from reports.collect import Unreadable, find_trial_files, read_infos
 from reports.metrics import CONTACT_FORCE_N, SURFACE_BAND_M, metrics_for
 from reports.render import Section, write_html, write_markdown
-from reports.trials_table import trials_frame, write_tables
+from reports.trials_table import trial_row, trials_frame, write_tables
 
 TITLE = "kpam2 trial report"
 
@@ -39,7 +39,7 @@ class ReportResult:
 def build_report(roots: Iterable[str | os.PathLike], out: Path, workers: int = 1, progress: bool = True) -> ReportResult:
     roots = list(roots)
     files = find_trial_files(roots)
-    infos, unreadable = read_infos(files)
+    infos, unreadable = _tabulable(*read_infos(files))
     if not infos:
         where = ", ".join(map(str, roots))
         raise NoTrials(f"no readable trial among {len(files)} trial file(s) under {where}")
@@ -52,6 +52,20 @@ def build_report(roots: Iterable[str | os.PathLike], out: Path, workers: int = 1
     write_html(TITLE, sections, out)
     return ReportResult(trials=len(infos), incomplete=int((df["status"] == "incomplete").sum()),
                         unreadable=len(unreadable), metrics_computed=computed, out=out)
+
+
+def _tabulable(infos: list[TrialInfo], unreadable: list[Unreadable]) -> tuple[list[TrialInfo], list[Unreadable]]:
+    """Infos whose metadata make a table row; one whose fields have the wrong shape (a damaged file whose
+    JSON still parses) is listed as unreadable instead."""
+    keep = []
+    for info in infos:
+        try:
+            trial_row(info, None)
+        except (AttributeError, TypeError, KeyError, ValueError) as err:
+            unreadable.append(Unreadable(info.path, f"{info.path}: malformed trial metadata ({type(err).__name__}: {err})"))
+        else:
+            keep.append(info)
+    return keep, unreadable
 
 
 def report_sections(df: pd.DataFrame, infos: list[TrialInfo], unreadable: list[Unreadable],
