@@ -225,7 +225,7 @@ def test_recover_answers_every_damaged_file(corpus, tmp_path, capsys):
     print(f"kpam2-recover over {len(corpus)} files: {counts}")
 
 
-def test_report_lists_every_damaged_file(source, corpus, tmp_path, capsys):
+def test_report_lists_every_damaged_file(corpus, tmp_path, capsys):
     from reports.cli import main
 
     folder = next(iter(corpus.values())).parent
