@@ -14,8 +14,11 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import os
 import re
 import sys
+import threading
+import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
@@ -146,6 +149,17 @@ def trial_path(out: Path, config, seed: int, index: int) -> Path:
     return out / f"{config.task}_{config.category}{split}_{_slug(config.agent)}_s{seed}_{index:04d}.mcap"
 
 
+def _exit_with_parent(parent_pid: int, poll_s: float = 0.5) -> None:
+    """Worker initializer: a worker whose batch process is gone (killed) exits instead of running on.
+    Left alone it finishes its trial and more; its ``.part`` file is redone when the batch is resumed."""
+    def watch():
+        while os.getppid() == parent_pid:
+            time.sleep(poll_s)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="kpam2-parent-watch", daemon=True).start()
+
+
 def run_one(config, instances, seed: int, index: int, path: str) -> dict:
     """One trial into one file. Never raises: a broken trial is reported and its file marked."""
     from kpam2_data import __version__
@@ -217,7 +231,8 @@ def record(args) -> int:
     else:
         import multiprocessing
 
-        with ProcessPoolExecutor(max_workers=args.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        with ProcessPoolExecutor(max_workers=args.workers, mp_context=multiprocessing.get_context("spawn"),
+                                 initializer=_exit_with_parent, initargs=(os.getpid(),)) as pool:
             futures = [pool.submit(run_one, config_for_trial(config, errors_mm, i), instances, args.seed, i, str(path))
                        for i, path in todo]
             for fut in as_completed(futures):

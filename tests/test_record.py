@@ -180,3 +180,53 @@ def test_every_plate_covers_the_square_of_its_fixture_size():
                     if inside_opening(grown, p):
                         continue
                     assert any(_in_box(size, T, p) for size, T in boxes), f"{inst.instance_id}: no plate at {p[:2]}"
+
+
+def _children(pid: int) -> set[int]:
+    from pathlib import Path
+
+    kids = set()
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        kids |= {int(k) for k in (task / "children").read_text().split()}
+    return kids
+
+
+def _alive(pid: int) -> bool:
+    from pathlib import Path
+
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="reads process children from /proc (Linux)")
+def test_workers_of_a_killed_batch_exit(tmp_path):
+    """A batch killed while its workers run trials leaves no worker running on (they used to finish their
+    trial and burn the cores for minutes); the trials in progress stay .part files, redone on resume."""
+    import os
+    import signal
+    import subprocess
+    import time
+
+    out = tmp_path / "runs"
+    proc = subprocess.Popen([sys.executable, "-m", "recorders.cli", "--category", "printed", "--agent", "kpam2",
+                             "--trials", "4", "--workers", "2", "--seed", "3", "--quiet", "--out", str(out)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        while len(list(out.glob("*.mcap.part"))) < 2 and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert len(list(out.glob("*.mcap.part"))) >= 2, "the workers never started their trials"
+        workers = _children(proc.pid)
+        assert workers
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+        deadline = time.monotonic() + 15
+        while any(_alive(w) for w in workers) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not any(_alive(w) for w in workers), "workers of the killed batch still run"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
