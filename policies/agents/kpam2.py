@@ -143,7 +143,6 @@ class Kpam2Agent:
         self.r_back = None  # the lowest point with the peg tilted the other way (nominal axes)
         self.c_tip = np.zeros(3)  # centre of the peg's end relative to p_peg_end, in the keypoint frame
         self.R_search = self.R_tilt
-        self.recent_z: list[tuple[float, float]] = []
         self.R_hold = np.eye(3)
         self.z_contact = None
         self.pass_index = 0
@@ -172,9 +171,12 @@ class Kpam2Agent:
         alpha = dt / (c.filter_time + dt)
         self.f_filtered = self.f_filtered + alpha * (obs.wrench - self.f_filtered)
         self.fz_raw = float(obs.wrench[2])
+        # The keypoint's recent heights: the slide's dip and the presses' descent speed are read from them.
+        keep = max(c.overrun_window, c.dip_window)
+        self.z_history = [(t, z) for t, z in self.z_history if obs.t - t <= keep] + [(obs.t, float(obs.p_peg_end.position[2]))]
         # Descent speed over a few ticks: differenced per tick, joint-encoder noise alone reads ~3 mm/s.
-        self.z_history = [(t, z) for t, z in self.z_history if obs.t - t <= c.overrun_window] + [(obs.t, float(obs.p_peg_end.position[2]))]
-        (t0, z0), (t1, z1) = self.z_history[0], self.z_history[-1]
+        t0, z0 = next((t, z) for t, z in self.z_history if obs.t - t <= c.overrun_window)
+        t1, z1 = self.z_history[-1]
         self.vz = (z1 - z0) / (t1 - t0) if t1 > t0 else 0.0
         twist = getattr(self, f"_{self.phase}")(obs)
         twist[:3] = _clip_norm(twist[:3], c.max_speed)
@@ -185,7 +187,6 @@ class Kpam2Agent:
     def _goto(self, phase: str, obs: KeypointObservation) -> None:
         self.phase, self.phase_start = phase, obs.t
         self.samples = []
-        self.recent_z = []
 
     def _next_pass(self, obs) -> None:
         """This line found no hole (or lost it): approach the next parallel line."""
@@ -290,8 +291,8 @@ class Kpam2Agent:
         twist[2] = self._press_z(c.press_force)
         resisting = float(self.f_filtered[:3] @ self.d)
         z = float(obs.p_peg_end.position[2])
-        self.recent_z = [(t, zz) for t, zz in self.recent_z if obs.t - t <= c.dip_window] + [(obs.t, z)]
-        dipped = z < max(zz for _, zz in self.recent_z) - c.dip_depth
+        # Against the highest point of this slide's last dip_window.
+        dipped = z < max(zz for t, zz in self.z_history if t > self.phase_start and obs.t - t <= c.dip_window) - c.dip_depth
         if (dipped or z > self.z_contact + c.catch_rise) and self._elapsed(obs) > 0.1:
             # Dipped into the opening, or (a narrow one) caught its far edge and tipped up over it.
             self.lock_start = obs.p_peg_end.position[:2].copy()
