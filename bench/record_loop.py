@@ -31,9 +31,9 @@ def main() -> None:
     import sim_dart.driver as driver_module
     from kpam2_data import se3
     from recorders.mcap_recorder import McapRecorder
-    from recorders.trial import TrialConfig, run_trial
+    from recorders.episode import TrialConfig, run_trial
     from sim_dart.objects import load_categories
-    from sim_dart.world import build_world
+    from sim_dart.tasks.peg_hole import build_world
 
     instances = load_categories()[args.category]
     config = TrialConfig(category=args.category, time_limit=args.seconds)

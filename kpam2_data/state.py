@@ -1,13 +1,16 @@
 """What an agent sees and what it outputs, in the nominal frame (paper Secs. III-B to III-D).
 
-Observation: the oriented keypoints ``p_peg_end`` and ``p_hole_top`` and the virtual-sensor wrench at
-``p_peg_end``: the contact wrench the environment applies to the peg, about p_peg_end, in nominal
-axes ([fx, fy, fz, tx, ty, tz], N and N m; pressing the peg down on a surface gives fz > 0).
-Action: the twist of ``p_peg_end`` ([vx, vy, vz, wx, wy, wz], m/s and rad/s, nominal axes).
+Observation: the task's oriented keypoints (``kpam2_data.tasks``: for peg-hole ``p_peg_end`` and
+``p_hole_top``) and the virtual-sensor wrench at the task's agent keypoint (``p_peg_end``): the contact
+wrench the environment applies to the tool, about that keypoint, in nominal axes ([fx, fy, fz, tx, ty,
+tz], N and N m; pressing the tool down on a surface gives fz > 0).
+Action: the twist of the agent keypoint ([vx, vy, vz, wx, wy, wz], m/s and rad/s, nominal axes) and,
+for tasks with wrench actions, the wrench the tool is to apply there ([fx, fy, fz, tx, ty, tz], the
+force the environment feels, nominal axes).
 
 ``state_vector`` flattens an observation with a continuous rotation encoding (the first two columns
-of each rotation matrix); ``STATE_NAMES`` names every entry. The same layout is recorded in
-``/agent/state`` and exported for imitation.
+of each rotation matrix); ``pose_names`` names every entry, in the observation's keypoint order. The
+same layout is recorded in ``/agent/state`` and exported for imitation. ``STATE_NAMES`` is peg-hole's.
 """
 
 from __future__ import annotations
@@ -26,22 +29,29 @@ def _keypoint_names(kp: str) -> list[str]:
     return [f"{kp}.{a}" for a in ("x", "y", "z")] + [f"{kp}.r{r}{c}" for c in (0, 1) for r in (0, 1, 2)]
 
 
-POSE_NAMES = tuple(n for kp in KEYPOINT_NAMES for n in _keypoint_names(kp))
+def pose_names(keypoints) -> tuple[str, ...]:
+    return tuple(n for kp in keypoints for n in _keypoint_names(kp))
+
+
+POSE_NAMES = pose_names(KEYPOINT_NAMES)
 WRENCH_NAMES = tuple(f"wrench.{a}" for a in ("fx", "fy", "fz", "tx", "ty", "tz"))
 STATE_NAMES = POSE_NAMES + WRENCH_NAMES
 ACTION_NAMES = tuple(f"twist.{a}" for a in ("vx", "vy", "vz", "wx", "wy", "wz"))
+WRENCH_ACTION_NAMES = tuple(f"wrench_cmd.{a}" for a in ("fx", "fy", "fz", "tx", "ty", "tz"))
 
 
 @dataclass(frozen=True)
 class KeypointObservation:
     t: float  # s since the closed-loop phase began
-    p_peg_end: OrientedKeypoint
-    p_hole_top: OrientedKeypoint
-    wrench: np.ndarray  # (6,) virtual sensor at p_peg_end, nominal axes
+    keypoints: dict[str, OrientedKeypoint]  # the task's keypoints, nominal frame, in its spec's order
+    wrench: np.ndarray  # (6,) virtual sensor at the agent keypoint, nominal axes
+
+    def __getitem__(self, name: str) -> OrientedKeypoint:
+        return self.keypoints[name]
 
     def pose_vector(self) -> np.ndarray:
         return np.concatenate([np.concatenate([kp.position, se3.rot_to_6d(kp.rotation)])
-                               for kp in (self.p_peg_end, self.p_hole_top)])
+                               for kp in self.keypoints.values()])
 
     def state_vector(self) -> np.ndarray:
         return np.concatenate([self.pose_vector(), self.wrench])
@@ -49,6 +59,10 @@ class KeypointObservation:
 
 @dataclass(frozen=True)
 class AgentOutput:
-    twist: np.ndarray  # (6,) of p_peg_end in nominal axes
+    twist: np.ndarray  # (6,) of the agent keypoint in nominal axes
     phase: str = ""
     done: bool = False  # the agent believes the task is finished (or gives up)
+    wrench: np.ndarray | None = None  # (6,) at the agent keypoint, nominal axes; wrench-action tasks only
+
+    def action_vector(self) -> np.ndarray:
+        return self.twist if self.wrench is None else np.concatenate([self.twist, self.wrench])

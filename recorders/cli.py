@@ -23,6 +23,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 EXIT_USAGE = 2
+DEFAULT_CATEGORY = {"peg_hole": "printed", "wiping": "erasers"}
 
 
 class UsageError(Exception):
@@ -31,8 +32,10 @@ class UsageError(Exception):
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="kpam2-record", description="Record simulated kPAM 2.0 trials to MCAP.")
-    p.add_argument("--task", default="peg_hole", help="task (peg_hole)")
-    p.add_argument("--category", default="printed", help="object category from the objects file (built in: printed, lego, usb)")
+    p.add_argument("--task", default="peg_hole", help="task: peg_hole or wiping")
+    p.add_argument("--category", default=None,
+                   help="object category of the task from the objects file (built in: peg_hole printed (default), lego, "
+                        "usb; wiping erasers (default))")
     p.add_argument("--agent", default="kpam2", help="agent: kpam2, open_loop or lerobot:PATH (a LeRobot pretrained_model folder)")
     p.add_argument("--agent-option", action="append", default=[], metavar="KEY=VALUE",
                    help="set a field of the agent's config, e.g. tilt_deg=6 (repeatable)")
@@ -70,7 +73,7 @@ def _slug(text: str) -> str:
 def build_config(args):
     """Validate the command line; every problem is a UsageError with one line."""
     from policies.agents import AgentError, make_agent
-    from recorders.trial import TASKS, TrialConfig
+    from recorders.episode import TASKS, TrialConfig
     from sim_dart.objects import ObjectsError, load_categories
     from sim_dart.perception import PerceptionConfig
     from sim_dart.sensors import SensorNoise
@@ -78,14 +81,16 @@ def build_config(args):
     if args.task not in TASKS:
         raise UsageError(f"unknown task '{args.task}' (known: {', '.join(TASKS)})")
     try:
-        categories = load_categories(args.objects)
+        categories = load_categories(args.objects, args.task)
     except ObjectsError as err:
         raise UsageError(str(err)) from None
+    if args.category is None:
+        args.category = DEFAULT_CATEGORY.get(args.task) or next(iter(categories), "")
     if args.category not in categories:
-        raise UsageError(f"unknown category '{args.category}' (known: {', '.join(categories)})")
+        raise UsageError(f"unknown category '{args.category}' for task '{args.task}' (known: {', '.join(categories) or 'none'})")
     options = dict(_parse_option(o) for o in args.agent_option)
     try:
-        make_agent(args.agent, options)
+        make_agent(args.agent, options, args.task)
     except (AgentError, TypeError) as err:
         raise UsageError(str(err)) from None
     for name, value, lo in (("--trials", args.trials, 1), ("--workers", args.workers, 1)):
@@ -163,8 +168,9 @@ def _exit_with_parent(parent_pid: int, poll_s: float = 0.5) -> None:
 def run_one(config, instances, seed: int, index: int, path: str) -> dict:
     """One trial into one file. Never raises: a broken trial is reported and its file marked."""
     from kpam2_data import __version__
+    from kpam2_data.tasks import task_spec
     from recorders.mcap_recorder import McapRecorder
-    from recorders.trial import run_trial
+    from recorders.episode import run_trial
 
     recorder = McapRecorder(Path(path), {"package_version": __version__})
     try:
@@ -172,7 +178,8 @@ def run_one(config, instances, seed: int, index: int, path: str) -> dict:
     except Exception as err:  # a trial that breaks must not take the batch with it
         detail = f"{type(err).__name__}: {err}".splitlines()[0]
         if recorder.writer is not None:
-            recorder.finish({"success": False, "reason": "sim_fault", "insertion_depth": 0.0, "duration": 0.0, "detail": detail})
+            recorder.finish({"success": False, "reason": "sim_fault", task_spec(config.task).progress: 0.0,
+                             "duration": 0.0, "detail": detail})
             return {"index": index, "success": False, "reason": "sim_fault", "detail": detail}
         return {"index": index, "success": False, "reason": "setup_error", "detail": detail}
     return {"index": index, **result}

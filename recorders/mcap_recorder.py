@@ -12,8 +12,8 @@ from pathlib import Path
 
 from kpam2_data.mcap_format import TrialWriter
 from kpam2_data.robot import ARM_JOINTS
-from kpam2_data.state import STATE_NAMES
-from recorders.trial import Recorder
+from kpam2_data.tasks import task_spec
+from recorders.episode import Recorder
 
 
 class McapRecorder(Recorder):
@@ -24,6 +24,7 @@ class McapRecorder(Recorder):
 
     def start(self, trial_meta: dict, static_frames) -> None:
         self.meta = trial_meta
+        self.spec = task_spec(trial_meta["task"])
         self.writer = TrialWriter(self.path, {**trial_meta, **self.extra})
         self.writer.tf(0.0, static_frames, topic="/tf_static")
 
@@ -35,12 +36,13 @@ class McapRecorder(Recorder):
         w.wrench("/keypoint_wrench", t, "nominal", tick["wrench_keypoint"])
         w.wrench("/wrench_estimate", t, "world", tick["wrench_estimate"])
         w.twist("/action/keypoint_twist", t, "nominal", tick["action"].twist)
-        w.keypoint_state(t, STATE_NAMES, tick["obs"].state_vector())
+        w.keypoint_state(t, self.spec.state_names, tick["obs"].state_vector())
         w.tf(t, [("world", "panda_hand", tick["T_world_hand"])])
         w.phase(t, tick["action"].phase)
 
     def finish(self, outcome: dict) -> None:
         # The last phase goes into the outcome metadata too: the report's "where failures end" reads it
         # there without decoding /agent/phase.
-        self.writer.finish({k: outcome[k] for k in ("success", "reason", "insertion_depth", "duration", "detail", "phase")})
+        keys = ("success", "reason", self.spec.progress, "duration", "detail", "phase")
+        self.writer.finish({k: outcome[k] for k in keys if k in outcome})
         self.writer = None

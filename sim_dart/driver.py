@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim_dart.world import PegHoleWorld
+from sim_dart.scene import Scene
 
 # Franka's example joint impedance gains (franka_ros), N m/rad and N m s/rad.
 JOINT_STIFFNESS = (600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0)
@@ -31,7 +31,7 @@ class DriverConfig:
 
 
 class JointVelocityDriver:
-    def __init__(self, sim: PegHoleWorld, config: DriverConfig = DriverConfig()):
+    def __init__(self, sim: Scene, config: DriverConfig = DriverConfig()):
         self.sim = sim
         self.K = np.array(config.stiffness)
         self.D = np.array(config.damping)

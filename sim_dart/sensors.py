@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from kpam2_data import se3
-from sim_dart.world import PegHoleWorld
+from sim_dart.scene import Scene
 
 
 @dataclass(frozen=True)
@@ -45,21 +45,21 @@ class Reading:
 
 
 class Sensors:
-    def __init__(self, sim: PegHoleWorld, noise: SensorNoise, rng: np.random.Generator):
+    def __init__(self, sim: Scene, noise: SensorNoise, rng: np.random.Generator):
         self.sim, self.noise, self.rng = sim, noise, rng
         n = len(sim.arm_dofs)
         self.tau_bias = rng.uniform(-1, 1, n) * noise.joint_torque_bias
         self.tau_ext_bias = rng.uniform(-1, 1, n) * noise.joint_torque_bias
         self.wrench_bias = np.concatenate([rng.uniform(-1, 1, 3) * noise.force_bias, rng.uniform(-1, 1, 3) * noise.torque_bias])
         self.wrench_std = np.array([noise.force_std] * 3 + [noise.torque_std] * 3)
-        self.T_hand_peg = sim.T_hand_peg
+        self.T_hand_tool = sim.T_hand_tool
 
     def true_wrist_wrench(self) -> np.ndarray:
-        # DART's body force is [torque; force] that the hand applies to the peg, in the peg frame. The
+        # DART's body force is [torque; force] that the hand applies to the tool, in the tool frame. The
         # sensor reads the opposite (tool on hand), moved to the sensor (hand) frame.
-        f = self.sim.peg.getBodyForce()
-        wrench_peg = -np.concatenate([f[3:], f[:3]])
-        return se3.transform_wrench(self.T_hand_peg, wrench_peg)
+        f = self.sim.tool.getBodyForce()
+        wrench_tool = -np.concatenate([f[3:], f[:3]])
+        return se3.transform_wrench(self.T_hand_tool, wrench_tool)
 
     def true_external_torque(self) -> np.ndarray:
         return self.sim.robot.getConstraintForces()[self.sim.arm_dofs]

@@ -1,7 +1,7 @@
 """Contact fidelity: the simulator must report peg-wall contact where the geometry puts it, to 10 um.
 
-The fixture is the trials' own (``sim_dart.world.build_fixture``, the code ``build_world`` calls) in a world
-with the trials' settings (``sim_dart.world.make_world``); the peg is a free body of its own skeleton with
+The fixture is the trials' own (``sim_dart.tasks.peg_hole.build_fixture``, the code ``build_world`` calls) in a world
+with the trials' settings (``sim_dart.scene.make_world``); the peg is a free body of its own skeleton with
 the trials' peg solid (``make_peg_body``). A probe sets the peg's pose, runs one ``world.step()`` and reads
 ``world.getLastCollisionResult()``: the contacts the constraint solver acts on, computed at the set pose.
 
@@ -30,7 +30,8 @@ import pytest
 from kpam2_data import se3
 from kpam2_data.fixture import ROUND_SEGMENTS
 from sim_dart.objects import load_categories
-from sim_dart.world import _iso, build_fixture, make_peg_body, make_world
+from sim_dart.scene import iso as _iso, make_world
+from sim_dart.tasks.peg_hole import build_fixture, make_peg_body
 
 TOL = 10e-6  # m: how close to the geometry contact must start
 DETECTORS = {

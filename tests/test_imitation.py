@@ -151,8 +151,8 @@ def test_train_diffusion_and_act_through_the_agent_interface(dataset, tmp_path):
     assert train_main([str(dataset), "--policy", "diffusion", "--steps", "3", "--batch-size", "8", "--out", str(run),
                        "--quiet"]) == 0
     agent = make_agent(f"lerobot:{run / 'checkpoints' / 'last' / 'pretrained_model'}")
-    obs = KeypointObservation(0.0, OrientedKeypoint.from_T("p_peg_end", np.eye(4)),
-                              OrientedKeypoint.from_T("p_hole_top", np.eye(4)), np.zeros(6))
+    obs = KeypointObservation(0.0, {n: OrientedKeypoint.from_T(n, np.eye(4)) for n in ("p_peg_end", "p_hole_top")},
+                              np.zeros(6))
     agent.reset(obs)
     twists = [agent.act(obs).twist for _ in range(10)]  # crosses one 8-action chunk
     assert all(t.shape == (6,) and np.all(np.isfinite(t)) for t in twists) and agent.rate_hz == FPS

@@ -1,4 +1,4 @@
-"""Pinocchio (policies.controller) against DART (sim_dart.world): the controller's model of the arm with
+"""Pinocchio (policies.controller) against DART (sim_dart.scene): the controller's model of the arm with
 the grasped peg must be the simulator's. Forward kinematics of the hand and of p_peg_end, the keypoint
 Jacobian, gravity torques, and eq. (2) (damped least squares) checked with DART's own velocities.
 """
@@ -12,7 +12,8 @@ from kpam2_data import se3
 from kpam2_data.robot import ARM_JOINTS, Q_HOME
 from policies.controller import ControllerConfig, JointSpaceController
 from sim_dart.objects import load_categories
-from sim_dart.world import TINY_MASS, build_world
+from sim_dart.scene import TINY_MASS
+from sim_dart.tasks.peg_hole import build_world
 
 N_CONFIGS = 30
 GRAVITY = np.array([0.0, 0.0, -9.81])
@@ -22,7 +23,7 @@ def _instance(category: str, instance_id: str):
     return next(i for i in load_categories()[category] if i.instance_id == instance_id)
 
 
-# A grasp of the kind draw_setup makes: peg axis against the hand's approach axis, yawed, tilted, offset.
+# A grasp of the kind PegHoleTask.sample makes: peg axis against the hand's approach axis, yawed, tilted, offset.
 T_HAND_PEG = se3.make_T(np.diag([1.0, -1.0, -1.0]) @ se3.rot_z(0.5) @ se3.so3_exp([0.03, -0.02, 0.0]),
                         [0.0015, -0.001, 0.1034 + 0.05])
 
@@ -32,8 +33,8 @@ def setup(request):
     inst = _instance(*request.param)
     g = inst.geometry
     sim = build_world(inst, se3.make_T(None, [0.5, 0.0, g["depth"]]), T_HAND_PEG, np.array(Q_HOME))
-    mass = sim.peg.getMass()
-    np.testing.assert_allclose(sim.peg.getLocalCOM(), [0.0, 0.0, g["peg_length"] / 2])
+    mass = sim.tool.getMass()
+    np.testing.assert_allclose(sim.tool.getLocalCOM(), [0.0, 0.0, g["peg_length"] / 2])
     controller = JointSpaceController(T_HAND_PEG, payload_mass=mass,
                                       T_hand_payload_com=T_HAND_PEG @ se3.make_T(None, [0.0, 0.0, g["peg_length"] / 2]))
     rng = np.random.default_rng(42)
@@ -55,7 +56,7 @@ def _set_dart(sim, q, qd=None):
 
 def _dart_keypoint_jacobian(sim) -> np.ndarray:
     """DART's [angular; linear] world Jacobian of the peg body origin (= p_peg_end), as [v; w], arm dofs."""
-    J = sim.peg.getWorldJacobian(np.zeros(3))[:, sim.arm_dofs]
+    J = sim.tool.getWorldJacobian(np.zeros(3))[:, sim.arm_dofs]
     return np.vstack([J[3:], J[:3]])
 
 
@@ -76,7 +77,7 @@ def test_forward_kinematics_agree(setup):
         _set_dart(sim, q)
         controller.update(q)
         np.testing.assert_allclose(controller.hand_in_world(), sim.hand_in_world(), atol=1e-9)
-        np.testing.assert_allclose(controller.keypoint_in_world(), sim.peg_end_in_world(), atol=1e-9)
+        np.testing.assert_allclose(controller.keypoint_in_world(), sim.tool_in_world(), atol=1e-9)
         np.testing.assert_allclose(controller.hand_in_world() @ T_HAND_PEG, controller.keypoint_in_world(), atol=1e-12)
 
 
@@ -89,8 +90,8 @@ def test_keypoint_jacobian_agrees_with_dart(setup):
         assert J.shape == (6, 7)
         np.testing.assert_allclose(J, _dart_keypoint_jacobian(sim), atol=1e-9)
         # The same through DART's split linear / angular Jacobians in world coordinates.
-        np.testing.assert_allclose(J[:3], sim.robot.getLinearJacobian(sim.peg, np.zeros(3))[:, sim.arm_dofs], atol=1e-9)
-        np.testing.assert_allclose(J[3:], sim.robot.getAngularJacobian(sim.peg)[:, sim.arm_dofs], atol=1e-9)
+        np.testing.assert_allclose(J[:3], sim.robot.getLinearJacobian(sim.tool, np.zeros(3))[:, sim.arm_dofs], atol=1e-9)
+        np.testing.assert_allclose(J[3:], sim.robot.getAngularJacobian(sim.tool)[:, sim.arm_dofs], atol=1e-9)
 
 
 def test_keypoint_jacobian_matches_finite_differences_of_dart_fk(setup):
@@ -104,9 +105,9 @@ def test_keypoint_jacobian_matches_finite_differences_of_dart_fk(setup):
             dq = np.zeros(7)
             dq[i] = h
             _set_dart(sim, q + dq)
-            Tp = sim.peg_end_in_world()
+            Tp = sim.tool_in_world()
             _set_dart(sim, q - dq)
-            Tm = sim.peg_end_in_world()
+            Tm = sim.tool_in_world()
             J_fd[:3, i] = (Tp[:3, 3] - Tm[:3, 3]) / (2 * h)
             J_fd[3:, i] = se3.so3_log(Tp[:3, :3] @ Tm[:3, :3].T) / (2 * h)
         np.testing.assert_allclose(J, J_fd, atol=1e-7)
@@ -146,7 +147,7 @@ def test_payload_is_the_peg(setup):
     """Without the payload the difference to DART is the peg's own weight at its COM."""
     sim, controller, configs = setup
     bare = JointSpaceController(T_HAND_PEG)
-    peg = sim.peg
+    peg = sim.tool
     for q in configs[:5]:
         _set_dart(sim, q)
         tau_peg = -sim.robot.getLinearJacobian(peg, peg.getLocalCOM()).T[sim.arm_dofs] @ (peg.getMass() * GRAVITY)
@@ -172,7 +173,7 @@ def test_eq2_joint_velocity_produces_the_twist(setup):
         assert np.linalg.norm(J @ qd - v) <= bound * np.linalg.norm(v) + 1e-12
         # In DART, the peg body moving with those joint velocities has the same twist.
         _set_dart(sim, q, qd)
-        v_dart = np.concatenate([sim.peg.getLinearVelocity(), sim.peg.getAngularVelocity()])
+        v_dart = np.concatenate([sim.tool.getLinearVelocity(), sim.tool.getAngularVelocity()])
         np.testing.assert_allclose(v_dart, J @ qd, atol=1e-10)
         if sigma_min > 0.1:  # away from singularities: the twist within a few per cent
             checked += 1
@@ -206,4 +207,4 @@ def test_ik_reaches_a_pose_dart_agrees_with(setup):
     q, ok = controller.ik(np.array(Q_HOME), T_target)
     assert ok
     _set_dart(sim, q)
-    np.testing.assert_allclose(sim.peg_end_in_world(), T_target, atol=1e-5)
+    np.testing.assert_allclose(sim.tool_in_world(), T_target, atol=1e-5)

@@ -65,7 +65,8 @@ def contact_wrench_world(T_wh, T_wp, twist_w, in_hole):
 
 def observe(nominal: NominalFrame, hole_world: OrientedKeypoint, t: float, T_wp: np.ndarray, w_world: np.ndarray):
     peg = OrientedKeypoint.from_T("p_peg_end", T_wp)
-    return KeypointObservation(t, nominal.keypoint_to_nominal(peg), nominal.keypoint_to_nominal(hole_world),
+    return KeypointObservation(t, {"p_peg_end": nominal.keypoint_to_nominal(peg),
+                                   "p_hole_top": nominal.keypoint_to_nominal(hole_world)},
                                nominal.vector6_to_nominal(w_world))
 
 

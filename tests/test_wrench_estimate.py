@@ -30,7 +30,7 @@ from policies.controller import JointSpaceController
 from sim_dart.driver import JointVelocityDriver
 from sim_dart.objects import load_categories
 from sim_dart.sensors import SensorNoise, Sensors
-from sim_dart.world import build_world
+from sim_dart.tasks.peg_hole import build_world
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
 T_HAND_PEG = se3.make_T(np.diag([1.0, -1.0, -1.0]) @ se3.rot_z(0.3), [0.001, -0.0005, 0.1034 + 0.045])
@@ -68,8 +68,8 @@ class Pressed:
 
 
 def _contact_wrench_on_peg(sim) -> tuple[np.ndarray, int, int]:
-    peg_shape = sim.peg.getShapeNode(0).getName()
-    p_kp = sim.peg_end_in_world()[:3, 3]
+    peg_shape = sim.tool.getShapeNode(0).getName()
+    p_kp = sim.tool_in_world()[:3, 3]
     F, n, others = np.zeros(6), 0, 0
     for c in sim.world.getLastCollisionResult().getContacts():
         names = (c.collisionObject1.getShapeFrame().getName(), c.collisionObject2.getShapeFrame().getName())
@@ -95,7 +95,7 @@ def _press(s: Scenario) -> Pressed:
     q, ok = controller.ik(np.array(Q_HOME), T_world_hole @ se3.make_T(se3.so3_exp(s.tilt), s.offset))
     assert ok
     sim = build_world(inst, T_world_hole, T_HAND_PEG, q)
-    assert np.isclose(sim.peg.getMass(), mass)
+    assert np.isclose(sim.tool.getMass(), mass)
     driver = JointVelocityDriver(sim)
     sensors = Sensors(sim, SensorNoise.off(), np.random.default_rng(0))
     for _ in range(50):
@@ -112,13 +112,13 @@ def _press(s: Scenario) -> Pressed:
         sim.step()
     contact, n, others = _contact_wrench_on_peg(sim)
     controller.update(sim.arm_positions())
-    J_dart = sim.peg.getWorldJacobian(np.zeros(3))[:, sim.arm_dofs]
+    J_dart = sim.tool.getWorldJacobian(np.zeros(3))[:, sim.arm_dofs]
     R_world_hand = sim.hand_in_world()[:3, :3]
     f_weight = R_world_hand.T @ (mass * GRAVITY)
     weight_hand = np.concatenate([f_weight, np.cross(mass_com[:3, 3], f_weight)])
     return Pressed(contact, n, others, sensors.true_external_torque(), controller.keypoint_jacobian(),
                    np.vstack([J_dart[3:], J_dart[:3]]), sensors.true_wrist_wrench(), tare, weight_hand,
-                   sim.peg_end_in_world(), float(np.linalg.norm(sim.peg.getLinearVelocity())))
+                   sim.tool_in_world(), float(np.linalg.norm(sim.tool.getLinearVelocity())))
 
 
 @pytest.fixture(scope="module", params=list(SCENARIOS), ids=list(SCENARIOS))
@@ -172,7 +172,7 @@ def test_tare_is_the_tool_weight_at_rest():
     for _ in range(20):
         driver.apply()
         sim.step()
-    m, com = sim.peg.getMass(), (T_HAND_PEG @ se3.make_T(None, [0, 0, g["peg_length"] / 2]))[:3, 3]
+    m, com = sim.tool.getMass(), (T_HAND_PEG @ se3.make_T(None, [0, 0, g["peg_length"] / 2]))[:3, 3]
     f = sim.hand_in_world()[:3, :3].T @ (m * GRAVITY)
     np.testing.assert_allclose(sensors.true_wrist_wrench(), np.concatenate([f, np.cross(com, f)]), atol=1e-4)
     # No contact, no external torque.

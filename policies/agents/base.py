@@ -1,8 +1,10 @@
-"""The one agent interface: keypoint observation in the nominal frame -> keypoint twist.
+"""The one agent interface: keypoint observation in the nominal frame -> keypoint twist (and wrench).
 
 Hand-written feedback agents, baselines and learned agents all implement it, so the trial loop,
-the recorder and the reports never care which one runs. Agents are registered by name and built by
-``make_agent``: ``kpam2``, ``open_loop`` (and later ``lerobot:PATH``).
+the recorder and the reports never care which one runs. Agents are registered by name with the tasks
+they serve (``kpam2_data.tasks``) and built by ``make_agent(name, overrides, task)``: ``kpam2`` and
+``open_loop`` have one implementation per task; ``lerobot:PATH`` serves any task its checkpoint was
+trained on.
 """
 
 from __future__ import annotations
@@ -28,29 +30,43 @@ class AgentError(ValueError):
     pass
 
 
-_REGISTRY: dict[str, tuple[type, Callable]] = {}
+ANY_TASK = "*"
+_REGISTRY: dict[str, dict[str, tuple[type, Callable]]] = {}  # name -> task -> (config class, factory)
 
 
-def register_agent(name: str, config_cls: type):
+def register_agent(name: str, config_cls: type, tasks: tuple[str, ...] = (ANY_TASK,)):
     def wrap(factory):
-        _REGISTRY[name] = (config_cls, factory)
+        for task in tasks:
+            _REGISTRY.setdefault(name, {})[task] = (config_cls, factory)
         return factory
 
     return wrap
 
 
-def agent_names() -> list[str]:
-    return sorted(_REGISTRY)
+def agent_names(task: str | None = None) -> list[str]:
+    """Registered agents; with ``task``, those that serve it."""
+    from policies import agents  # noqa: F401  (registers the built-in agents)
+
+    return sorted(n for n, by_task in _REGISTRY.items() if task is None or task in by_task or ANY_TASK in by_task)
 
 
-def make_agent(spec: str, overrides: dict | None = None) -> Agent:
-    """Build an agent from its registered name; ``overrides`` set fields of its config dataclass."""
+def agent_tasks(name: str) -> list[str]:
+    """The tasks an agent serves (``*``: any)."""
+    return sorted(_REGISTRY.get(name, {}))
+
+
+def make_agent(spec: str, overrides: dict | None = None, task: str = "peg_hole") -> Agent:
+    """Build the agent registered as ``spec``'s name for ``task``; ``overrides`` set fields of its config
+    dataclass."""
     from policies import agents  # noqa: F401  (registers the built-in agents)
 
     name = spec.split(":", 1)[0]
     if name not in _REGISTRY:
         raise AgentError(f"unknown agent '{spec}' (known: {', '.join(agent_names())})")
-    config_cls, factory = _REGISTRY[name]
+    by_task = _REGISTRY[name]
+    if task not in by_task and ANY_TASK not in by_task:
+        raise AgentError(f"agent '{name}' does not serve task '{task}' (agents for it: {', '.join(agent_names(task))})")
+    config_cls, factory = by_task.get(task) or by_task[ANY_TASK]
     overrides = dict(overrides or {})
     known = {f.name for f in fields(config_cls)}
     unknown = set(overrides) - known

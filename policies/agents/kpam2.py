@@ -173,7 +173,7 @@ class Kpam2Agent:
         self.fz_raw = float(obs.wrench[2])
         # The keypoint's recent heights: the slide's dip and the presses' descent speed are read from them.
         keep = max(c.overrun_window, c.dip_window)
-        self.z_history = [(t, z) for t, z in self.z_history if obs.t - t <= keep] + [(obs.t, float(obs.p_peg_end.position[2]))]
+        self.z_history = [(t, z) for t, z in self.z_history if obs.t - t <= keep] + [(obs.t, float(obs["p_peg_end"].position[2]))]
         # Descent speed over a few ticks: differenced per tick, joint-encoder noise alone reads ~3 mm/s.
         t0, z0 = next((t, z) for t, z in self.z_history if obs.t - t <= c.overrun_window)
         t1, z1 = self.z_history[-1]
@@ -198,12 +198,12 @@ class Kpam2Agent:
 
     def _servo(self, obs, p_target, R_target) -> np.ndarray:
         c = self.config
-        v = c.position_gain * (p_target - obs.p_peg_end.position)
-        w = c.rotation_gain * se3.so3_log(R_target @ obs.p_peg_end.rotation.T)
+        v = c.position_gain * (p_target - obs["p_peg_end"].position)
+        w = c.rotation_gain * se3.so3_log(R_target @ obs["p_peg_end"].rotation.T)
         return np.concatenate([v, w])
 
     def _lowest_point(self, obs) -> np.ndarray:
-        return obs.p_peg_end.position + self.r_contact
+        return obs["p_peg_end"].position + self.r_contact
 
     def _reach(self) -> float:
         """How far from the believed centre (along d) the lowest point must go to be surely outside."""
@@ -237,22 +237,22 @@ class Kpam2Agent:
             target = self._line_start() - self.r_contact
         target = target + np.array([0.0, 0.0, c.approach_height if self.z_contact is None else self.z_contact + 0.003])
         twist = self._servo(obs, target, self.R_search)
-        if obs.p_peg_end.position[2] < target[2] - 0.001:
+        if obs["p_peg_end"].position[2] < target[2] - 0.001:
             twist[:2] = 0.0  # off the surface first: dragged sideways at speed, the lowest point struck edges
         # Close (0.3 mm: the servo then moves at about 1 mm/s), or the touch starts with the approach's
         # speed and lands at 10 mm/s whatever it commands.
-        if np.linalg.norm(target - obs.p_peg_end.position) < c.approach_tolerance and np.linalg.norm(twist[3:]) < c.rotation_gain * 0.01:
+        if np.linalg.norm(target - obs["p_peg_end"].position) < c.approach_tolerance and np.linalg.norm(twist[3:]) < c.rotation_gain * 0.01:
             self._goto("touch", obs)
         return twist
 
     def _touch(self, obs):
         c = self.config
-        twist = self._servo(obs, obs.p_peg_end.position, self.R_search)
+        twist = self._servo(obs, obs["p_peg_end"].position, self.R_search)
         slow_below = c.first_slow_height if self.z_contact is None else self.z_contact + c.slow_above
-        twist[2] = -(c.touch_slow_speed if obs.p_peg_end.position[2] < slow_below else c.touch_speed)
+        twist[2] = -(c.touch_slow_speed if obs["p_peg_end"].position[2] < slow_below else c.touch_speed)
         if self.f_filtered[2] > c.touch_force:
             if not self.hopping:
-                self.z_contact = float(obs.p_peg_end.position[2])
+                self.z_contact = float(obs["p_peg_end"].position[2])
             self.hopping = False
             self._goto("measure" if self.r_back is None else "slide", obs)
         return twist
@@ -263,7 +263,7 @@ class Kpam2Agent:
         centre: their midpoint is the true centre of the end relative to the tracked keypoint, which
         carries the peg's perception error. Compliance acts about that centre (``_tip_wrench``)."""
         c = self.config
-        twist = self._servo(obs, obs.p_peg_end.position, self.R_search)
+        twist = self._servo(obs, obs["p_peg_end"].position, self.R_search)
         # Sideways free: a lateral force below the keypoint (by an unknown height) would bias r.
         twist[:2] = c.admittance * self.f_filtered[:2]
         twist[2] = self._press_z(c.measure_force)
@@ -286,22 +286,22 @@ class Kpam2Agent:
         c = self.config
         low = self._lowest_point(obs)
         start = self._line_start()
-        twist = self._servo(obs, obs.p_peg_end.position, self.R_tilt)
+        twist = self._servo(obs, obs["p_peg_end"].position, self.R_tilt)
         twist[:3] = -c.slide_speed * self.d + c.position_gain * float((start - low) @ self.n) * self.n
         twist[2] = self._press_z(c.press_force)
         resisting = float(self.f_filtered[:3] @ self.d)
-        z = float(obs.p_peg_end.position[2])
+        z = float(obs["p_peg_end"].position[2])
         # Against the highest point of this slide's last dip_window.
         dipped = z < max(zz for t, zz in self.z_history if t > self.phase_start and obs.t - t <= c.dip_window) - c.dip_depth
         if (dipped or z > self.z_contact + c.catch_rise) and self._elapsed(obs) > 0.1:
             # Dipped into the opening, or (a narrow one) caught its far edge and tipped up over it.
-            self.lock_start = obs.p_peg_end.position[:2].copy()
+            self.lock_start = obs["p_peg_end"].position[:2].copy()
             self.lock_low_z, self.on_chamfer = np.inf, False
             self._goto("sink", obs)
         elif resisting > c.stall_force and self._elapsed(obs) > 0.2:
             # Caught on the surface itself (an edge in the fixture's top, debris): hop over it.
             self.hopping = True
-            self.hop_target = obs.p_peg_end.position - c.hop_length * self.d + [0.0, 0.0, c.hop_height]
+            self.hop_target = obs["p_peg_end"].position - c.hop_length * self.d + [0.0, 0.0, c.hop_height]
             self._goto("hop", obs)
         elif float(low @ self.d) < -self._reach():
             self._next_pass(obs)
@@ -309,7 +309,7 @@ class Kpam2Agent:
 
     def _hop(self, obs):
         twist = self._servo(obs, self.hop_target, self.R_tilt)
-        if np.linalg.norm(self.hop_target - obs.p_peg_end.position) < 2e-4:
+        if np.linalg.norm(self.hop_target - obs["p_peg_end"].position) < 2e-4:
             self._goto("touch", obs)
         return twist
 
@@ -329,20 +329,20 @@ class Kpam2Agent:
         keypoint: about a point 5 mm off, a 6 N push alone reads as 0.03 N m and the compliance turns
         the peg by a fraction of a degree, more than a 0.05 mm clearance allows."""
         f = self.f_filtered
-        c = obs.p_peg_end.rotation @ self.c_tip
+        c = obs["p_peg_end"].rotation @ self.c_tip
         return np.concatenate([f[:3], f[3:] - se3.cross(c, f[:3])])
 
     def _compliant_servo(self, obs, R_nominal: np.ndarray) -> np.ndarray:
         """Hold a rotation, yielding to the contact torque like a spring (bounded: the peg cannot walk
         itself into a jam), translation left to the caller."""
         R_target = se3.so3_exp(self.config.rot_compliance * self._tip_wrench(obs)[3:]) @ R_nominal
-        return self._servo(obs, obs.p_peg_end.position, R_target)
+        return self._servo(obs, obs["p_peg_end"].position, R_target)
 
     def _sink(self, obs):
         """A dip of a tenth of a millimetre is the lowest point just over the rim: pressed straight down it
         slides off the rim's edge into the opening, deep enough for the corner push to catch on the wall."""
         c = self.config
-        twist = self._servo(obs, obs.p_peg_end.position, self.R_tilt)
+        twist = self._servo(obs, obs["p_peg_end"].position, self.R_tilt)
         twist[:2] = 0.0
         twist[2] = self._press_z(c.press_force)
         if self._elapsed(obs) > c.sink_time:
@@ -353,8 +353,8 @@ class Kpam2Agent:
         """The corner push has carried the peg across the surface without it going down: the dip was
         not the hole. Search on."""
         c = self.config
-        moved = np.linalg.norm(obs.p_peg_end.position[:2] - self.lock_start)
-        descended = obs.p_peg_end.position[2] < self.z_contact - c.lock_min_descent
+        moved = np.linalg.norm(obs["p_peg_end"].position[:2] - self.lock_start)
+        descended = obs["p_peg_end"].position[2] < self.z_contact - c.lock_min_descent
         if moved <= c.lock_max_travel or descended:
             return False
         self.lock_anchor = None
@@ -366,7 +366,7 @@ class Kpam2Agent:
         c = self.config
         twist = self._compliant_servo(obs, self.R_tilt)
         twist[:3] = self._corner_push(obs)
-        z = float(obs.p_peg_end.position[2])
+        z = float(obs["p_peg_end"].position[2])
         self.lock_low_z = min(self.lock_low_z, z)
         if z > self.lock_low_z + c.climb_rise and not self.on_chamfer:
             self.on_chamfer = True
@@ -375,7 +375,7 @@ class Kpam2Agent:
             return twist
         # Settled once the keypoint has stopped with the walls pushing back as asked: the lowest point
         # sits in the hole's corner (stopped short of that force, friction holds it: push on).
-        p = obs.p_peg_end.position[:2]
+        p = obs["p_peg_end"].position[:2]
         pushed_back = np.linalg.norm(self.f_filtered[:2] - self._corner_force()[:2]) < c.lock_force_tolerance
         if self.lock_anchor is None or np.linalg.norm(p - self.lock_anchor) > c.lock_still_distance or not pushed_back:
             self.lock_anchor, self.lock_still_since = p.copy(), obs.t
@@ -393,7 +393,7 @@ class Kpam2Agent:
         twist[:3] = -se3.cross(twist[3:], self.r_contact) + self._corner_push(obs)
         if self._slid_off(obs):
             return twist
-        upright = np.linalg.norm(se3.so3_log(obs.p_peg_end.rotation)[:2]) < np.deg2rad(0.3)
+        upright = np.linalg.norm(se3.so3_log(obs["p_peg_end"].rotation)[:2]) < np.deg2rad(0.3)
         # A peg the rim keeps from turning fully upright goes on to insert, which searches again if it is stuck.
         settled_time = c.tilt_deg / c.straighten_rate_deg + c.straighten_extra_time
         if self.tilt <= 0.0 and (upright or self._elapsed(obs) > settled_time):
@@ -415,29 +415,29 @@ class Kpam2Agent:
         dither = c.insert_dither * np.array([np.cos(phase) - 1.0, np.sin(phase)])
         if self.insert_anchor is None:
             # Off the walls by a hair: flush against them the peg catches on the edges at the rim.
-            self.insert_anchor = obs.p_peg_end.position[:2] - c.wall_backoff * self.d[:2]
-            self.R_hold = obs.p_peg_end.rotation.copy()
-            self.insert_z0 = float(obs.p_peg_end.position[2])
+            self.insert_anchor = obs["p_peg_end"].position[:2] - c.wall_backoff * self.d[:2]
+            self.R_hold = obs["p_peg_end"].rotation.copy()
+            self.insert_z0 = float(obs["p_peg_end"].position[2])
         else:
             # The anchor follows the peg (less its circle): a chamfer that pushes the peg towards the bore
             # moves it as far as it must. A fixed anchor held a 3 mm-chamfered brick 0.1-0.3 mm off the
             # bore, 2.9 mm deep, its spring against the chamfer's 2-3 N.
             follow = min(1.0, (1.0 / self.rate_hz) / c.insert_anchor_follow_time)
-            self.insert_anchor = self.insert_anchor + follow * (obs.p_peg_end.position[:2] - dither - self.insert_anchor)
+            self.insert_anchor = self.insert_anchor + follow * (obs["p_peg_end"].position[:2] - dither - self.insert_anchor)
         anchor = self.insert_anchor + dither
-        lateral = c.position_gain * (anchor - obs.p_peg_end.position[:2])
+        lateral = c.position_gain * (anchor - obs["p_peg_end"].position[:2])
         twist[:2] = lateral + c.insert_lateral_admittance * self.f_filtered[:2]
         twist[2] = self._press_z(c.insert_force, c.insert_speed)
         # Yield to the contact torque about the tip centre around the orientation the insertion began
         # with (straightened against the walls), not the perceived axis, off by the perception's error.
         twist[3:] = self._compliant_servo(obs, self.R_hold)[3:]
         # Not 1 mm further down after 3 s: standing on the rim (or stuck at the entrance): search again.
-        stuck_on_top = self._elapsed(obs) > 3.0 and obs.p_peg_end.position[2] > self.insert_z0 - 0.001
-        if obs.p_peg_end.position[2] > self.z_contact + 0.004 or stuck_on_top:
+        stuck_on_top = self._elapsed(obs) > 3.0 and obs["p_peg_end"].position[2] > self.insert_z0 - 0.001
+        if obs["p_peg_end"].position[2] > self.z_contact + 0.004 or stuck_on_top:
             self._next_pass(obs)
         return twist
 
 
-@register_agent("kpam2", Kpam2Config)
+@register_agent("kpam2", Kpam2Config, tasks=("peg_hole",))
 def _make(config: Kpam2Config, spec: str) -> Kpam2Agent:
     return Kpam2Agent(config)

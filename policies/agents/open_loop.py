@@ -34,6 +34,6 @@ class OpenLoopAgent:
         return asdict(self.config)
 
 
-@register_agent("open_loop", OpenLoopConfig)
+@register_agent("open_loop", OpenLoopConfig, tasks=("peg_hole",))
 def _make(config: OpenLoopConfig, spec: str) -> OpenLoopAgent:
     return OpenLoopAgent(config)

@@ -1,5 +1,4 @@
-"""The DART world of a peg-hole trial: table, Franka Panda with the peg welded in its hand, and a hole
-fixture on the table.
+"""The DART scene every task shares: the table, the Franka Panda and a tool welded in its hand.
 
 World frame: origin at the robot base on the table top, z up. The table top is z = 0.
 Physics: ODE collision detector, 1 ms step, sleeping (deactivation) off. ODE, not Bullet: Bullet keeps
@@ -7,6 +6,9 @@ contact points from earlier steps and measures them against a surface's plane ex
 peg lifted above the rim or slid off the chamfer was still pushed by the wall (tests/test_contact_fidelity.py);
 ODE places first contact as exactly as Bullet and has no such memory. Its own fault: a tilted cylinder's rim
 on a face gets contact points 1.4-3.5 mm from the lowest rim point (a strict xfail in the same tests).
+
+A task (``sim_dart.tasks``) gives the tool's shapes and its static bodies (fixture, board) and gets a
+``Scene`` back; the joint servo (``sim_dart.driver``) and the sensors (``sim_dart.sensors``) work on any scene.
 """
 
 from __future__ import annotations
@@ -14,15 +16,14 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Callable
 
 import dartpy as dart
 import numpy as np
 
 from kpam2_data import se3
-from kpam2_data.fixture import hole_fixture_boxes, peg_solid
 from kpam2_data.robot import ARM_JOINTS, FINGER_OPENING, HAND_FRAME, example_robot_data_share, panda_urdf_path
-from sim_dart.objects import Instance
 
 TIME_STEP = 1e-3
 TINY_MASS = 1e-7  # kg, for the URDF's massless frames (DART warns they can crash the solver); small enough
@@ -31,15 +32,15 @@ TABLE_SIZE = (1.2, 1.2, 0.05)
 TABLE_CENTER_XY = (0.35, 0.0)
 
 
-def _iso(T: np.ndarray) -> dart.math.Isometry3:
-    iso = dart.math.Isometry3()
-    iso.set_matrix(np.asarray(T, dtype=float))
-    return iso
+def iso(T: np.ndarray) -> dart.math.Isometry3:
+    out = dart.math.Isometry3()
+    out.set_matrix(np.asarray(T, dtype=float))
+    return out
 
 
-def _add_shape(body: dart.dynamics.BodyNode, shape, T_body_shape: np.ndarray, friction: float, color=None):
+def add_shape(body: dart.dynamics.BodyNode, shape, T_body_shape: np.ndarray, friction: float, color=None):
     node = body.createShapeNode(shape)
-    node.setRelativeTransform(_iso(T_body_shape))
+    node.setRelativeTransform(iso(T_body_shape))
     visual = node.createVisualAspect()
     if color is not None:
         visual.setColor(np.asarray(color, dtype=float))
@@ -48,24 +49,24 @@ def _add_shape(body: dart.dynamics.BodyNode, shape, T_body_shape: np.ndarray, fr
     return node
 
 
-def _static_skeleton(name: str, T_world_body: np.ndarray) -> tuple[dart.dynamics.Skeleton, dart.dynamics.BodyNode]:
+def static_skeleton(name: str, T_world_body: np.ndarray) -> tuple[dart.dynamics.Skeleton, dart.dynamics.BodyNode]:
     skel = dart.dynamics.Skeleton(name)
     joint, body = skel.createWeldJointAndBodyNodePair()
-    joint.setTransformFromParentBodyNode(_iso(T_world_body))
+    joint.setTransformFromParentBodyNode(iso(T_world_body))
     body.setName(name)
     return skel, body
 
 
 @dataclass
-class PegHoleWorld:
+class Scene:
     world: dart.simulation.World
     robot: dart.dynamics.Skeleton
     hand: dart.dynamics.BodyNode
-    peg: dart.dynamics.BodyNode
-    fixture: dart.dynamics.Skeleton
+    tool: dart.dynamics.BodyNode  # welded in the hand; its frame is the task's first tool keypoint
     arm_dofs: np.ndarray  # indices of panda_joint1..7 in the robot's dofs
-    T_hand_peg: np.ndarray  # true grasp: pose of p_peg_end (the peg body frame) in the hand frame
-    T_world_hole: np.ndarray  # true p_hole_top
+    T_hand_tool: np.ndarray  # true grasp: pose of the tool body frame in the hand frame
+    table_body: dart.dynamics.BodyNode
+    statics: dict[str, dart.dynamics.BodyNode] = field(default_factory=dict)  # the task's static bodies by name
 
     def step(self) -> None:
         self.world.step()
@@ -80,15 +81,15 @@ class PegHoleWorld:
     def arm_velocities(self) -> np.ndarray:
         return self.robot.getVelocities()[self.arm_dofs]
 
-    def peg_end_in_world(self) -> np.ndarray:
-        return self.peg.getWorldTransform().matrix()
+    def tool_in_world(self) -> np.ndarray:
+        return self.tool.getWorldTransform().matrix()
 
     def hand_in_world(self) -> np.ndarray:
         return self.hand.getWorldTransform().matrix()
 
 
 @contextlib.contextmanager
-def _quiet_stderr():
+def quiet_stderr():
     """Silence DART's C++ warnings (written straight to file descriptor 2)."""
     sys.stderr.flush()
     saved = os.dup(2)
@@ -101,13 +102,13 @@ def _quiet_stderr():
         os.close(saved)
 
 
-def _load_panda() -> dart.dynamics.Skeleton:
+def load_panda() -> dart.dynamics.Skeleton:
     loader = dart.utils.DartLoader()
     loader.addPackageDirectory("example-robot-data", str(example_robot_data_share() / "example-robot-data"))
     options = loader.getOptions()
     options.mDefaultRootJointType = dart.utils.DartLoaderRootJointType.FIXED
     loader.setOptions(options)
-    with _quiet_stderr():  # DART warns about the URDF's massless frames; they get a mass just below
+    with quiet_stderr():  # DART warns about the URDF's massless frames; they get a mass just below
         robot = loader.parseSkeleton(str(panda_urdf_path()))
     if robot is None:
         raise RuntimeError(f"DART could not load {panda_urdf_path()}")
@@ -116,37 +117,6 @@ def _load_panda() -> dart.dynamics.Skeleton:
         if body.getMass() <= 0.0:
             body.setMass(TINY_MASS)
     return robot
-
-
-def make_peg_body(peg: dart.dynamics.BodyNode, instance: Instance) -> dart.dynamics.ShapeNode:
-    """Give ``peg`` (its frame is ``p_peg_end``) the instance's peg solid, friction and mass. Trials call
-    it on the body welded in the hand; the contact tests call it on a peg of their own."""
-    g = instance.geometry
-    kind, size, T_peg_solid = peg_solid(g)
-    if kind == "box":
-        shape = dart.dynamics.BoxShape(size)
-        volume = float(np.prod(size))
-    else:
-        shape = dart.dynamics.CylinderShape(size[0], size[1])
-        volume = np.pi * size[0] ** 2 * size[1]
-    node = _add_shape(peg, shape, T_peg_solid, instance.friction, [0.2, 0.4, 0.9])
-    mass = float(instance.density * volume)
-    inertia = dart.dynamics.Inertia()
-    inertia.setMass(mass)
-    inertia.setLocalCOM(np.array([0.0, 0.0, g["peg_length"] / 2.0]))
-    inertia.setMoment(shape.computeInertia(mass))
-    peg.setInertia(inertia)
-    return node
-
-
-def build_fixture(instance: Instance, T_world_hole: np.ndarray) -> tuple[dart.dynamics.Skeleton, dart.dynamics.BodyNode]:
-    """The hole fixture of an instance as a static skeleton with its frame at ``T_world_hole``
-    (``p_hole_top``): one body welded to the world, one box shape per box of ``hole_fixture_boxes``.
-    Trials and the contact tests both build it here."""
-    fixture, fixture_body = _static_skeleton("hole_fixture", T_world_hole)
-    for size, T_fixture_box in hole_fixture_boxes(instance.geometry):
-        _add_shape(fixture_body, dart.dynamics.BoxShape(size), T_fixture_box, instance.friction, [0.8, 0.3, 0.3])
-    return fixture, fixture_body
 
 
 def make_world(name: str = "kpam2_peg_hole") -> dart.simulation.World:
@@ -159,13 +129,8 @@ def make_world(name: str = "kpam2_peg_hole") -> dart.simulation.World:
     return world
 
 
-def build_world(instance: Instance, T_world_hole: np.ndarray, T_hand_peg: np.ndarray, q_arm: np.ndarray) -> PegHoleWorld:
-    world = make_world()
-
-    table, table_body = _static_skeleton("table", se3.make_T(None, [TABLE_CENTER_XY[0], TABLE_CENTER_XY[1], -TABLE_SIZE[2] / 2]))
-    _add_shape(table_body, dart.dynamics.BoxShape(np.array(TABLE_SIZE)), np.eye(4), 0.5, [0.6, 0.5, 0.4])
-
-    robot = _load_panda()
+def _robot_at(q_arm: np.ndarray) -> tuple[dart.dynamics.Skeleton, np.ndarray]:
+    robot = load_panda()
     names = [robot.getDof(i).getName() for i in range(robot.getNumDofs())]
     arm_dofs = np.array([names.index(j) for j in ARM_JOINTS])
     for name in names:
@@ -173,7 +138,7 @@ def build_world(instance: Instance, T_world_hole: np.ndarray, T_hand_peg: np.nda
         if name in ARM_JOINTS:
             joint.setLimitEnforcement(True)
         else:
-            # The fingers hold the peg: locked at the grasp opening.
+            # The fingers hold the tool: locked at the grasp opening.
             joint.setActuatorType(dart.dynamics.ActuatorType.LOCKED)
     q = robot.getPositions()
     q[arm_dofs] = q_arm
@@ -182,24 +147,42 @@ def build_world(instance: Instance, T_world_hole: np.ndarray, T_hand_peg: np.nda
             q[i] = FINGER_OPENING
     robot.setPositions(q)
     robot.setVelocities(np.zeros(robot.getNumDofs()))
+    return robot, arm_dofs
 
+
+StaticBuilder = Callable[[], tuple[dart.dynamics.Skeleton, dart.dynamics.BodyNode]]
+
+
+def build_scene(q_arm: np.ndarray, T_hand_tool: np.ndarray, tool_name: str,
+                make_tool: Callable[[dart.dynamics.BodyNode], object],
+                statics: dict[str, StaticBuilder], world_name: str = "kpam2_peg_hole") -> Scene:
+    """Table, Panda at ``q_arm``, the tool body ``tool_name`` welded at ``T_hand_tool`` and given its
+    shapes by ``make_tool(body)``, and the task's static skeletons (each builder returns the skeleton and
+    its body), in that order. The static bodies never collide with the table they stand on."""
+    world = make_world(world_name)
+
+    table, table_body = static_skeleton("table", se3.make_T(None, [TABLE_CENTER_XY[0], TABLE_CENTER_XY[1], -TABLE_SIZE[2] / 2]))
+    add_shape(table_body, dart.dynamics.BoxShape(np.array(TABLE_SIZE)), np.eye(4), 0.5, [0.6, 0.5, 0.4])
+
+    robot, arm_dofs = _robot_at(q_arm)
     hand = robot.getBodyNode(HAND_FRAME)
-    weld, peg = hand.createWeldJointAndBodyNodePair()
-    weld.setName("hand_to_peg")
-    weld.setTransformFromParentBodyNode(_iso(T_hand_peg))
-    peg.setName("peg")
-    make_peg_body(peg, instance)
+    weld, tool = hand.createWeldJointAndBodyNodePair()
+    weld.setName(f"hand_to_{tool_name}")
+    weld.setTransformFromParentBodyNode(iso(T_hand_tool))
+    tool.setName(tool_name)
+    make_tool(tool)
 
-    fixture, fixture_body = build_fixture(instance, T_world_hole)
-
-    for skel in (table, robot, fixture):
+    built = {name: build() for name, build in statics.items()}
+    for skel in (table, robot, *(skel for skel, _ in built.values())):
         world.addSkeleton(skel)
     # The robot base stands on the table; those two never need contact.
     collision_filter = world.getConstraintSolver().getCollisionOption().collisionFilter
     for base_link in ("panda_link0", "panda_link1"):
         collision_filter.addBodyNodePairToBlackList(robot.getBodyNode(base_link), table_body)
-    collision_filter.addBodyNodePairToBlackList(fixture_body, table_body)
-    return PegHoleWorld(world, robot, hand, peg, fixture, arm_dofs, T_hand_peg, T_world_hole)
+    for _, body in built.values():
+        collision_filter.addBodyNodePairToBlackList(body, table_body)
+    return Scene(world, robot, hand, tool, arm_dofs, np.asarray(T_hand_tool), table_body,
+                 {name: body for name, (_, body) in built.items()})
 
 
 def _disable_sleeping(world: dart.simulation.World) -> None:

@@ -1,0 +1,96 @@
+"""Task specs, registered by name: what every package shares about a task.
+
+A spec names the task's oriented keypoints (the tool keypoints the agent moves, tracked through the
+robot's kinematics, then the perceived target keypoints), its failure reasons, its progress metric
+(an outcome key), the action it commands, and the state and action layouts recorded in
+``/agent/state`` and exported for imitation. The simulator (``sim_dart.tasks``), the agents
+(``policies.agents``), the trial loop (``recorders``) and the reports (``reports.tasks``) look the spec up
+by the ``task`` of a trial's metadata. Importing this package registers the built-in tasks.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from kpam2_data.state import ACTION_NAMES, WRENCH_ACTION_NAMES, WRENCH_NAMES, pose_names
+
+#: failure reasons every task can end with; a task's own come first in its ``reasons``.
+GENERIC_REASONS = ("timeout", "safety_stop", "joint_limit", "sim_fault")
+#: action kinds: a keypoint twist (joint-velocity interface, eq. 2), or a keypoint wrench and twist
+#: (torque interface, eq. 3, hybrid with an impedance on the twist axes).
+ACTION_KINDS = ("twist", "wrench_twist")
+
+
+class TaskError(ValueError):
+    pass
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    name: str
+    tool_keypoints: tuple[str, ...]  # on the grasped tool, tracked through kinematics; the first is the agent's
+    target_keypoints: tuple[str, ...]  # perceived once in the world; the first defines the nominal frame
+    reasons: tuple[str, ...]  # every failure reason, in the order tables list them
+    progress: str  # outcome key of the task's progress metric
+    progress_label: str  # human label with unit, for tables and plots
+    progress_scale: float  # multiply to show in the label's unit
+    action: str  # one of ACTION_KINDS
+    instruction: str  # LeRobot task text; ``{category}`` is filled in
+
+    def __post_init__(self):
+        if self.action not in ACTION_KINDS:
+            raise TaskError(f"task '{self.name}': action must be one of {ACTION_KINDS}")
+        missing = set(GENERIC_REASONS) - set(self.reasons)
+        if missing:
+            raise TaskError(f"task '{self.name}': reasons lack {sorted(missing)}")
+
+    @property
+    def keypoints(self) -> tuple[str, ...]:
+        return self.tool_keypoints + self.target_keypoints
+
+    @property
+    def agent_keypoint(self) -> str:
+        """The keypoint whose twist (and wrench) the agent commands and where the virtual sensor sits."""
+        return self.tool_keypoints[0]
+
+    @property
+    def pose_names(self) -> tuple[str, ...]:
+        return pose_names(self.keypoints)
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        return self.pose_names + WRENCH_NAMES
+
+    @property
+    def action_names(self) -> tuple[str, ...]:
+        return ACTION_NAMES + (WRENCH_ACTION_NAMES if self.action == "wrench_twist" else ())
+
+
+_SPECS: dict[str, TaskSpec] = {}
+
+
+def register_task_spec(spec: TaskSpec) -> TaskSpec:
+    _SPECS[spec.name] = spec
+    return spec
+
+
+def task_names() -> list[str]:
+    return sorted(_SPECS)
+
+
+def task_spec(name: str) -> TaskSpec:
+    try:
+        return _SPECS[name]
+    except KeyError:
+        raise TaskError(f"unknown task '{name}' (known: {', '.join(task_names())})") from None
+
+
+def all_reasons() -> tuple[str, ...]:
+    """Every task's reasons, each once: peg-hole's order first (the registry's order after)."""
+    seen: dict[str, None] = {}
+    for spec in _SPECS.values():
+        seen.update(dict.fromkeys(spec.reasons))
+    return tuple(seen)
+
+
+from kpam2_data.tasks import peg_hole, wiping  # noqa: E402,F401  (register the built-in tasks)

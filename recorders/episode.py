@@ -1,0 +1,230 @@
+"""One trial of any task: simulator, perception, agent and joint-space controller wired together.
+
+Timeline of a trial (sim clock, seconds):
+- setup: the simulated task (``sim_dart.tasks``) draws instance, grasp, target pose, detection errors
+  from the trial's one generator and perceives its keypoints once; then the sensors draw their biases.
+  The kinematic pick-and-place (``T_action``) puts the perceived agent keypoint where the task says.
+- settle: the arm holds still in its servo; the wrist F/T is tared over the second half (bias and
+  tool weight), as a real runner does before contact.
+- t = 0: the closed-loop policy starts. Every physics step (1 kHz) the joint-space controller maps
+  the current keypoint action to the arm (eq. 2); every ``1/agent.rate_hz`` the sensors are read, the
+  tracked keypoints and the virtual-sensor wrench go to the agent in the nominal frame, its action
+  comes back, the task judges the true geometry, the generic guards are checked and everything is
+  recorded.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from kpam2_data import se3
+from kpam2_data.keypoints import OrientedKeypoint
+from kpam2_data.nominal import NominalFrame
+from kpam2_data.robot import ARM_JOINTS, Q_HOME
+from kpam2_data.state import KeypointObservation
+from kpam2_data.tasks import task_names
+from kpam2_data.wrench import estimate_wrench_from_joint_torques, wrench_at_keypoint
+from policies.agents import make_agent
+from policies.controller import JointSpaceController
+from sim_dart.driver import JointVelocityDriver
+from sim_dart.objects import Instance
+from sim_dart.perception import PerceptionConfig
+from sim_dart.sensors import SensorNoise, Sensors
+from sim_dart.tasks import Evaluation, Setup, SimTask, make_sim_task, sim_task_names
+
+TASKS = tuple(t for t in task_names() if t in sim_task_names())
+
+
+@dataclass(frozen=True)
+class TrialConfig:
+    task: str = "peg_hole"
+    category: str = "printed"
+    agent: str = "kpam2"
+    agent_options: dict = field(default_factory=dict)
+    perception: PerceptionConfig = PerceptionConfig()
+    sensor_noise: SensorNoise = SensorNoise()
+    split: str | None = None  # draw only instances of this split ("train" / "heldout"), or any
+    time_limit: float = 40.0  # s of sim time
+    force_limit: float = 60.0  # N on the tared wrist force, every reading (no filter), as a runner's guard sees it
+    joint_limit_margin: float = 0.01  # rad
+    # The joint servo runs every physics step; eq. (2) is re-solved with a fresh Jacobian every
+    # ``relinearize_every`` steps (the Jacobian moves by < 1e-3 in 10 ms): Python per step is the cost.
+    relinearize_every: int = 10
+    settle_steps: int = 300  # physics steps holding still before t = 0; the F/T is tared over the second half
+    task_config: object = None  # the simulated task's config dataclass (None: its defaults)
+
+    def as_metadata(self) -> dict:
+        """Flat: the generic fields and the task config's side by side."""
+        d = asdict(self)
+        d.pop("task_config")
+        d["perception"] = self.perception.as_metadata()
+        task_config = self.task_config if self.task_config is not None else make_sim_task(self.task).config
+        d.update(asdict(task_config))
+        return d
+
+
+class Recorder:
+    """What the trial loop tells whoever records it. The base class records nothing."""
+
+    def start(self, trial_meta: dict, static_frames: list[tuple[str, str, np.ndarray]]) -> None:
+        """Called once before t = 0 with the metadata and the frames that never move
+        (parent, child, T_parent_child)."""
+
+    def agent_tick(self, tick: dict) -> None: ...
+
+    def finish(self, outcome: dict) -> None: ...
+
+
+def hand_at_home() -> np.ndarray:
+    """T_world_hand with the arm at ``Q_HOME``, from Pinocchio (where the camera sees the grasped tool)."""
+    probe = JointSpaceController(np.eye(4), payload_mass=0.0, T_hand_payload_com=np.eye(4))
+    probe.update(np.array(Q_HOME))
+    return probe.hand_in_world()
+
+
+def pick_and_place(controller: JointSpaceController, T_world_target: np.ndarray):
+    """kPAM pick-and-place (paper Sec. IV): T_action brings the perceived agent keypoint to its target
+    pose (the task's ``T_world_start``). Returns the arm configuration."""
+    q, ok = controller.ik(np.array(Q_HOME), T_world_target)
+    if not ok:
+        raise ValueError("pick-and-place: no IK solution for the start pose")
+    return q
+
+
+@dataclass
+class Episode:
+    """A trial after its setup: everything the loop works with."""
+
+    task: SimTask
+    setup: Setup
+    agent: object
+    controller: JointSpaceController
+    scene: object
+    driver: JointVelocityDriver
+    sensors: Sensors
+    nominal: NominalFrame
+    targets_nominal: dict[str, OrientedKeypoint]
+
+    def observe(self, t: float, reading, tare: np.ndarray) -> KeypointObservation:
+        """Tool keypoints tracked through the kinematics, targets as perceived, and the virtual sensor
+        at the agent keypoint, all in the nominal frame."""
+        spec, nominal = self.task.spec, self.nominal
+        T_world_kp = self.controller.keypoint_in_world()
+        T_world_hand = self.controller.hand_in_world()
+        tools = {}
+        for name in spec.tool_keypoints:
+            T = T_world_kp if name == spec.agent_keypoint else T_world_hand @ self.setup.tool_perceived[name]
+            tools[name] = nominal.keypoint_to_nominal(OrientedKeypoint.from_T(name, T))
+        # The F/T sensor frame is the hand frame.
+        w_kp = wrench_at_keypoint(self.setup.tool_perceived[spec.agent_keypoint], reading.wrench_wrist - tare)
+        w_nominal = nominal.vector6_to_nominal(se3.rotate_6(T_world_kp[:3, :3], w_kp))
+        return KeypointObservation(t, {**tools, **self.targets_nominal}, w_nominal)
+
+
+def set_up(config: TrialConfig, instances: list[Instance], rng: np.random.Generator) -> Episode:
+    task = make_sim_task(config.task, config.task_config, config.perception)
+    setup = task.sample(rng, instances, config.split, hand_at_home(), config.category)
+    agent = make_agent(config.agent, config.agent_options, config.task)
+    # The controller knows the perceived keypoint in the hand and the tool's mass (a configured payload).
+    controller = JointSpaceController(setup.tool_perceived[task.spec.agent_keypoint], payload_mass=setup.payload_mass,
+                                      T_hand_payload_com=setup.T_hand_payload_com)
+    q_start = pick_and_place(controller, setup.T_world_start)
+    setup.q_start = q_start
+    scene = task.build(setup, q_start)
+    driver = JointVelocityDriver(scene)
+    sensors = Sensors(scene, config.sensor_noise, rng)
+    nominal = NominalFrame.aligned_with(setup.targets_perceived[task.spec.target_keypoints[0]])
+    targets = {n: nominal.keypoint_to_nominal(kp) for n, kp in setup.targets_perceived.items()}
+    return Episode(task, setup, agent, controller, scene, driver, sensors, nominal, targets)
+
+
+def settle_and_tare(ep: Episode, steps: int) -> np.ndarray:
+    """Let the arm settle in its servo after the pick-and-place, then tare the wrist sensor before
+    contact, as a real runner does: removes its bias and the tool weight."""
+    readings = []
+    for step in range(steps):
+        ep.driver.apply()
+        ep.scene.step()
+        if step >= steps // 2:
+            readings.append(ep.sensors.read(ep.driver.tau_cmd).wrench_wrist)
+    return np.mean(readings, axis=0)
+
+
+def guard(config: TrialConfig, reading, tare: np.ndarray, q_lo: np.ndarray, q_hi: np.ndarray) -> tuple[str, str] | None:
+    """The runner's guards on one reading, whatever the task."""
+    # The guard acts on each F/T reading, as a real runner's does: a low-pass of 35 ms let
+    # one-tick contact peaks of 100-170 N through.
+    force = float(np.linalg.norm(reading.wrench_wrist[:3] - tare[:3]))
+    if force > config.force_limit:
+        return "safety_stop", f"contact force {force:.0f} N over the {config.force_limit:.0f} N guard"
+    if np.any(reading.q < q_lo) or np.any(reading.q > q_hi):
+        j = int(np.argmax(np.maximum(q_lo - reading.q, reading.q - q_hi)))
+        return "joint_limit", f"{ARM_JOINTS[j]} at its limit"
+    return None
+
+
+def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: int,
+              recorder: Recorder | None = None) -> dict:
+    recorder = recorder or Recorder()
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(index)]))
+    ep = set_up(config, instances, rng)
+    spec, scene, controller, driver, sensors = ep.task.spec, ep.scene, ep.controller, ep.driver, ep.sensors
+
+    trial_meta = {"task": config.task, "category": config.category, "seed": int(seed), "index": int(index),
+                  "agent": config.agent, "agent_config": ep.agent.config_dict(), "config": config.as_metadata(),
+                  **ep.setup.metadata(), "q_start": ep.setup.q_start.tolist()}
+    recorder.start(trial_meta, [("world", "nominal", ep.nominal.T_world_nominal), *ep.setup.static_frames()])
+
+    tare = settle_and_tare(ep, config.settle_steps)
+    t0 = scene.time
+    every = max(1, int(round(1.0 / (ep.agent.rate_hz * scene.world.getTimeStep()))))
+    n_steps = int(round(config.time_limit / scene.world.getTimeStep()))
+    twist_world = np.zeros(6)
+    outcome, last, phase, done = None, None, "", False
+    q_lo, q_hi = controller.q_lower + config.joint_limit_margin, controller.q_upper - config.joint_limit_margin
+    for step in range(n_steps + 1):
+        if step % every == 0:
+            reading = sensors.read(driver.tau_cmd)
+            if not (np.all(np.isfinite(reading.q)) and np.all(np.isfinite(reading.wrench_wrist))):
+                outcome = ("sim_fault", "NaN in the simulated state")
+                break
+            controller.update(reading.q)
+            obs = ep.observe(scene.time - t0, reading, tare)
+            if step == 0:
+                ep.agent.reset(obs)
+            out = ep.agent.act(obs)
+            if not np.all(np.isfinite(out.action_vector())):
+                outcome = ("sim_fault", "agent returned a non-finite action")
+                break
+            twist_world = ep.nominal.vector6_to_world(out.twist)
+            last = ep.task.evaluate(scene, ep.setup)
+            recorder.agent_tick({
+                "t": obs.t, "reading": reading, "obs": obs, "action": out, "wrench_keypoint": obs.wrench,
+                "wrench_estimate": estimate_wrench_from_joint_torques(controller.keypoint_jacobian(), reading.tau_ext),
+                "T_world_hand": scene.hand_in_world(), "truth": last.truth,
+            })
+            phase = out.phase
+            outcome = last.outcome or guard(config, reading, tare, q_lo, q_hi)
+            if outcome is not None:
+                break
+            if out.done:
+                done = True
+                break
+        if step % config.relinearize_every == 0:
+            controller.update(sensors.joint_positions())
+            driver.command(controller.twist_to_joint_velocity(controller.keypoint_jacobian(), twist_world))
+        driver.apply()
+        try:
+            scene.step()
+        except Exception as err:  # DART raises on a broken state; the batch goes on
+            outcome = ("sim_fault", f"DART step failed: {err}")
+            break
+    duration = scene.time - t0
+    reason, detail = outcome or ep.task.end(ep.setup, last, done, config.time_limit)
+    result = {"success": reason == "success", "reason": "" if reason == "success" else reason,
+              spec.progress: last.progress if last is not None else 0.0, "duration": duration, "detail": detail,
+              "phase": phase, "instance_id": ep.setup.instance.instance_id}
+    recorder.finish(result)
+    return result

@@ -1,0 +1,115 @@
+"""Simulated tasks, registered by name (ManiSkill's ``@register_env``, split along kpam2's seams).
+
+A simulated task owns everything about its world that the generic episode loop
+(``recorders.episode``) must not know:
+
+- ``config_cls``: a frozen dataclass of its sampling ranges and judge thresholds;
+- its instance families, parsed from the objects YAML (``sim_dart.objects``, ``task:`` of a category);
+- ``sample(rng, instances, split, T_world_hand_home, category)``: the setup of one trial, drawn from the trial's
+  one generator: instance, grasp, target pose, and the one-shot perception of every keypoint;
+- ``build(setup, q_arm)``: the DART scene (``sim_dart.scene``) with the tool in the hand;
+- ``evaluate(scene, setup)``: per agent tick, the judge against the true geometry: the progress metric,
+  an outcome when the trial is decided (success or a task failure), and the ground truth it used;
+- ``end(setup, last, agent_done, time_limit)``: the outcome when the loop ends undecided.
+
+The task's spec (keypoints, reasons, progress metric, action kind) is ``kpam2_data.tasks``. A simulated
+task never imports ``policies``: the hand's pose at home comes from the caller.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from kpam2_data.keypoints import OrientedKeypoint
+from kpam2_data.tasks import TaskError, TaskSpec, task_spec
+from sim_dart.perception import PerceptionConfig
+
+
+@dataclass
+class Setup:
+    """What every task's setup gives the episode loop. Tasks subclass it with their own draws."""
+
+    instance: object  # sim_dart.objects.Instance
+    T_hand_tool: np.ndarray  # true grasp: the tool body (its frame is the agent keypoint) in the hand
+    tool_perceived: dict[str, np.ndarray]  # tool keypoint -> T_hand_keypoint as the agent believes it
+    targets_perceived: dict[str, OrientedKeypoint]  # target keypoint -> its one detection, world frame
+    payload_mass: float  # kg, the tool's mass as the controller is told (a configured payload)
+    T_hand_payload_com: np.ndarray  # the payload's centre of mass in the hand, as the controller is told
+    T_world_start: np.ndarray  # where the pick-and-place puts the agent keypoint (as perceived) at t = 0
+    q_start: np.ndarray | None = None  # the arm configuration the pick-and-place found (set by the caller)
+
+    def metadata(self) -> dict:
+        return {}
+
+    def static_frames(self) -> list[tuple[str, str, np.ndarray]]:
+        return []
+
+
+@dataclass
+class Evaluation:
+    progress: float  # the spec's progress metric, from the true geometry
+    outcome: tuple[str, str] | None = None  # (reason or "success", detail) once the trial is decided
+    truth: dict = field(default_factory=dict)  # ground-truth values of this tick (recorded by tasks that log them)
+
+
+class SimTask:
+    name: str = ""
+    config_cls: type = object
+
+    def __init__(self, config=None, perception: PerceptionConfig = PerceptionConfig()):
+        self.config = config if config is not None else self.config_cls()
+        self.perception = perception  # the one-shot keypoint detection before the grasp
+        self.spec: TaskSpec = task_spec(self.name)
+
+    def sample(self, rng: np.random.Generator, instances: list, split: str | None,
+               T_world_hand_home: np.ndarray, category: str = "") -> Setup:
+        raise NotImplementedError
+
+    def build(self, setup: Setup, q_arm: np.ndarray):
+        raise NotImplementedError
+
+    def evaluate(self, scene, setup: Setup) -> Evaluation:
+        raise NotImplementedError
+
+    def end(self, setup: Setup, last: Evaluation | None, agent_done: bool, time_limit: float) -> tuple[str, str]:
+        raise NotImplementedError
+
+
+_REGISTRY: dict[str, type] = {}
+
+
+def register_sim_task(name: str):
+    def wrap(cls):
+        cls.name = name
+        _REGISTRY[name] = cls
+        return cls
+
+    return wrap
+
+
+def sim_task_names() -> list[str]:
+    return sorted(_REGISTRY)
+
+
+def sim_task_class(name: str) -> type:
+    try:
+        return _REGISTRY[name]
+    except KeyError:
+        raise TaskError(f"unknown task '{name}' (known: {', '.join(sim_task_names())})") from None
+
+
+def make_sim_task(name: str, config=None, perception: PerceptionConfig = PerceptionConfig()) -> SimTask:
+    return sim_task_class(name)(config, perception)
+
+
+def pick(pool: list, split: str | None, rng: np.random.Generator, category: str):
+    """One instance of the split (or of any split), drawn from the trial's generator."""
+    pool = [i for i in pool if split is None or i.split == split]
+    if not pool:
+        raise ValueError(f"category '{category}' has no '{split}' instances")
+    return pool[int(rng.integers(len(pool)))]
+
+
+from sim_dart.tasks import peg_hole  # noqa: E402,F401  (register the built-in tasks)

@@ -1,0 +1,241 @@
+"""Peg-hole insertion in DART: a peg welded in the hand, a hole fixture on the table (paper Sec. V-C).
+
+Setup, from the trial's generator in this order: the instance; the hole's position and yaw on the
+table; the grasp (how far the peg sticks out, its yaw and tilt in the hand, its lateral offset); one
+noisy detection of ``p_hole_top`` and, with the arm at home, of ``p_peg_end`` (a pre-fixed peg, USB, is
+not perceived: its grasp is known). Judge, on the true geometry every agent tick: success when the true
+tip is ``success_depth_fraction`` of the hole depth inside the opening; ``missed_hole`` when it is below
+the top surface (deeper than a chamfer) outside the opening; at the end ``jammed`` (in, not deep
+enough) or ``timeout``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import dartpy as dart
+import numpy as np
+
+from kpam2_data import se3
+from kpam2_data.fixture import hole_fixture_boxes, inside_opening, peg_solid
+from kpam2_data.keypoints import OrientedKeypoint
+from kpam2_data.robot import FINGER_REACH, FINGER_SPHERE_OFFSET, TCP_OFFSET
+from sim_dart.objects import Instance, ObjectsError, instance_entries, positive, register_category_parser
+from sim_dart.perception import detect
+from sim_dart.scene import Scene, add_shape, build_scene, static_skeleton
+from sim_dart.tasks import Evaluation, Setup, SimTask, pick, register_sim_task
+
+SHAPES = {"square": ("side",), "round": ("diameter",), "rect": ("x", "y")}
+
+
+@dataclass(frozen=True)
+class PegHoleConfig:
+    success_depth_fraction: float = 0.8  # success: the peg tip this fraction of the hole depth inside
+    start_height: float = 0.03  # m: pick-and-place target of the perceived peg above the perceived hole
+    hole_x: tuple = (0.45, 0.60)
+    hole_y: tuple = (-0.15, 0.15)
+    hole_yaw_deg: tuple = (-45.0, 45.0)
+    grasp_lateral: float = 0.002  # m, max offset of the peg axis from the hand axis
+    grasp_yaw_deg: float = 60.0  # max rotation of the peg about its axis in the hand
+    grasp_tilt_deg: float = 3.0  # max tilt of the peg axis against the hand axis
+    # How far the peg sticks out of the fingers: enough that fully inserted the fingers stay
+    # grasp_finger_clearance above the fixture, and tilted by grasp_tilt_room_deg about its tip they still
+    # clear the surface the tip touches (the collision fingers reach FINGER_REACH past the TCP); the
+    # rest, at least grasp_min_held, is in the hand.
+    grasp_finger_clearance: float = 0.005  # m
+    grasp_tilt_room_deg: float = 10.0
+    grasp_min_held: float = 0.012  # m
+
+
+JAMMED_DEPTH = 0.002  # m: a peg stopped deeper than this is jammed, not timed out
+
+
+@dataclass
+class PegHoleSetup(Setup):
+    T_world_hole: np.ndarray = None  # true p_hole_top
+    hole_perceived: OrientedKeypoint = None
+    peg_detected: OrientedKeypoint | None = None
+    success_depth: float = 0.0  # m
+
+    @property
+    def T_hand_peg(self) -> np.ndarray:
+        return self.T_hand_tool
+
+    @property
+    def T_hand_peg_perceived(self) -> np.ndarray:
+        return self.tool_perceived["p_peg_end"]
+
+    def metadata(self) -> dict:
+        def pose(T):
+            p, q = se3.T_to_pos_quat(T)
+            return {"position": p.tolist(), "quaternion_xyzw": q.tolist()}
+
+        hole_err = self.hole_perceived.position - self.T_world_hole[:3, 3]
+        grasp_err = self.T_hand_peg_perceived[:3, 3] - self.T_hand_peg[:3, 3]
+        return {
+            "success_depth_m": self.success_depth,
+            "instance": self.instance.as_metadata(),
+            "hole_pose": pose(self.T_world_hole),
+            "hole_pose_perceived": pose(self.hole_perceived.T),
+            "grasp_pose": pose(self.T_hand_peg),
+            "grasp_pose_perceived": pose(self.T_hand_peg_perceived),
+            "hole_detection_error_m": float(np.linalg.norm(hole_err)),
+            "peg_detection_error_m": float(np.linalg.norm(grasp_err)),
+        }
+
+    def static_frames(self) -> list[tuple[str, str, np.ndarray]]:
+        return [("world", "p_hole_top", self.T_world_hole),
+                ("world", "p_hole_top_perceived", self.hole_perceived.T),
+                ("panda_hand", "p_peg_end", self.T_hand_peg),
+                ("panda_hand", "p_peg_end_perceived", self.T_hand_peg_perceived)]
+
+
+def make_peg_body(peg: dart.dynamics.BodyNode, instance: Instance) -> dart.dynamics.ShapeNode:
+    """Give ``peg`` (its frame is ``p_peg_end``) the instance's peg solid, friction and mass. Trials call
+    it on the body welded in the hand; the contact tests call it on a peg of their own."""
+    g = instance.geometry
+    kind, size, T_peg_solid = peg_solid(g)
+    if kind == "box":
+        shape = dart.dynamics.BoxShape(size)
+        volume = float(np.prod(size))
+    else:
+        shape = dart.dynamics.CylinderShape(size[0], size[1])
+        volume = np.pi * size[0] ** 2 * size[1]
+    node = add_shape(peg, shape, T_peg_solid, instance.friction, [0.2, 0.4, 0.9])
+    mass = float(instance.density * volume)
+    inertia = dart.dynamics.Inertia()
+    inertia.setMass(mass)
+    inertia.setLocalCOM(np.array([0.0, 0.0, g["peg_length"] / 2.0]))
+    inertia.setMoment(shape.computeInertia(mass))
+    peg.setInertia(inertia)
+    return node
+
+
+def peg_mass(instance: Instance) -> float:
+    """kg: the peg solid's volume times the instance's density (the simulator's and the payload's)."""
+    g = instance.geometry
+    volume = (np.pi * (g["peg_d"] / 2) ** 2 if g["shape"] == "round" else g["peg_x"] * g["peg_y"]) * g["peg_length"]
+    return instance.density * volume
+
+
+def build_fixture(instance: Instance, T_world_hole: np.ndarray) -> tuple[dart.dynamics.Skeleton, dart.dynamics.BodyNode]:
+    """The hole fixture of an instance as a static skeleton with its frame at ``T_world_hole``
+    (``p_hole_top``): one body welded to the world, one box shape per box of ``hole_fixture_boxes``.
+    Trials and the contact tests both build it here."""
+    fixture, fixture_body = static_skeleton("hole_fixture", T_world_hole)
+    for size, T_fixture_box in hole_fixture_boxes(instance.geometry):
+        add_shape(fixture_body, dart.dynamics.BoxShape(size), T_fixture_box, instance.friction, [0.8, 0.3, 0.3])
+    return fixture, fixture_body
+
+
+def build_world(instance: Instance, T_world_hole: np.ndarray, T_hand_peg: np.ndarray, q_arm: np.ndarray) -> Scene:
+    """The peg-hole scene: the peg (body ``peg``, frame ``p_peg_end``) at ``T_hand_peg`` in the hand and
+    the fixture (static body ``fixture``, frame ``p_hole_top``) at ``T_world_hole``."""
+    return build_scene(q_arm, T_hand_peg, "peg", lambda body: make_peg_body(body, instance),
+                       {"fixture": lambda: build_fixture(instance, T_world_hole)})
+
+
+def _derive(where: str, shape: str, entry: dict, clearance: float, chamfer: float) -> dict:
+    length = positive(where, "length", entry.get("length"))
+    depth = positive(where, "depth", entry.get("depth"))
+    if depth >= length - 0.01:
+        raise ObjectsError(f"{where}: the peg (length {length}) must stick out at least 10 mm beyond the hole depth {depth}")
+    if shape == "round":
+        d = positive(where, "diameter", entry.get("diameter"))
+        geometry = {"peg_d": d, "hole_d": d + clearance}
+        span = d
+    else:
+        if shape == "square":
+            x = y = positive(where, "side", entry.get("side"))
+        else:
+            x, y = positive(where, "x", entry.get("x")), positive(where, "y", entry.get("y"))
+        geometry = {"peg_x": x, "peg_y": y, "hole_x": x + clearance, "hole_y": y + clearance}
+        span = max(x, y)
+    geometry.update(shape=shape, peg_length=length, depth=depth, clearance=clearance, chamfer=chamfer,
+                    fixture_size=span + 2 * chamfer + 0.12)  # a plate that reaches 6 cm past the rim: the search starts on it
+    return geometry
+
+
+@register_category_parser("peg_hole")
+def parse_peg_category(where: str, name: str, cat: dict) -> list[Instance]:
+    """shape: square (side), round (diameter), rect (x, y); clearance (total play) and chamfer (45-degree
+    lead-in) per category or instance; perceive_peg false for a peg pre-fixed in the hand (USB)."""
+    friction = positive(where, "friction", cat.get("friction", 0.4))
+    density = positive(where, "density", cat.get("density", 1200.0))
+    clearance = float(cat.get("clearance", 0.0))
+    if clearance < 0:
+        raise ObjectsError(f"{where}: 'clearance' must not be negative")
+    instances = []
+    for iwhere, entry, split in instance_entries(where, cat):
+        shape = entry.get("shape")
+        if shape not in SHAPES:
+            raise ObjectsError(f"{iwhere}: 'shape' must be one of {', '.join(SHAPES)}, got {shape!r}")
+        chamfer = float(entry.get("chamfer", cat.get("chamfer", 0.0)))
+        if chamfer < 0:
+            raise ObjectsError(f"{iwhere}: 'chamfer' must not be negative")
+        geometry = _derive(iwhere, shape, entry, float(entry.get("clearance", clearance)), chamfer)
+        instances.append(Instance(name, entry["id"], geometry, friction, density,
+                                  bool(cat.get("perceive_peg", True)), split, dict(entry)))
+    return instances
+
+
+@register_sim_task("peg_hole")
+class PegHoleTask(SimTask):
+    config_cls = PegHoleConfig
+
+    def sample(self, rng, instances, split, T_world_hand_home, category: str = "") -> PegHoleSetup:
+        c = self.config
+        instance = pick(instances, split, rng, category)
+        g = instance.geometry
+        hole_xy = [rng.uniform(*c.hole_x), rng.uniform(*c.hole_y)]
+        hole_yaw = np.deg2rad(rng.uniform(*c.hole_yaw_deg))
+        T_world_hole = se3.make_T(se3.rot_z(hole_yaw), [hole_xy[0], hole_xy[1], g["depth"]])
+
+        # Grasp: the peg axis (its z, pointing from the tip into the peg) against the hand's approach axis.
+        room = np.deg2rad(c.grasp_tilt_room_deg)
+        shortest = max(g["depth"] + FINGER_REACH + c.grasp_finger_clearance,
+                       (FINGER_REACH + FINGER_SPHERE_OFFSET * np.sin(room) + c.grasp_finger_clearance) / np.cos(room))
+        stick_out = rng.uniform(shortest, max(shortest + 0.001, g["peg_length"] - c.grasp_min_held))
+        R_grasp = (np.diag([1.0, -1.0, -1.0]) @ se3.rot_z(np.deg2rad(rng.uniform(-1, 1) * c.grasp_yaw_deg))
+                   @ se3.random_rotation_of_angle(rng, np.deg2rad(rng.uniform(0, c.grasp_tilt_deg))))
+        lateral = np.append(rng.uniform(-1, 1, 2) * c.grasp_lateral, 0.0)
+        T_hand_peg = se3.make_T(R_grasp, lateral + [0.0, 0.0, TCP_OFFSET + stick_out])
+
+        # Perception: one detection of each keypoint (the peg with the arm at home).
+        hole_perceived = detect(OrientedKeypoint.from_T("p_hole_top", T_world_hole), self.perception, rng)
+        if instance.perceive_peg:
+            peg_detected = detect(OrientedKeypoint.from_T("p_peg_end", T_world_hand_home @ T_hand_peg), self.perception, rng)
+            T_hand_peg_perceived = se3.T_inv(T_world_hand_home) @ peg_detected.T
+        else:  # pre-fixed in the hand with a known pose (USB)
+            peg_detected = None
+            T_hand_peg_perceived = T_hand_peg.copy()
+        # The controller is told the peg's mass and centre (halfway up the perceived peg) as a payload.
+        return PegHoleSetup(
+            instance, T_hand_peg, {"p_peg_end": T_hand_peg_perceived}, {"p_hole_top": hole_perceived},
+            peg_mass(instance), T_hand_peg_perceived @ se3.make_T(None, [0.0, 0.0, g["peg_length"] / 2]),
+            hole_perceived.T @ se3.make_T(None, [0.0, 0.0, c.start_height]),
+            T_world_hole=T_world_hole, hole_perceived=hole_perceived, peg_detected=peg_detected,
+            success_depth=c.success_depth_fraction * g["depth"])
+
+    def build(self, setup: PegHoleSetup, q_arm: np.ndarray) -> Scene:
+        return build_world(setup.instance, setup.T_world_hole, setup.T_hand_peg, q_arm)
+
+    def evaluate(self, scene, setup: PegHoleSetup) -> Evaluation:
+        g = setup.instance.geometry
+        tip_in_hole = se3.T_inv(setup.T_world_hole) @ scene.tool_in_world()[:, 3]
+        depth = float(-tip_in_hole[2])
+        in_opening = inside_opening(g, tip_in_hole)
+        # Below the top surface and outside the opening (deeper than a chamfer) means beside the fixture.
+        below_top_limit = g.get("chamfer", 0.0) + 0.001
+        if depth >= setup.success_depth and in_opening:
+            return Evaluation(depth, ("success", f"inserted {depth * 1000:.1f} mm"))
+        if depth > below_top_limit and not in_opening:
+            off = np.hypot(tip_in_hole[0], tip_in_hole[1])
+            return Evaluation(depth, ("missed_hole", f"peg tip {depth * 1000:.1f} mm below the fixture top, {off * 1000:.0f} mm off the hole axis"))
+        return Evaluation(depth)
+
+    def end(self, setup, last, agent_done, time_limit) -> tuple[str, str]:
+        depth = last.progress if last is not None else 0.0
+        if depth > JAMMED_DEPTH:
+            return "jammed", f"stuck {depth * 1000:.1f} mm deep"
+        return "timeout", f"{time_limit:.0f} s passed"
