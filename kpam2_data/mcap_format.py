@@ -38,10 +38,16 @@ Metadata records (MCAP Metadata, every value a string)
 ------------------------------------------------------
 - ``kpam2.trial``, written first thing (so it survives a killed writer): one key per top-level key of
   the caller's ``trial_metadata`` dict, value ``json.dumps(value, sort_keys=True)``; plus
-  ``schema_version`` = ``"1"`` (``SCHEMA_VERSION``). Keys are written sorted.
+  ``schema_version`` = ``"2"`` (``SCHEMA_VERSION``). Keys are written sorted.
 - ``kpam2.outcome``, written by ``TrialWriter.finish`` at the end: the outcome dict, same encoding:
-  ``success`` (bool), ``reason`` (str), ``insertion_depth`` (float, m), ``duration`` (float, s of sim
-  time), ``detail`` (str), plus any extra keys the caller passed.
+  ``success`` (bool), ``reason`` (str), the task's progress metric under its own key
+  (``kpam2_data.tasks``: ``insertion_depth`` (m) for peg_hole, ``erased_fraction`` for wiping), ``duration``
+  (float, s of sim time), ``detail`` (str), plus any extra keys the caller passed.
+
+Schema versions: ``"2"`` gives ``/trial/outcome`` a ``progress_name`` and ``progress`` (the task's
+metric) where ``"1"`` had ``insertion_depth``; readers take both (``KNOWN_SCHEMA_VERSIONS``).
+Task topics (``TASK_TOPICS``) exist only in the files of the tasks that write them (the writer's
+``extra_topics``).
 
 File life cycle
 ---------------
@@ -79,7 +85,9 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 __all__ = [
     "TOPICS",
     "SCHEMA_VERSION",
-    "REASONS",
+    "TASK_TOPICS",
+    "KNOWN_SCHEMA_VERSIONS",
+    "progress_key",
     "TrialWriter",
     "TrialFileError",
     "TrialInfo",
@@ -91,15 +99,14 @@ __all__ = [
     "typestore",
 ]
 
-SCHEMA_VERSION = "1"
-LIBRARY = "kpam2_data.mcap_format (mcap-python writer), schema 1"
+SCHEMA_VERSION = "2"
+KNOWN_SCHEMA_VERSIONS = ("1", "2")
+LIBRARY = "kpam2_data.mcap_format (mcap-python writer), schema 2"
 PROFILE = "ros2"
 CHUNK_SIZE = 256 * 1024
 TRIAL_METADATA = "kpam2.trial"
 OUTCOME_METADATA = "kpam2.outcome"
 _MAGIC = b"\x89MCAP0\r\n"
-#: the failure reasons a ``kpam2.outcome`` record gives (``success`` false).
-REASONS = ("timeout", "jammed", "missed_hole", "safety_stop", "joint_limit", "sim_fault")
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
 WRENCH_STAMPED = "geometry_msgs/msg/WrenchStamped"
@@ -129,7 +136,8 @@ CUSTOM_MSGDEFS: dict[str, str] = {
         "std_msgs/Header header\n"
         "bool success\n"
         "string reason\n"
-        "float64 insertion_depth\n"
+        "string progress_name\n"
+        "float64 progress\n"
         "float64 duration\n"
         "string detail\n"
     ),
@@ -157,8 +165,8 @@ TOPICS: dict[str, tuple[str, str, str]] = {
     "/keypoint_wrench": (
         WRENCH_STAMPED,
         "nominal",
-        "virtual-sensor wrench at keypoint p_peg_end, expressed in frame nominal: force (N), torque (N m) "
-        "about p_peg_end",
+        "virtual-sensor wrench at the task's agent keypoint (p_peg_end, p_center), expressed in frame nominal: "
+        "force (N), torque (N m) about that keypoint",
     ),
     "/wrench_estimate": (
         WRENCH_STAMPED,
@@ -169,7 +177,7 @@ TOPICS: dict[str, tuple[str, str, str]] = {
     "/action/keypoint_twist": (
         TWIST_STAMPED,
         "nominal",
-        "commanded twist of keypoint p_peg_end, expressed in frame nominal: linear (m/s), angular (rad/s)",
+        "commanded twist of the agent keypoint, expressed in frame nominal: linear (m/s), angular (rad/s)",
     ),
     "/tf": (
         TF_MESSAGE,
@@ -180,9 +188,10 @@ TOPICS: dict[str, tuple[str, str, str]] = {
     "/tf_static": (
         TF_MESSAGE,
         "",
-        "frames that never move, written once at the start as ROS's tf2 does: world -> nominal, "
-        "world -> p_hole_top, world -> p_hole_top_perceived, panda_hand -> p_peg_end (the true grasp), "
-        "panda_hand -> p_peg_end_perceived (the perceived grasp, tracked through kinematics)",
+        "frames that never move, written once at the start as ROS's tf2 does: world -> nominal, and per "
+        "task keypoint world -> target and world -> target_perceived (p_hole_top, p_board_edge), "
+        "panda_hand -> tool keypoint (the true grasp: p_peg_end; p_center, p_front) and panda_hand -> "
+        "tool keypoint_perceived (the perceived grasp, tracked through kinematics)",
     ),
     "/agent/state": (
         KEYPOINT_STATE,
@@ -197,13 +206,30 @@ TOPICS: dict[str, tuple[str, str, str]] = {
     "/trial/outcome": (
         TRIAL_OUTCOME,
         "",
-        "trial outcome at t = duration: success, reason, insertion_depth (m), duration (s), detail",
+        "trial outcome at t = duration: success, reason, progress_name and progress (the task's metric: "
+        "insertion_depth m, erased_fraction), duration (s), detail",
+    ),
+}
+
+#: topics only some tasks write (``TrialWriter(extra_topics=...)``), same layout as ``TOPICS``.
+TASK_TOPICS: dict[str, tuple[str, str, str]] = {
+    "/action/keypoint_wrench": (
+        WRENCH_STAMPED,
+        "nominal",
+        "commanded wrench at the agent keypoint (wrench-action tasks), expressed in frame nominal: force (N) "
+        "the tool is to apply, torque (N m) about the keypoint",
+    ),
+    "/task/truth": (
+        KEYPOINT_STATE,
+        "",
+        "the ground truth the task's judge used at each agent tick (names[i] labels values[i], SI units)",
     ),
 }
 
 if __doc__:  # None under python -OO
     __doc__ = __doc__.format(  # noqa: A001
-        topics="\n".join(f"- ``{k}`` ({v[0]}, frame ``{v[1] or '-'}``): {v[2]}." for k, v in TOPICS.items()),
+        topics="\n".join(f"- ``{k}`` ({v[0]}, frame ``{v[1] or '-'}``): {v[2]}."
+                         for k, v in {**TOPICS, **TASK_TOPICS}.items()),
         msgdefs="\n".join(
             f"``{k}``::\n\n" + "".join(f"    {line}\n" for line in text.splitlines())
             for k, text in CUSTOM_MSGDEFS.items()
@@ -300,8 +326,9 @@ def _decode_metadata(data: dict[str, str], where: str) -> dict:
 
 
 _NUMBER = (int, float)
-#: the outcome fields ``TrialWriter.finish`` writes, with their types (a bool is no number here).
-_OUTCOME_FIELD_TYPES = {"success": bool, "reason": str, "insertion_depth": _NUMBER, "duration": _NUMBER}
+#: the outcome fields ``TrialWriter.finish`` writes, with their types (a bool is no number here); the
+#: progress metric, under its task's key, is a number too.
+_OUTCOME_FIELD_TYPES = {"success": bool, "reason": str, "duration": _NUMBER}
 
 
 def _check_fields(record: dict, types: dict, where: str, name: str) -> None:
@@ -335,7 +362,13 @@ class TrialWriter:
     All ``t`` arguments are seconds of simulation time (>= 0).
     """
 
-    def __init__(self, path: str | os.PathLike, trial_metadata: dict):
+    def __init__(self, path: str | os.PathLike, trial_metadata: dict, extra_topics: Sequence[str] = (),
+                 progress: str = "insertion_depth"):
+        unknown = [t for t in extra_topics if t not in TASK_TOPICS]
+        if unknown:
+            raise ValueError(f"unknown task topic(s) {unknown}; known: {sorted(TASK_TOPICS)}")
+        self.topics = {**TOPICS, **{t: TASK_TOPICS[t] for t in extra_topics}}
+        self.progress = progress
         self.path = Path(path)
         self.part_path = Path(str(self.path) + ".part")
         meta = dict(trial_metadata)
@@ -361,7 +394,7 @@ class TrialWriter:
         self._KeypointState = ts.types[KEYPOINT_STATE]
         self._Phase = ts.types[PHASE]
         self._TrialOutcome = ts.types[TRIAL_OUTCOME]
-        self._ser = {msgtype: _serializer(msgtype) for msgtype in {v[0] for v in TOPICS.values()}}
+        self._ser = {msgtype: _serializer(msgtype) for msgtype in {v[0] for v in self.topics.values()}}
 
         self._stream = open(self.part_path, "wb")  # noqa: SIM115 (closed in close/finish)
         self._closed = False
@@ -377,7 +410,7 @@ class TrialWriter:
             schema_ids: dict[str, int] = {}
             self._channels: dict[str, tuple[int, Any]] = {}
             self._seq: dict[str, int] = {}
-            for topic, (msgtype, _frame, _desc) in TOPICS.items():
+            for topic, (msgtype, _frame, _desc) in self.topics.items():
                 if msgtype not in schema_ids:
                     schema_ids[msgtype] = self._writer.register_schema(
                         name=msgtype, encoding="ros2msg", data=_msgdef_text(msgtype).encode()
@@ -411,8 +444,8 @@ class TrialWriter:
         self._writer.add_message(channel_id=cid, log_time=ns, data=ser(message), publish_time=ns, sequence=seq)
 
     def _check_topic(self, topic: str, msgtype: str) -> None:
-        if topic not in TOPICS or TOPICS[topic][0] != msgtype:
-            ok = sorted(k for k, v in TOPICS.items() if v[0] == msgtype)
+        if topic not in self.topics or self.topics[topic][0] != msgtype:
+            ok = sorted(k for k, v in self.topics.items() if v[0] == msgtype)
             raise ValueError(f"topic {topic!r} is not a {msgtype} topic; use one of {ok}")
 
     def _vec6(self, v6, what: str) -> tuple[object, object]:
@@ -452,7 +485,7 @@ class TrialWriter:
         ns = _ns(t)
         force, torque = self._vec6(wrench6, "wrench6")
         msg = self._WrenchStamped(
-            header=self._header(ns, TOPICS[topic][1] if frame_id is None else frame_id),
+            header=self._header(ns, self.topics[topic][1] if frame_id is None else frame_id),
             wrench=self._Wrench(force=force, torque=torque),
         )
         self._write(topic, ns, msg)
@@ -463,7 +496,7 @@ class TrialWriter:
         ns = _ns(t)
         linear, angular = self._vec6(twist6, "twist6")
         msg = self._TwistStamped(
-            header=self._header(ns, TOPICS[topic][1] if frame_id is None else frame_id),
+            header=self._header(ns, self.topics[topic][1] if frame_id is None else frame_id),
             twist=self._Twist(linear=linear, angular=angular),
         )
         self._write(topic, ns, msg)
@@ -489,15 +522,16 @@ class TrialWriter:
             )
         self._write(topic, ns, self._TFMessage(transforms=transforms))
 
-    def keypoint_state(self, t: float, names: Sequence[str], values) -> None:
-        """``/agent/state``: the state vector the agent saw, ``names[i]`` labels ``values[i]``."""
+    def keypoint_state(self, t: float, names: Sequence[str], values, topic: str = "/agent/state") -> None:
+        """``/agent/state`` (or ``/task/truth``): named values, ``names[i]`` labels ``values[i]``."""
+        self._check_topic(topic, KEYPOINT_STATE)
         ns = _ns(t)
         vals = _f64(values)
         names = list(names)
         if len(names) != len(vals):
             raise ValueError(f"{len(names)} names for {len(vals)} values")
         msg = self._KeypointState(header=self._header(ns, ""), names=names, values=vals)
-        self._write("/agent/state", ns, msg)
+        self._write(topic, ns, msg)
 
     def phase(self, t: float, phase: str, detail: str = "") -> None:
         """``/agent/phase``: written only when ``phase`` differs from the last phase written (so it
@@ -514,14 +548,14 @@ class TrialWriter:
         """Write ``/trial/outcome`` at ``t = outcome['duration']`` and the ``kpam2.outcome`` metadata,
         close the file and rename it to ``path``. Returns ``path``."""
         self._check_open()
-        missing = [k for k in ("success", "reason", "insertion_depth", "duration") if k not in outcome]
+        missing = [k for k in ("success", "reason", self.progress, "duration") if k not in outcome]
         if missing:
             raise ValueError(f"outcome lacks {missing}")
         out = dict(outcome)
         out.setdefault("detail", "")
         out["success"] = bool(out["success"])
         out["reason"] = str(out["reason"])
-        out["insertion_depth"] = float(out["insertion_depth"])
+        out[self.progress] = float(out[self.progress])
         out["duration"] = float(out["duration"])
         out["detail"] = str(out["detail"])
         ns = _ns(out["duration"])
@@ -529,7 +563,8 @@ class TrialWriter:
             header=self._header(ns, ""),
             success=out["success"],
             reason=out["reason"],
-            insertion_depth=out["insertion_depth"],
+            progress_name=self.progress,
+            progress=out[self.progress],
             duration=out["duration"],
             detail=out["detail"],
         )
@@ -664,6 +699,17 @@ def _stream_records(f, size: int) -> Iterator[object]:
         yield record
 
 
+def progress_key(trial: dict) -> str:
+    """The outcome key of the progress metric of a trial's task (``insertion_depth`` for files without a
+    known task: the files of before the task layer)."""
+    from kpam2_data.tasks import TaskError, task_spec
+
+    try:
+        return task_spec(str(trial.get("task", "peg_hole"))).progress
+    except TaskError:
+        return "insertion_depth"
+
+
 def read_trial_info(path: str | os.PathLike) -> TrialInfo:
     """Trial metadata, outcome, status and message counts of a trial file, without decoding messages.
 
@@ -720,7 +766,7 @@ def read_trial_info(path: str | os.PathLike) -> TrialInfo:
     trial = _decode_metadata(trial_raw, str(p))
     outcome = _decode_metadata(metadata[OUTCOME_METADATA], str(p)) if OUTCOME_METADATA in metadata else None
     if outcome is not None:
-        _check_fields(outcome, _OUTCOME_FIELD_TYPES, str(p), OUTCOME_METADATA)
+        _check_fields(outcome, {**_OUTCOME_FIELD_TYPES, progress_key(trial): _NUMBER}, str(p), OUTCOME_METADATA)
     if outcome is None:
         status = "incomplete"
     else:
@@ -731,8 +777,8 @@ def read_trial_info(path: str | os.PathLike) -> TrialInfo:
     else:
         duration = None if last_ns is None else last_ns / 1e9
     warnings = []
-    if schema_version != SCHEMA_VERSION:
-        warnings.append(f"schema_version {schema_version!r}, this reader knows {SCHEMA_VERSION!r}")
+    if schema_version not in KNOWN_SCHEMA_VERSIONS:
+        warnings.append(f"schema_version {schema_version!r}, this reader knows {', '.join(KNOWN_SCHEMA_VERSIONS)}")
     return TrialInfo(
         path=p,
         trial=trial,

@@ -20,6 +20,8 @@ from kpam2_data.mcap_format import TrialFileError, TrialInfo, read_messages, rea
 #: topics written once per agent tick (``recorders.mcap_recorder``).
 TICK_TOPICS = ("/joint_states", "/joint_torque_external", "/wrist_wrench", "/keypoint_wrench",
                "/wrench_estimate", "/action/keypoint_twist", "/agent/state", "/tf")
+#: per-tick topics of some tasks only (``kpam2_data.mcap_format.TASK_TOPICS``): on the same clock where present.
+TASK_TICK_TOPICS = ("/action/keypoint_wrench", "/task/truth")
 
 
 @dataclass
@@ -38,6 +40,9 @@ class TrialArrays:
     state_names: list[str]
     state: np.ndarray  # (N, len(state_names)) what the agent saw
     T_world_hand: np.ndarray  # (N, 4, 4)
+    wrench_cmd: np.ndarray | None = None  # (N, 6) commanded keypoint wrench, nominal axes (wrench-action tasks)
+    truth_names: list[str] = field(default_factory=list)
+    truth: np.ndarray | None = None  # (N, len(truth_names)) the judge's ground truth (tasks that record it)
     static_frames: dict[tuple[str, str], np.ndarray] = field(default_factory=dict)  # (parent, child) -> T
     phases: list[tuple[float, str, str]] = field(default_factory=list)  # (t, phase, detail) at each change
 
@@ -49,6 +54,16 @@ class TrialArrays:
             return self.static_frames[(parent, child)]
         except KeyError:
             raise TrialFileError(f"{self.info.path}: no /tf_static transform {parent} -> {child}") from None
+
+    def tool_in_world(self, keypoint: str) -> np.ndarray:
+        """(N, 4, 4) a true tool keypoint in world: the hand pose times its true grasp (``/tf_static``)."""
+        return self.T_world_hand @ self.static("panda_hand", keypoint)
+
+    def truth_of(self, name: str) -> np.ndarray:
+        """(N,) one ground-truth series of ``/task/truth``."""
+        if self.truth is None or name not in self.truth_names:
+            raise TrialFileError(f"{self.info.path}: no /task/truth series {name!r}")
+        return self.truth[:, self.truth_names.index(name)]
 
     def peg_end_in_world(self) -> np.ndarray:
         """(N, 4, 4) true ``p_peg_end`` in world: the hand pose times the true grasp."""
@@ -80,8 +95,10 @@ def load_trial(path: str | os.PathLike) -> TrialArrays:
     that is missing, not MCAP, not a kpam2 trial, or whose messages cannot be decoded."""
     path = Path(path)
     info = read_trial_info(path)
-    rows: dict[str, list] = {k: [] for k in TICK_TOPICS}
-    times: dict[str, list[float]] = {k: [] for k in TICK_TOPICS}
+    every = TICK_TOPICS + TASK_TICK_TOPICS
+    rows: dict[str, list] = {k: [] for k in every}
+    times: dict[str, list[float]] = {k: [] for k in every}
+    truth_names: list[str] = []
     static: dict[tuple[str, str], np.ndarray] = {}
     phases: list[tuple[float, str, str]] = []
     joint_names: list[str] = []
@@ -108,6 +125,9 @@ def load_trial(path: str | os.PathLike) -> TrialArrays:
         elif topic == "/agent/state":
             state_names = state_names or list(msg.names)
             value = np.asarray(msg.values, dtype=float)
+        elif topic == "/task/truth":
+            truth_names = truth_names or list(msg.names)
+            value = np.asarray(msg.values, dtype=float)
         else:  # /tf: the hand, the only moving frame
             hand = [tf for tf in msg.transforms if tf.child_frame_id == "panda_hand"]
             if not hand:
@@ -116,16 +136,17 @@ def load_trial(path: str | os.PathLike) -> TrialArrays:
         rows[topic].append(value)
         times[topic].append(t)
 
-    n = min(len(v) for v in rows.values())
+    present = TICK_TOPICS + tuple(k for k in TASK_TICK_TOPICS if rows[k])
+    n = min(len(rows[k]) for k in present)
     if n == 0:
         raise TrialFileError(f"{path}: no complete agent tick recorded")
     t = np.asarray(times["/joint_states"][:n])
-    for topic in TICK_TOPICS:
+    for topic in present:
         if not np.array_equal(np.asarray(times[topic][:n]), t):
             raise TrialFileError(f"{path}: topic {topic} is not on the agent clock of /joint_states")
     try:
         js = np.stack(rows["/joint_states"][:n])
-        arrays = {k: np.stack(rows[k][:n]) for k in TICK_TOPICS if k != "/joint_states"}
+        arrays = {k: np.stack(rows[k][:n]) for k in present if k != "/joint_states"}
     except ValueError as err:  # ragged rows: a malformed file
         raise TrialFileError(f"{path}: inconsistent message sizes: {err}") from None
     nj = js.shape[1] // 3
@@ -135,4 +156,5 @@ def load_trial(path: str | os.PathLike) -> TrialArrays:
         wrench_keypoint=arrays["/keypoint_wrench"], wrench_estimate=arrays["/wrench_estimate"],
         twist=arrays["/action/keypoint_twist"], state_names=state_names, state=arrays["/agent/state"],
         T_world_hand=arrays["/tf"], static_frames=static, phases=phases,
+        wrench_cmd=arrays.get("/action/keypoint_wrench"), truth_names=truth_names, truth=arrays.get("/task/truth"),
     )

@@ -2,8 +2,9 @@
 
 Every agent tick writes: joint states, external joint torques, the raw wrist wrench, the keypoint
 wrench the agent saw and the eq. (1) estimate, the commanded keypoint twist, the keypoint-frame state
-vector, /tf (the hand, the only frame that moves) and the phase when it changes. The frames fixed to
-the world or to the hand (hole, nominal, true and perceived grasp) go to /tf_static once.
+vector, /tf (the hand, the only frame that moves) and the phase when it changes; a wrench-action task
+also its commanded wrench, and a task with ground-truth names the judge's truth (``/task/truth``). The
+frames fixed to the world or to the hand (targets, nominal, true and perceived grasp) go to /tf_static once.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ class McapRecorder(Recorder):
     def start(self, trial_meta: dict, static_frames) -> None:
         self.meta = trial_meta
         self.spec = task_spec(trial_meta["task"])
-        self.writer = TrialWriter(self.path, {**trial_meta, **self.extra})
+        self.writer = TrialWriter(self.path, {**trial_meta, **self.extra}, self.spec.extra_topics, self.spec.progress)
         self.writer.tf(0.0, static_frames, topic="/tf_static")
 
     def agent_tick(self, tick: dict) -> None:
@@ -36,9 +37,13 @@ class McapRecorder(Recorder):
         w.wrench("/keypoint_wrench", t, "nominal", tick["wrench_keypoint"])
         w.wrench("/wrench_estimate", t, "world", tick["wrench_estimate"])
         w.twist("/action/keypoint_twist", t, "nominal", tick["action"].twist)
+        if self.spec.action == "wrench_twist":
+            w.wrench("/action/keypoint_wrench", t, "nominal", tick["action"].wrench)
         w.keypoint_state(t, self.spec.state_names, tick["obs"].state_vector())
         w.tf(t, [("world", "panda_hand", tick["T_world_hand"])])
         w.phase(t, tick["action"].phase)
+        if self.spec.truth_names:
+            w.keypoint_state(t, self.spec.truth_names, [tick["truth"][n] for n in self.spec.truth_names], topic="/task/truth")
 
     def finish(self, outcome: dict) -> None:
         # The last phase goes into the outcome metadata too: the report's "where failures end" reads it

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pandas as pd
 
-from kpam2_data.mcap_format import REASONS
+from kpam2_data.tasks import all_reasons
 
 GROUP = ["task", "category", "agent"]
 
@@ -57,13 +57,14 @@ def failure_reasons(df: pd.DataFrame) -> pd.DataFrame:
     """Failure counts by reason per category and agent (other reasons, if any, get their own column)."""
     done = finished(df)
     fails = done[done["success"] != True]  # noqa: E712
-    extra = sorted(set(fails["reason"].dropna()) - set(REASONS))
+    reasons = all_reasons()
+    extra = sorted(set(fails["reason"].dropna()) - set(reasons))
     rows = []
     for key, group in done.groupby(GROUP, sort=True):
         counts = group.loc[group["success"] != True, "reason"].value_counts()  # noqa: E712
         rows.append({**dict(zip(GROUP, key)), "trials": len(group),
-                     **{r: int(counts.get(r, 0)) for r in (*REASONS, *extra)}})
-    return pd.DataFrame(rows, columns=[*GROUP, "trials", *REASONS, *extra])
+                     **{r: int(counts.get(r, 0)) for r in (*reasons, *extra)}})
+    return pd.DataFrame(rows, columns=[*GROUP, "trials", *reasons, *extra])
 
 
 def table_two(df: pd.DataFrame) -> pd.DataFrame:

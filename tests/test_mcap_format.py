@@ -101,7 +101,8 @@ def test_anyreader_reads_everything(trial_file):
             elif conn.topic == "/trial/outcome":
                 seen.add(conn.topic)
                 assert ts_ns == 500_000_000
-                assert (msg.success, msg.reason, msg.insertion_depth, msg.detail) == (True, "inserted", 0.021, "ok")
+                assert (msg.success, msg.reason, msg.progress_name, msg.progress, msg.detail) == (
+                    True, "inserted", "insertion_depth", 0.021, "ok")
         assert seen == {"/joint_states", "/tf", "/agent/state", "/wrench_estimate", "/trial/outcome"}
 
 
@@ -114,7 +115,7 @@ def test_mcap_reader_metadata_and_header(trial_file):
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
         summary = reader.get_summary()
     assert set(meta) == {"kpam2.trial", "kpam2.outcome"}
-    assert meta["kpam2.trial"]["schema_version"] == "1"
+    assert meta["kpam2.trial"]["schema_version"] == mf.SCHEMA_VERSION == "2"
     assert json.loads(meta["kpam2.trial"]["task"]) == TRIAL["task"]
     assert json.loads(meta["kpam2.outcome"]["success"]) is True
     assert {s.encoding for s in summary.schemas.values()} == {"ros2msg"}
@@ -129,7 +130,7 @@ def test_read_trial_info_complete(trial_file):
     assert info.outcome == OUTCOME
     assert info.duration == 0.5
     assert info.message_counts == ALL_TOPICS_COUNT
-    assert info.schema_version == "1" and info.complete_file
+    assert info.schema_version == mf.SCHEMA_VERSION and info.complete_file
 
 
 def test_read_messages(trial_file):

@@ -36,6 +36,7 @@ class TaskSpec:
     progress_scale: float  # multiply to show in the label's unit
     action: str  # one of ACTION_KINDS
     instruction: str  # LeRobot task text; ``{category}`` is filled in
+    truth_names: tuple[str, ...] = ()  # ground truth the judge records per tick on /task/truth (none: not written)
 
     def __post_init__(self):
         if self.action not in ACTION_KINDS:
@@ -64,6 +65,12 @@ class TaskSpec:
     @property
     def action_names(self) -> tuple[str, ...]:
         return ACTION_NAMES + (WRENCH_ACTION_NAMES if self.action == "wrench_twist" else ())
+
+    @property
+    def extra_topics(self) -> tuple[str, ...]:
+        """The ``kpam2_data.mcap_format.TASK_TOPICS`` this task's files hold."""
+        return (("/action/keypoint_wrench",) if self.action == "wrench_twist" else ()) + \
+            (("/task/truth",) if self.truth_names else ())
 
 
 _SPECS: dict[str, TaskSpec] = {}
