@@ -217,7 +217,8 @@ TASK_TOPICS: dict[str, tuple[str, str, str]] = {
         WRENCH_STAMPED,
         "nominal",
         "commanded wrench at the agent keypoint (wrench-action tasks), expressed in frame nominal: force (N) "
-        "the tool is to apply, torque (N m) about the keypoint",
+        "the tool is to apply, torque (N m) about the keypoint; zero where the agent commands none (a pure "
+        "impedance on the twist)",
     ),
     "/task/truth": (
         KEYPOINT_STATE,

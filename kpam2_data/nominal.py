@@ -1,8 +1,10 @@
 """The nominal frame (paper Sec. III-D).
 
-Agents see their inputs and produce their outputs in a nominal frame, here aligned with the initial
-(perceived) ``p_hole_top``. Moving or rotating the whole task on the table changes nothing the agent
-sees; the twist it outputs is mapped back to the world before the joint-space controller.
+Agents see their inputs and produce their outputs in a nominal frame, aligned with the task's first
+target keypoint as perceived at the start (``p_hole_top``), or, for a target that may be tilted
+(``p_board_edge``), upright at it: its position and heading, z against gravity. Moving or rotating the
+whole task on the table changes nothing the agent sees; the twist it outputs is mapped back to the
+world before the joint-space controller.
 """
 
 from __future__ import annotations
@@ -25,6 +27,18 @@ class NominalFrame:
     def aligned_with(cls, keypoint: OrientedKeypoint) -> "NominalFrame":
         assert keypoint.frame == "world", "the nominal frame is defined from a keypoint in the world frame"
         return cls(keypoint.T.copy())
+
+    @classmethod
+    def upright_at(cls, keypoint: OrientedKeypoint) -> "NominalFrame":
+        """At the keypoint, x along its x axis's heading in the world's x-y plane, z up (world z)."""
+        assert keypoint.frame == "world", "the nominal frame is defined from a keypoint in the world frame"
+        x = keypoint.rotation[:, 0]
+        return cls(se3.make_T(se3.rot_z(float(np.arctan2(x[1], x[0]))), keypoint.position))
+
+    @classmethod
+    def for_task(cls, keypoint: OrientedKeypoint, kind: str) -> "NominalFrame":
+        """``kind`` "target" (aligned with the keypoint) or "upright" (``kpam2_data.tasks.TaskSpec.nominal``)."""
+        return cls.upright_at(keypoint) if kind == "upright" else cls.aligned_with(keypoint)
 
     @property
     def T_nominal_world(self) -> np.ndarray:

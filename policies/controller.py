@@ -104,3 +104,81 @@ class JointSpaceController:
             dq = self.twist_to_joint_velocity(self.keypoint_jacobian(), err)
             q = np.clip(q + dq, self.q_lower, self.q_upper)
         return q, False
+
+
+@dataclass(frozen=True)
+class ImpedanceConfig:
+    """Gains of the keypoint impedance for torque mode, on the keypoint's own axes: translation x, y, z
+    (N/m, N s/m) and rotation about x, y, z (N m/rad, N m s/rad)."""
+
+    stiffness: tuple = (1000.0, 1000.0, 800.0, 15.0, 15.0, 20.0)
+    damping: tuple = (100.0, 100.0, 100.0, 0.8, 0.8, 0.8)
+    # With a wrench commanded the rotations about the other axes than the force's go soft, so a flat tool
+    # face conforms to the surface it presses (about x, y; the force along z).
+    hybrid_rotational_stiffness: tuple = (1.5, 1.5, 20.0)
+    # ...and their damping rises, so the face turns flat slowly: with 0.8 a felt turned flat by its force
+    # landed its whole face at once and the wrist read 64 N for a tick.
+    hybrid_rotational_damping: tuple = (3.0, 3.0, 0.8)
+    # N s/m on a force axis, towards the commanded twist along it: a damping servo that stalls against a
+    # surface at damping x speed, 1.8 N at a 3 mm/s touch (200 N s/m stalled at 0.6 N, under a 1 N touch threshold)
+    wrench_axis_damping: float = 600.0
+    posture_stiffness: float = 10.0  # N m/rad, null space, towards the configuration at start
+    posture_damping: float = 0.5  # N m s/rad, null space
+    friction_compensation: float = 2.0  # N m s/rad: the arm's viscous joint friction, fed forward along the reference
+
+
+class KeypointImpedance:
+    """Eq. (3), hybrid: tau = J^T F + g(q) + null-space posture + friction feed-forward, every physics step.
+
+    The agent's twist is integrated into a reference pose of the keypoint; F is the impedance towards it
+    on the keypoint's axes, and on the axes it names (``wrench_axes``, the keypoint's own force axes) the
+    commanded wrench plus a damping towards the twist instead. Without a wrench it is a pure impedance.
+    Runs on Pinocchio alone (``JointSpaceController``), like the velocity interface."""
+
+    def __init__(self, controller: JointSpaceController, dt: float, config: ImpedanceConfig = ImpedanceConfig()):
+        self.c, self.config, self.dt = controller, config, dt
+        self.K, self.D = np.array(config.stiffness, dtype=float), np.array(config.damping, dtype=float)
+        self.twist = np.zeros(6)
+        self.wrench: np.ndarray | None = None
+        self.wrench_axes: tuple[int, ...] = ()
+        self.T_ref: np.ndarray | None = None
+        self.q0: np.ndarray | None = None
+
+    def reset(self, q: np.ndarray) -> None:
+        """Hold the keypoint where it is and the posture at ``q``."""
+        self.c.update(q)
+        self.T_ref = self.c.keypoint_in_world().copy()
+        self.q0 = np.array(q, dtype=float)
+
+    def command(self, twist_world: np.ndarray, wrench_world: np.ndarray | None = None, wrench_axes: tuple[int, ...] = ()) -> None:
+        """The agent's twist (and the wrench the tool is to apply, world axes), held until the next."""
+        self.twist = np.asarray(twist_world, dtype=float)
+        self.wrench = None if wrench_world is None else np.asarray(wrench_world, dtype=float)
+        self.wrench_axes = tuple(wrench_axes) if wrench_world is not None else ()
+
+    def torque(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        c = self.c
+        c.update(q)
+        T, J = c.keypoint_in_world(), c.keypoint_jacobian()
+        R = T[:3, :3]
+        self.T_ref[:3, 3] += self.twist[:3] * self.dt
+        self.T_ref[:3, :3] = se3.so3_exp(self.twist[3:] * self.dt) @ self.T_ref[:3, :3]
+        # Error and velocity error on the keypoint's own axes.
+        err = np.concatenate([R.T @ (self.T_ref[:3, 3] - T[:3, 3]), R.T @ se3.so3_log(self.T_ref[:3, :3] @ R.T)])
+        dv = se3.rotate_6(R.T, self.twist - J @ qd)
+        K, D = self.K.copy(), self.D.copy()
+        if self.wrench_axes:
+            K[3:], D[3:] = self.config.hybrid_rotational_stiffness, self.config.hybrid_rotational_damping
+        F = K * err + D * dv
+        if self.wrench_axes:
+            w = se3.rotate_6(R.T, self.wrench)
+            for a in self.wrench_axes:
+                F[a] = w[a] + self.config.wrench_axis_damping * dv[a]
+                self.T_ref[:3, 3] -= R[:, a] * err[a]  # the reference follows along a force axis: no wind-up
+        F_world = se3.rotate_6(R, F)
+        JJt = J @ J.T + self.c.config.dls_damping ** 2 * np.eye(6)
+        J_pinv = J.T @ np.linalg.inv(JJt)
+        null = np.eye(len(q)) - J.T @ J_pinv.T
+        posture = self.config.posture_stiffness * (self.q0 - q) - self.config.posture_damping * qd
+        qd_ref = J_pinv @ self.twist
+        return c.wrench_to_torque(J, F_world, q) + null @ posture + self.config.friction_compensation * qd_ref

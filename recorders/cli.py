@@ -39,6 +39,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--agent", default="kpam2", help="agent: kpam2, open_loop or lerobot:PATH (a LeRobot pretrained_model folder)")
     p.add_argument("--agent-option", action="append", default=[], metavar="KEY=VALUE",
                    help="set a field of the agent's config, e.g. tilt_deg=6 (repeatable)")
+    p.add_argument("--task-option", action="append", default=[], metavar="KEY=VALUE",
+                   help="set a field of the simulated task's config, e.g. board_tilt_deg=5 or board_x=[0.5,0.6] (repeatable)")
     p.add_argument("--trials", type=int, default=10, help="number of trials in the batch")
     p.add_argument("--seed", type=int, default=0, help="batch seed")
     p.add_argument("--out", required=True, help="output folder for the .mcap files")
@@ -57,11 +59,11 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _parse_option(text: str):
+def _parse_option(text: str, flag: str = "--agent-option"):
     from kpam2_data.options import parse_key_value
 
     try:
-        return parse_key_value(text, "--agent-option")
+        return parse_key_value(text, flag)
     except ValueError as err:
         raise UsageError(str(err)) from None
 
@@ -73,7 +75,7 @@ def _slug(text: str) -> str:
 def build_config(args):
     """Validate the command line; every problem is a UsageError with one line."""
     from policies.agents import AgentError, make_agent
-    from recorders.episode import TASKS, TrialConfig
+    from recorders.episode import TASKS, TrialConfig, check_reachable
     from sim_dart.objects import ObjectsError, load_categories
     from sim_dart.perception import PerceptionConfig
     from sim_dart.sensors import SensorNoise
@@ -110,8 +112,43 @@ def build_config(args):
         perception=PerceptionConfig(error=errors_mm[0] / 1000.0, two_step=args.two_step,
                                     two_step_error=args.two_step_error / 1000.0),
         sensor_noise=SensorNoise.off() if args.no_sensor_noise else SensorNoise(),
-        split=args.split, time_limit=args.time_limit)
+        split=args.split, time_limit=args.time_limit, task_config=task_config(args))
+    try:
+        check_reachable(config, instances)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
     return config, instances, errors_mm
+
+
+def task_config(args):
+    """The simulated task's config with ``--task-option`` fields set; every problem is one line."""
+    from sim_dart.tasks import sim_task_class
+
+    cls = sim_task_class(args.task).config_cls
+    options = dict(_parse_option(o, "--task-option") for o in args.task_option)
+    known = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(options) - set(known))
+    if unknown:
+        raise UsageError(f"task '{args.task}' has no option(s) {', '.join(unknown)} (known: {', '.join(sorted(known))})")
+    default = cls()
+    for key, value in options.items():
+        kind = type(getattr(default, key))
+        if kind is tuple and isinstance(value, list):
+            options[key] = value = tuple(value)
+        if kind is float and isinstance(value, int) and not isinstance(value, bool):
+            options[key] = value = float(value)
+        if not isinstance(value, kind) or (kind is tuple and len(value) != len(getattr(default, key))):
+            raise UsageError(f"--task-option {key}: expected {_shape(getattr(default, key))}, got {value!r}")
+    try:
+        return dataclasses.replace(default, **options)
+    except ValueError as err:
+        raise UsageError(f"--task-option: {err}") from None
+
+
+def _shape(value) -> str:
+    if isinstance(value, tuple):
+        return f"a list of {len(value)} numbers like {list(value)}"
+    return f"a {type(value).__name__} like {value!r}"
 
 
 def parse_error_list(text: str) -> list[float]:

@@ -28,7 +28,7 @@ from kpam2_data.tasks import task_names
 from kpam2_data.wrench import estimate_wrench_from_joint_torques, wrench_at_keypoint
 from policies.agents import make_agent
 from policies.controller import JointSpaceController
-from sim_dart.driver import JointVelocityDriver
+from recorders.actuation import make_actuation
 from sim_dart.objects import Instance
 from sim_dart.perception import PerceptionConfig
 from sim_dart.sensors import SensorNoise, Sensors
@@ -84,6 +84,23 @@ def hand_at_home() -> np.ndarray:
     return probe.hand_in_world()
 
 
+def check_reachable(config: TrialConfig, instances: list[Instance], draws: int = 8, seed: int = 0) -> None:
+    """Refuse a task config whose start poses the arm cannot reach: ``draws`` setups from the task's own
+    sampler (a generator of their own, not a trial's), each solved by the pick-and-place's IK. Raises
+    ``ValueError`` with one line naming the first unreachable start."""
+    task = make_sim_task(config.task, config.task_config, config.perception)
+    rng = np.random.default_rng(seed)
+    home = hand_at_home()
+    for _ in range(draws):
+        setup = task.sample(rng, instances, config.split, home, config.category)
+        controller = JointSpaceController(setup.tool_perceived[task.spec.agent_keypoint])
+        _, ok = controller.ik(np.array(Q_HOME), setup.T_world_start)
+        if not ok:
+            p = setup.T_world_start[:3, 3]
+            raise ValueError(f"task '{config.task}': the start pose at ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) m cannot be "
+                             "reached by the arm (check the task options' placement ranges)")
+
+
 def pick_and_place(controller: JointSpaceController, T_world_target: np.ndarray):
     """kPAM pick-and-place (paper Sec. IV): T_action brings the perceived agent keypoint to its target
     pose (the task's ``T_world_start``). Returns the arm configuration."""
@@ -102,7 +119,7 @@ class Episode:
     agent: object
     controller: JointSpaceController
     scene: object
-    driver: JointVelocityDriver
+    actuation: object  # recorders.actuation: VelocityActuation or TorqueActuation
     sensors: Sensors
     nominal: NominalFrame
     targets_nominal: dict[str, OrientedKeypoint]
@@ -124,6 +141,7 @@ class Episode:
 
 
 def set_up(config: TrialConfig, instances: list[Instance], rng: np.random.Generator) -> Episode:
+    """Everything before t = 0, from the trial's generator: the task's draws, then the sensors' biases."""
     task = make_sim_task(config.task, config.task_config, config.perception)
     setup = task.sample(rng, instances, config.split, hand_at_home(), config.category)
     agent = make_agent(config.agent, config.agent_options, config.task)
@@ -133,11 +151,11 @@ def set_up(config: TrialConfig, instances: list[Instance], rng: np.random.Genera
     q_start = pick_and_place(controller, setup.T_world_start)
     setup.q_start = q_start
     scene = task.build(setup, q_start)
-    driver = JointVelocityDriver(scene)
     sensors = Sensors(scene, config.sensor_noise, rng)
-    nominal = NominalFrame.aligned_with(setup.targets_perceived[task.spec.target_keypoints[0]])
+    actuation = make_actuation(task.spec, scene, controller, sensors, config.relinearize_every, q_start)
+    nominal = NominalFrame.for_task(setup.targets_perceived[task.spec.target_keypoints[0]], task.spec.nominal)
     targets = {n: nominal.keypoint_to_nominal(kp) for n, kp in setup.targets_perceived.items()}
-    return Episode(task, setup, agent, controller, scene, driver, sensors, nominal, targets)
+    return Episode(task, setup, agent, controller, scene, actuation, sensors, nominal, targets)
 
 
 def settle_and_tare(ep: Episode, steps: int) -> np.ndarray:
@@ -145,10 +163,10 @@ def settle_and_tare(ep: Episode, steps: int) -> np.ndarray:
     contact, as a real runner does: removes its bias and the tool weight."""
     readings = []
     for step in range(steps):
-        ep.driver.apply()
+        ep.actuation.hold()
         ep.scene.step()
         if step >= steps // 2:
-            readings.append(ep.sensors.read(ep.driver.tau_cmd).wrench_wrist)
+            readings.append(ep.sensors.read(ep.actuation.tau_cmd).wrench_wrist)
     return np.mean(readings, axis=0)
 
 
@@ -170,7 +188,7 @@ def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: 
     recorder = recorder or Recorder()
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(index)]))
     ep = set_up(config, instances, rng)
-    spec, scene, controller, driver, sensors = ep.task.spec, ep.scene, ep.controller, ep.driver, ep.sensors
+    spec, scene, controller, actuation, sensors = ep.task.spec, ep.scene, ep.controller, ep.actuation, ep.sensors
 
     trial_meta = {"task": config.task, "category": config.category, "seed": int(seed), "index": int(index),
                   "agent": config.agent, "agent_config": ep.agent.config_dict(), "config": config.as_metadata(),
@@ -181,12 +199,11 @@ def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: 
     t0 = scene.time
     every = max(1, int(round(1.0 / (ep.agent.rate_hz * scene.world.getTimeStep()))))
     n_steps = int(round(config.time_limit / scene.world.getTimeStep()))
-    twist_world = np.zeros(6)
     outcome, last, phase, done = None, None, "", False
     q_lo, q_hi = controller.q_lower + config.joint_limit_margin, controller.q_upper - config.joint_limit_margin
     for step in range(n_steps + 1):
         if step % every == 0:
-            reading = sensors.read(driver.tau_cmd)
+            reading = sensors.read(actuation.tau_cmd)
             if not (np.all(np.isfinite(reading.q)) and np.all(np.isfinite(reading.wrench_wrist))):
                 outcome = ("sim_fault", "NaN in the simulated state")
                 break
@@ -198,7 +215,7 @@ def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: 
             if not np.all(np.isfinite(out.action_vector())):
                 outcome = ("sim_fault", "agent returned a non-finite action")
                 break
-            twist_world = ep.nominal.vector6_to_world(out.twist)
+            actuation.command(out, ep.nominal, spec)
             last = ep.task.evaluate(scene, ep.setup)
             recorder.agent_tick({
                 "t": obs.t, "reading": reading, "obs": obs, "action": out, "wrench_keypoint": obs.wrench,
@@ -212,10 +229,7 @@ def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: 
             if out.done:
                 done = True
                 break
-        if step % config.relinearize_every == 0:
-            controller.update(sensors.joint_positions())
-            driver.command(controller.twist_to_joint_velocity(controller.keypoint_jacobian(), twist_world))
-        driver.apply()
+        actuation.step(step)
         try:
             scene.step()
         except Exception as err:  # DART raises on a broken state; the batch goes on

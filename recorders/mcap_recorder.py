@@ -11,6 +11,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from kpam2_data.mcap_format import TrialWriter
 from kpam2_data.robot import ARM_JOINTS
 from kpam2_data.tasks import task_spec
@@ -38,7 +40,8 @@ class McapRecorder(Recorder):
         w.wrench("/wrench_estimate", t, "world", tick["wrench_estimate"])
         w.twist("/action/keypoint_twist", t, "nominal", tick["action"].twist)
         if self.spec.action == "wrench_twist":
-            w.wrench("/action/keypoint_wrench", t, "nominal", tick["action"].wrench)
+            wrench = tick["action"].wrench
+            w.wrench("/action/keypoint_wrench", t, "nominal", np.zeros(6) if wrench is None else wrench)
         w.keypoint_state(t, self.spec.state_names, tick["obs"].state_vector())
         w.tf(t, [("world", "panda_hand", tick["T_world_hand"])])
         w.phase(t, tick["action"].phase)

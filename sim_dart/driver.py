@@ -78,3 +78,43 @@ class JointVelocityDriver:
         robot = self.sim.robot
         q, qd = robot.getPositions()[self.dofs], robot.getVelocities()[self.dofs]
         return self.K * (self.q_ref - q) - self.D * qd + self.D * self.qd_cmd + self._gravity
+
+
+@dataclass
+class TorqueDriverConfig:
+    # The arm's own viscous joint friction in torque mode (N m s/rad), a DART joint damper (implicit, so
+    # stable on the light wrist joints at 1 kHz). A controller may compensate it; it is part of the arm.
+    joint_damping: float = 2.0
+
+
+class JointTorqueDriver:
+    """The arm in torque mode (paper eq. 3, Sec. III-E: "if the robot accepts joint torque commands"): the
+    commanded joint torques, gravity included (the controller's own model), are applied as they are,
+    held until the next command. No joint springs; the arm's viscous friction stays."""
+
+    def __init__(self, sim: Scene, config: TorqueDriverConfig = TorqueDriverConfig()):
+        self.sim = sim
+        self.config = config
+        self.dofs = sim.arm_dofs
+        self.forces = np.zeros(sim.robot.getNumDofs())
+        self.tau = np.zeros(len(self.dofs))
+        for i in self.dofs:
+            joint = sim.robot.getJoint(sim.robot.getDof(int(i)).getName())
+            joint.setSpringStiffness(0, 0.0)
+            joint.setDampingCoefficient(0, config.joint_damping)
+        # Until the first command, hold the arm up: DART's gravity torques (the hardware's own, as at
+        # power-on; never the controller's).
+        self.command(sim.robot.getGravityForces()[self.dofs])
+
+    def command(self, tau: np.ndarray) -> None:
+        """New joint torques (N m), held until the next command."""
+        self.tau = np.asarray(tau, dtype=float).copy()
+        self.forces[self.dofs] = self.tau
+
+    def apply(self) -> None:
+        self.sim.robot.setForces(self.forces)  # DART clears joint forces after every step
+
+    @property
+    def tau_cmd(self) -> np.ndarray:
+        """What the motors deliver, for the torque sensors."""
+        return self.tau

@@ -1,4 +1,5 @@
-# Object categories for peg-hole insertion (paper Sec. V-A). Units: metres, kg/m^3.
+# Object categories (paper Sec. V-A). Units: metres, kg/m^3. A category's task (default peg_hole) says
+# which simulated task reads it. Peg-hole categories first, then the wiping erasers.
 # A category holds what its instances share; each instance sets its own cross-section and lengths.
 # shape: square (side), round (diameter), rect (x, y).
 # clearance is the total play (hole size minus peg size); chamfer is the 45-degree lead-in at the rim.
@@ -42,3 +43,18 @@ categories:
       - {id: micro_usb, shape: rect, x: 0.0069, y: 0.0018, length: 0.040, depth: 0.006, chamfer: 0.0003, split: train}
       - {id: usb_a_long, shape: rect, x: 0.0120, y: 0.0045, length: 0.070, depth: 0.015, split: heldout}
       - {id: hdmi, shape: rect, x: 0.0140, y: 0.0045, length: 0.055, depth: 0.010, split: heldout}
+  # Whiteboard erasers for the wiping task (paper Sec. V-A). kind: block (one felt block, length x width
+  # x height) or handled (a felt base of that size with a handle on top, the part the hand holds; the
+  # handle may sit off the felt's centre by dx, dy). friction is felt on board.
+  erasers:
+    task: wiping
+    friction: 0.35
+    density: 450.0          # foam, felt and a plastic back
+    instances:
+      - {id: block_s, kind: block, length: 0.100, width: 0.040, height: 0.025, split: train}
+      - {id: block_m, kind: block, length: 0.120, width: 0.050, height: 0.030, split: train}
+      - {id: handled_a, kind: handled, length: 0.120, width: 0.050, height: 0.015, handle: {length: 0.080, width: 0.025, height: 0.030}, split: train}
+      - {id: handled_low, kind: handled, length: 0.130, width: 0.055, height: 0.030, handle: {length: 0.070, width: 0.025, height: 0.025}, split: train}
+      - {id: block_l, kind: block, length: 0.150, width: 0.060, height: 0.035, split: heldout}
+      - {id: handled_off, kind: handled, length: 0.120, width: 0.050, height: 0.020, handle: {length: 0.060, width: 0.025, height: 0.030, dx: 0.020, dy: 0.008}, split: heldout}
+      - {id: block_narrow, kind: block, length: 0.090, width: 0.035, height: 0.040, friction: 0.4, split: heldout}

@@ -7,6 +7,12 @@ peg lifted above the rim or slid off the chamfer was still pushed by the wall (t
 ODE places first contact as exactly as Bullet and has no such memory. Its own fault: a tilted cylinder's rim
 on a face gets contact points 1.4-3.5 mm from the lowest rim point (a strict xfail in the same tests).
 
+The wiping task's world uses DART's own collision detector instead: with ODE's, a felt box resting on
+the board box was dropped from ODE's broadphase in mid-stroke (trial seed 1, index 7 of the erasers, at
+9.00 s: no contact in the world while a group of the two shapes alone found 4) and sank through the
+board; DART's finds it there and in every wiping trial looked at. Its own fault: it misses most
+cylinder-box contacts (the Panda's cylinders against the board), which a wiping trial does not need.
+
 A task (``sim_dart.tasks``) gives the tool's shapes and its static bodies (fixture, board) and gets a
 ``Scene`` back; the joint servo (``sim_dart.driver``) and the sensors (``sim_dart.sensors``) work on any scene.
 """
@@ -119,12 +125,15 @@ def load_panda() -> dart.dynamics.Skeleton:
     return robot
 
 
-def make_world(name: str = "kpam2_peg_hole") -> dart.simulation.World:
+DETECTORS = {"ode": dart.collision.OdeCollisionDetector, "dart": dart.collision.DARTCollisionDetector}
+
+
+def make_world(name: str = "kpam2_peg_hole", detector: str = "ode") -> dart.simulation.World:
     """An empty world with the trials' physics settings: time step, gravity, collision detector, no sleeping."""
     world = dart.simulation.World(name)
     world.setTimeStep(TIME_STEP)
     world.setGravity(np.array([0.0, 0.0, -9.81]))
-    world.getConstraintSolver().setCollisionDetector(dart.collision.OdeCollisionDetector())
+    world.getConstraintSolver().setCollisionDetector(DETECTORS[detector]())
     _disable_sleeping(world)
     return world
 
@@ -155,11 +164,11 @@ StaticBuilder = Callable[[], tuple[dart.dynamics.Skeleton, dart.dynamics.BodyNod
 
 def build_scene(q_arm: np.ndarray, T_hand_tool: np.ndarray, tool_name: str,
                 make_tool: Callable[[dart.dynamics.BodyNode], object],
-                statics: dict[str, StaticBuilder], world_name: str = "kpam2_peg_hole") -> Scene:
+                statics: dict[str, StaticBuilder], world_name: str = "kpam2_peg_hole", detector: str = "ode") -> Scene:
     """Table, Panda at ``q_arm``, the tool body ``tool_name`` welded at ``T_hand_tool`` and given its
     shapes by ``make_tool(body)``, and the task's static skeletons (each builder returns the skeleton and
     its body), in that order. The static bodies never collide with the table they stand on."""
-    world = make_world(world_name)
+    world = make_world(world_name, detector)
 
     table, table_body = static_skeleton("table", se3.make_T(None, [TABLE_CENTER_XY[0], TABLE_CENTER_XY[1], -TABLE_SIZE[2] / 2]))
     add_shape(table_body, dart.dynamics.BoxShape(np.array(TABLE_SIZE)), np.eye(4), 0.5, [0.6, 0.5, 0.4])

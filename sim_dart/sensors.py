@@ -69,6 +69,11 @@ class Sensors:
         dofs = self.sim.arm_dofs
         return self.sim.robot.getPositions()[dofs] + self.rng.normal(0.0, self.noise.joint_position_std, len(dofs))
 
+    def joint_velocities(self) -> np.ndarray:
+        """The joint velocity reading alone, for a 1 kHz torque loop."""
+        dofs = self.sim.arm_dofs
+        return self.sim.robot.getVelocities()[dofs] + self.rng.normal(0.0, self.noise.joint_velocity_std, len(dofs))
+
     def read(self, tau_cmd: np.ndarray) -> Reading:
         n, rng, robot, dofs = self.noise, self.rng, self.sim.robot, self.sim.arm_dofs
         k = len(dofs)

@@ -37,10 +37,18 @@ class TaskSpec:
     action: str  # one of ACTION_KINDS
     instruction: str  # LeRobot task text; ``{category}`` is filled in
     truth_names: tuple[str, ...] = ()  # ground truth the judge records per tick on /task/truth (none: not written)
+    # Wrench-action tasks: the axes of the agent keypoint's own frame (0-2 force along x, y, z) on which
+    # the controller applies the commanded wrench; the other axes track the twist by impedance.
+    wrench_axes: tuple[int, ...] = ()
+    # The nominal frame: the first target keypoint's pose ("target"), or its position and heading with z
+    # up against gravity ("upright"), for tasks whose target may be tilted.
+    nominal: str = "target"
 
     def __post_init__(self):
         if self.action not in ACTION_KINDS:
             raise TaskError(f"task '{self.name}': action must be one of {ACTION_KINDS}")
+        if self.nominal not in ("target", "upright"):
+            raise TaskError(f"task '{self.name}': nominal must be 'target' or 'upright'")
         missing = set(GENERIC_REASONS) - set(self.reasons)
         if missing:
             raise TaskError(f"task '{self.name}': reasons lack {sorted(missing)}")

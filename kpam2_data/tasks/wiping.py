@@ -1,11 +1,19 @@
 """Whiteboard wiping (paper Sec. V-A): an eraser held in the hand wipes along the edge of a whiteboard.
 
-Keypoints: ``p_center`` at the centre of the felt face, z along the felt normal out of the felt (so the
-felt presses the board along -z of ``p_center``), x along the eraser's length; ``p_front`` at the middle
-of the felt's front edge (+y of ``p_center``), same axes. The board's ``p_board_edge`` sits on the board
-surface at the middle of its front edge, z along the board normal, x along the edge, y into the board.
-The agent commands a wrench at ``p_center`` (the normal force) and a twist in the board plane
-(``p_front`` tracking the edge). Progress is the erased fraction of the board's ink.
+Keypoints (``kpam2_data.wiping`` has the shapes): ``p_center`` at the centre of the felt face, z along
+the felt normal into the eraser, x along the eraser's length: the felt lies flat on the board when
+``p_center`` has the board's rotation, and pressing gives fz > 0 on the virtual sensor, as for a peg;
+``p_front`` at the middle of the felt's front edge (-y of ``p_center``), same axes. The board's
+``p_board_edge`` sits on its surface at the middle of the wiped edge, x along the edge, y into the board,
+z out of the surface. The agent commands a wrench at ``p_center`` (the normal force, along its z) and a
+twist (``p_front`` tracking the edge, the strokes). The nominal frame is upright: at the perceived edge,
+x along its heading, z against gravity (the board may be tilted). Progress is the erased fraction of
+the board's ink.
+
+Ground truth per tick (``/task/truth``): ``normal_force`` (N, the felt's contact force on the board
+along the true board normal), ``front_edge_offset`` (m, the true ``p_front``'s y in the true
+``p_board_edge``: positive inside the board), ``wiping`` (1 while the judged wiping phase runs),
+``erased_fraction``.
 """
 
 from kpam2_data.tasks import TaskSpec, register_task_spec
@@ -21,5 +29,8 @@ WIPING = register_task_spec(TaskSpec(
     progress_label="erased ink (%)",
     progress_scale=100.0,
     action="wrench_twist",
-    instruction="wiping: wipe the whiteboard along its edge with the {category} eraser",
+    instruction="wiping: wipe the whiteboard along its edge with an eraser ({category})",
+    truth_names=("normal_force", "front_edge_offset", "wiping", "erased_fraction"),
+    wrench_axes=(2,),
+    nominal="upright",
 ))

@@ -7,7 +7,8 @@ The checkpoint is a stock LeRobot ``pretrained_model/`` folder (``kpam2-train`` 
 (``observation.state`` = the oriented keypoints, ``observation.environment_state`` = the keypoint
 wrench), goes through the checkpoint's own preprocessor, ``select_action`` (which keeps the action
 chunk / observation history and hands out one action per call) and its postprocessor. The agent
-runs at the dataset's fps. Weights load from safetensors only.
+runs at the dataset's fps; for a wrench-action task (wiping) its action is the twist and then the wrench.
+Weights load from safetensors only.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ class LeRobotAgentConfig:
     threads: int = 1  # torch threads: trials run one per worker process
     max_speed: float = 0.05  # m/s, the commanded linear speed is clipped to this (safety limit)
     max_angular_speed: float = 0.5  # rad/s
+    max_force: float = 30.0  # N: a commanded wrench's force is clipped to this (wrench-action tasks)
 
 
 def checkpoint_fps(path: Path) -> float:
@@ -88,12 +90,14 @@ class LeRobotAgent:
         with self._torch.inference_mode():
             batch = prepare_observation_for_inference(frame, self._torch.device(self.config.device))
             action = self.post(self.policy.select_action(self.pre(batch)))
-        twist = action.squeeze(0).cpu().numpy().astype(float)
-        for part, limit in ((slice(0, 3), self.config.max_speed), (slice(3, 6), self.config.max_angular_speed)):
-            n = np.linalg.norm(twist[part])
+        action = action.squeeze(0).cpu().numpy().astype(float)
+        c = self.config
+        for part, limit in ((slice(0, 3), c.max_speed), (slice(3, 6), c.max_angular_speed), (slice(6, 9), c.max_force)):
+            n = np.linalg.norm(action[part])
             if n > limit:
-                twist[part] *= limit / n
-        return AgentOutput(twist, self.policy_type)
+                action[part] *= limit / n
+        # A wrench-action task's dataset holds the twist, then the wrench (kpam2_data.tasks action_names).
+        return AgentOutput(action[:6], self.policy_type, wrench=action[6:12] if len(action) >= 12 else None)
 
     def config_dict(self) -> dict:
         return {"checkpoint": str(self.path), "policy_type": self.policy_type, "rate_hz": self.rate_hz, **asdict(self.config)}

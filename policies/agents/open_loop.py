@@ -1,5 +1,6 @@
-"""The open-loop baseline of paper Sec. V-C: after the kinematic pick-and-place, always command a
-downward motion of p_peg_end, whatever the sensors say."""
+"""The open-loop baselines of paper Sec. V-C, after the kinematic pick-and-place: for peg-hole, always
+command a downward motion of p_peg_end, whatever the sensors say; for wiping, replay a planned
+trajectory of the eraser."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from kpam2_data import se3
 from kpam2_data.state import AgentOutput, KeypointObservation
 from policies.agents.base import register_agent
 
@@ -37,3 +39,66 @@ class OpenLoopAgent:
 @register_agent("open_loop", OpenLoopConfig, tasks=("peg_hole",))
 def _make(config: OpenLoopConfig, spec: str) -> OpenLoopAgent:
     return OpenLoopAgent(config)
+
+
+@dataclass(frozen=True)
+class OpenLoopWipingConfig:
+    rate_hz: float = 100.0
+    press_depth: float = 0.0125  # m below the perceived edge's height: 10 N at the impedance's 800 N/m, on a level board
+    descend_time: float = 4.0  # s from the start pose to the pressing height, and level
+    hold_time: float = 0.5  # s before the strokes
+    stroke_length: float = 0.15  # m, as the kpam2 wiping agent
+    stroke_rate: float = 1.0  # rad/s
+    strokes: int = 1
+
+
+class OpenLoopWipingAgent:
+    """The open-loop wiping baseline of paper Sec. V-C: it replays a ``p_center`` trajectory planned once,
+    at the start, and never looks at the sensors again. The plan uses the board's keypoint as kPAM (1.0)
+    does, as a point with a heading: strokes along the perceived edge's heading, ``press_depth`` below its
+    height, the felt level (nominal z is up). Its twist is the plan's derivative, fed forward, so the
+    impedance's reference runs the plan exactly; it commands no wrench (pure impedance)."""
+
+    name = "open_loop"
+
+    def __init__(self, config: OpenLoopWipingConfig):
+        self.config = config
+        self.rate_hz = config.rate_hz
+
+    def reset(self, obs: KeypointObservation) -> None:
+        c = self.config
+        center = obs["p_center"]
+        edge = obs["p_board_edge"].position
+        offset = center.position - obs["p_front"].position  # p_front on the edge: p_center this far inside
+        target = np.array([center.position[0], edge[1] + offset[1], edge[2] - c.press_depth])
+        self.v_descend = (target - center.position) / c.descend_time
+        # Level: the felt's z up, its x kept on the heading it has (no rotation about the vertical).
+        self.w_descend = se3.so3_log(self._level(center.rotation) @ center.rotation.T) / c.descend_time
+        self.t_strokes = c.descend_time + c.hold_time
+
+    @staticmethod
+    def _level(R: np.ndarray) -> np.ndarray:
+        x = np.array([R[0, 0], R[1, 0], 0.0])
+        x /= np.linalg.norm(x)
+        return np.column_stack([x, np.cross([0.0, 0.0, 1.0], x), [0.0, 0.0, 1.0]])
+
+    def act(self, obs: KeypointObservation) -> AgentOutput:
+        c = self.config
+        t = obs.t
+        if t < c.descend_time:
+            return AgentOutput(np.concatenate([self.v_descend, self.w_descend]), "descend")
+        if t < self.t_strokes:
+            return AgentOutput(np.zeros(6), "hold")
+        s = t - self.t_strokes
+        if s >= c.strokes * 2 * np.pi / c.stroke_rate:
+            return AgentOutput(np.zeros(6), "done", done=True)
+        vx = c.stroke_length / 2 * c.stroke_rate * np.cos(c.stroke_rate * s)
+        return AgentOutput(np.array([vx, 0.0, 0.0, 0.0, 0.0, 0.0]), "wipe")
+
+    def config_dict(self) -> dict:
+        return asdict(self.config)
+
+
+@register_agent("open_loop", OpenLoopWipingConfig, tasks=("wiping",))
+def _make_wiping(config: OpenLoopWipingConfig, spec: str) -> OpenLoopWipingAgent:
+    return OpenLoopWipingAgent(config)

@@ -112,4 +112,4 @@ def pick(pool: list, split: str | None, rng: np.random.Generator, category: str)
     return pool[int(rng.integers(len(pool)))]
 
 
-from sim_dart.tasks import peg_hole  # noqa: E402,F401  (register the built-in tasks)
+from sim_dart.tasks import peg_hole, wiping  # noqa: E402,F401  (register the built-in tasks)
