@@ -2,19 +2,23 @@
 
     kpam2-export runs/a --out datasets/kpam2_pegs --repo-id local/kpam2_pegs --fps 50 --agent kpam2 --split train
 
-Each successful trial is one episode. Its keypoint-frame state and action are resampled onto the fps
-grid of the trial's sim clock (frame k at t = k / fps) by taking the last agent tick at or before
-each grid time: the state the agent had seen by then and the twist it was commanding (a zero-order
-hold, exactly what the robot executed). Features, all float32, every dimension named:
+A dataset holds the trials of one task (``--task``; by default the one task of the selected trials, and
+a selection of several is refused). Each successful trial is one episode. Its keypoint-frame state and
+action are resampled onto the fps grid of the trial's sim clock (frame k at t = k / fps) by taking the
+last agent tick at or before each grid time: the state the agent had seen by then and the action it was
+commanding (a zero-order hold, exactly what the robot executed). Features, all float32, every dimension
+named from the task's spec (``kpam2_data.tasks``):
 
-- ``observation.state``: the oriented keypoints ``p_peg_end`` and ``p_hole_top`` in the nominal
-  frame (position, m, and the first two columns of the rotation matrix), ``kpam2_data.state.POSE_NAMES``;
-- ``observation.environment_state``: the virtual-sensor wrench at ``p_peg_end`` (N, N m), nominal axes;
-- ``action``: the commanded twist of ``p_peg_end`` (m/s, rad/s), nominal axes.
+- ``observation.state``: the task's oriented keypoints in the nominal frame (position, m, and the first
+  two columns of the rotation matrix), ``spec.pose_names`` (peg-hole: ``p_peg_end``, ``p_hole_top``);
+- ``observation.environment_state``: the virtual-sensor wrench at the agent keypoint (N, N m), nominal axes;
+- ``action``: ``spec.action_names``: the commanded twist of the agent keypoint (m/s, rad/s), then for
+  wrench-action tasks (wiping) the commanded keypoint wrench (N, N m), nominal axes.
 
-Provenance of every episode (source file, instance, split, seed, trial index, category, agent,
-perception error) is ``meta/kpam2_episodes.parquet`` beside LeRobot's own metadata;
-``read_provenance(root)`` loads it. Failed and incomplete trials are never exported.
+The episode's task text is the spec's ``instruction``. Provenance of every episode (source file,
+instance, split, seed, trial index, category, agent, perception error) is ``meta/kpam2_episodes.parquet``
+beside LeRobot's own metadata; ``read_provenance(root)`` loads it. Failed and incomplete trials are
+never exported.
 """
 
 from __future__ import annotations
@@ -30,7 +34,8 @@ import numpy as np
 
 from kpam2_data.lerobot_env import offline_quiet_lerobot
 from kpam2_data.mcap_format import TrialFileError, TrialInfo, find_trial_files, read_trial_info
-from kpam2_data.state import ACTION_NAMES, POSE_NAMES, STATE_NAMES, WRENCH_NAMES
+from kpam2_data.state import WRENCH_NAMES
+from kpam2_data.tasks import TaskError, TaskSpec, task_spec
 from kpam2_data.trial_arrays import load_trial
 
 EXIT_USAGE = 2
@@ -42,15 +47,25 @@ class ExportError(Exception):
     """One-line reason why the export cannot go on."""
 
 
-def features() -> dict:
+#: the task of a trial file whose metadata names none (recorded before the task layer).
+LEGACY_TASK = "peg_hole"
+
+
+def trial_task(trial: dict) -> str:
+    return trial.get("task") or LEGACY_TASK
+
+
+def features(spec: TaskSpec | None = None) -> dict:
+    spec = spec or task_spec(LEGACY_TASK)
+
     def vector(names):
         return {"dtype": "float32", "shape": (len(names),), "names": list(names)}
 
-    return {STATE_KEY: vector(POSE_NAMES), ENV_KEY: vector(WRENCH_NAMES), ACTION_KEY: vector(ACTION_NAMES)}
+    return {STATE_KEY: vector(spec.pose_names), ENV_KEY: vector(WRENCH_NAMES), ACTION_KEY: vector(spec.action_names)}
 
 
 def task_text(trial: dict) -> str:
-    return f"{trial.get('task', 'peg_hole')}: insert the {trial.get('category', '?')} peg into its hole"
+    return task_spec(trial_task(trial)).instruction.format(category=trial.get("category", "?"))
 
 
 def trial_files(runs: list[str]) -> list[Path]:
@@ -86,7 +101,7 @@ def select_trials(files: list[Path], task=None, category=None, agent=None, split
         t = info.trial
         if info.status != "success":
             skip(info.status)
-        elif (task and t.get("task") != task) or (category and t.get("category") != category) \
+        elif (task and trial_task(t) != task) or (category and t.get("category") != category) \
                 or (agent and t.get("agent") != agent):
             skip("filtered out")
         elif split and (t.get("instance") or {}).get("split") != split:
@@ -117,15 +132,35 @@ def resample(t: np.ndarray, values: np.ndarray, fps: float, path) -> np.ndarray:
     return values[idx]
 
 
-def episode_frames(path: Path, fps: float) -> tuple[dict, TrialInfo]:
+def episode_frames(path: Path, fps: float, spec: TaskSpec | None = None) -> tuple[dict, TrialInfo]:
+    spec = spec or task_spec(LEGACY_TASK)
     a = load_trial(path)
-    if a.state_names != list(STATE_NAMES):
-        raise ExportError(f"{path}: /agent/state names differ from this version's layout")
-    both = resample(a.t, np.hstack([a.state, a.twist]), fps, path).astype(np.float32)
-    n_pose = len(POSE_NAMES)
-    frames = {STATE_KEY: both[:, :n_pose], ENV_KEY: both[:, n_pose:len(STATE_NAMES)],
-              ACTION_KEY: both[:, len(STATE_NAMES):]}
+    if a.state_names != list(spec.state_names):
+        raise ExportError(f"{path}: /agent/state names differ from this version's {spec.name} layout")
+    action = [a.twist]
+    if spec.action == "wrench_twist":
+        if a.wrench_cmd is None:
+            raise ExportError(f"{path}: a {spec.name} trial without /action/keypoint_wrench")
+        action.append(a.wrench_cmd)
+    both = resample(a.t, np.hstack([a.state, *action]), fps, path).astype(np.float32)
+    n_pose, n_state = len(spec.pose_names), len(spec.state_names)
+    frames = {STATE_KEY: both[:, :n_pose], ENV_KEY: both[:, n_pose:n_state], ACTION_KEY: both[:, n_state:]}
     return frames, a.info
+
+
+def dataset_task(selected: Selected, task: str | None) -> TaskSpec:
+    """The one task of the dataset: ``task`` if given, else that of every selected trial."""
+    tasks: dict[str, int] = {}
+    for info in selected.infos:
+        tasks[trial_task(info.trial)] = tasks.get(trial_task(info.trial), 0) + 1
+    if task is None and len(tasks) > 1:
+        held = ", ".join(f"{n} {name}" for name, n in sorted(tasks.items()))
+        raise ExportError(f"a dataset holds one task, the selected trials hold several ({held}): "
+                          "choose one with --task")
+    try:
+        return task_spec(task or next(iter(tasks)))
+    except TaskError as err:
+        raise ExportError(str(err)) from None
 
 
 def provenance_row(episode_index: int, info: TrialInfo, n_frames: int) -> dict:
@@ -146,14 +181,20 @@ def export(files: list[Path], out: Path, repo_id: str, fps: int, progress: bool 
     import pandas as pd
     from tqdm import tqdm
 
+    if filters.get("task"):
+        try:
+            task_spec(filters["task"])
+        except TaskError as err:
+            raise ExportError(str(err)) from None
     selected = select_trials(files, **filters)
     if not selected.infos:
         why = ", ".join(f"{v} {k}" for k, v in sorted(selected.skipped.items())) or "no trial files"
         raise ExportError(f"no successful trial to export ({why})")
+    spec = dataset_task(selected, filters.get("task"))
     episodes = []
     for info in tqdm(selected.infos, desc="resample", unit="trial", disable=not progress):
         try:
-            episodes.append(episode_frames(info.path, fps))
+            episodes.append(episode_frames(info.path, fps, spec))
         except TrialFileError as err:  # damaged in its messages (a chunk's CRC, a torn record): never exported
             selected.skipped["damaged"] = selected.skipped.get("damaged", 0) + 1
             selected.damaged.append(str(err))
@@ -163,7 +204,7 @@ def export(files: list[Path], out: Path, repo_id: str, fps: int, progress: bool 
     offline_quiet_lerobot()
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    ds = LeRobotDataset.create(repo_id, fps, features(), root=out, robot_type="franka_panda", use_videos=False)
+    ds = LeRobotDataset.create(repo_id, fps, features(spec), root=out, robot_type="franka_panda", use_videos=False)
     rows = []
     try:
         for ep, (frames, info) in enumerate(tqdm(episodes, desc="write", unit="episode", disable=not progress)):
@@ -196,7 +237,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="dataset folder to create (must not exist)")
     p.add_argument("--repo-id", required=True, help="dataset name, e.g. local/kpam2_pegs (nothing is uploaded)")
     p.add_argument("--fps", type=int, default=50, help="frame rate of the dataset (default 50; at most the agent rate)")
-    p.add_argument("--task", help="only trials of this task")
+    p.add_argument("--task", help="only trials of this task (default: the one task of the selected trials; "
+                                  "a dataset holds one task)")
     p.add_argument("--category", help="only trials of this object category")
     p.add_argument("--agent", help="only trials of this agent (e.g. kpam2)")
     p.add_argument("--split", choices=("train", "heldout"), help="only trials on instances of this split")

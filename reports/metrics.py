@@ -3,6 +3,7 @@
 The cache ``<file>.metrics.json`` holds the file's size and mtime_ns and ``METRICS_VERSION``; any
 change of those recomputes it. It is written atomically (temporary file + ``os.replace``), and a
 cache that cannot be parsed is simply recomputed. A folder that cannot be written only loses the cache.
+The task's own metrics come from its report task (``reports.tasks``).
 """
 
 from __future__ import annotations
@@ -19,53 +20,31 @@ from tqdm import tqdm
 
 from kpam2_data.mcap_format import TrialFileError
 from kpam2_data.trial_arrays import TrialArrays, load_trial
+from reports.tasks import CONTACT_FORCE_N, report_task_or_generic, task_of, tick_period
+from reports.tasks.peg_hole import SURFACE_BAND_M, closest_axis_approach  # noqa: F401  (their old home)
 
-#: |force| of the keypoint wrench above which the peg is "in contact" (N). The tared virtual sensor
-#: reads up to ~0.6 N in free motion (sensor noise and dynamics), contacts push 2-10 N.
-CONTACT_FORCE_N = 1.0
-#: height of the true peg tip above the true hole top (m) up to which a tick counts for the closest
-#: approach to the hole axis: the tip at the fixture's surface or below it. Far above the fixture the
-#: tip's distance to the axis says nothing about the search (it passes over the axis on the way down).
-#: 3 mm: a peg tilted to search rests on the plate with its tip centre 1-3 mm up (radius x sin(tilt)).
-SURFACE_BAND_M = 0.003
 #: bump when the metrics change: every cache is recomputed.
-METRICS_VERSION = 3
+METRICS_VERSION = 4
 CACHE_SUFFIX = ".metrics.json"
-#: points kept of the insertion-depth curve (for the depth-over-time plot without decoding again).
-DEPTH_CURVE_POINTS = 200
 
 
 def contact_metrics(arrays: TrialArrays) -> dict:
-    """Contact force, contact time, insertion depth, the closest approach to the hole axis at the
-    fixture's surface and the agent's last phase of one decoded trial (SI units)."""
+    """The generic contact metrics of one decoded trial (contact force and time, the agent's last phase),
+    merged with its task's own (``reports.tasks``: insertion depth for peg-hole, the normal force while
+    wiping, ...); SI units."""
     force = np.linalg.norm(arrays.wrench_keypoint[:, :3], axis=1)
     contact = force > CONTACT_FORCE_N
-    dt = float(np.median(np.diff(arrays.t))) if len(arrays.t) > 1 else 0.0
-    depth = arrays.insertion_depth()
-    step = max(1, int(np.ceil(len(depth) / DEPTH_CURVE_POINTS)))
     in_contact = force[contact]
-    return {
+    generic = {
         "ticks": int(len(arrays.t)),
         "contact_threshold_n": CONTACT_FORCE_N,
         "peak_contact_force_n": float(in_contact.max()) if in_contact.size else None,
         "mean_contact_force_n": float(in_contact.mean()) if in_contact.size else None,
-        "contact_time_s": float(contact.sum() * dt),
+        "contact_time_s": float(contact.sum() * tick_period(arrays.t)),
         "first_contact_s": float(arrays.t[np.argmax(contact)]) if contact.any() else None,
-        "max_insertion_depth_m": float(depth.max()),
-        "final_insertion_depth_m": float(depth[-1]),
-        "closest_axis_approach_m": closest_axis_approach(arrays.tip_in_hole()),
         "last_phase": arrays.phases[-1][1] if arrays.phases else None,
-        "depth_curve": {"t": arrays.t[::step].round(4).tolist(), "depth_m": depth[::step].round(6).tolist()},
     }
-
-
-def closest_axis_approach(tip_in_hole: np.ndarray) -> float | None:
-    """Least lateral distance (m) of the tip from the hole axis, ``hypot(x, y)`` in ``p_hole_top``,
-    over the ticks where the tip is at most ``SURFACE_BAND_M`` above the hole top; None if it never was."""
-    low = tip_in_hole[:, 2] <= SURFACE_BAND_M
-    if not low.any():
-        return None
-    return float(np.hypot(tip_in_hole[low, 0], tip_in_hole[low, 1]).min())
+    return generic | report_task_or_generic(task_of(arrays.info.trial)).metrics(arrays)
 
 
 def cache_path(path: Path) -> Path:

@@ -11,8 +11,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-#: at most this many trials in the depth-over-time plot.
-DEPTH_SAMPLE = 12
+from reports.tasks import CURVE_SAMPLE, Curve  # noqa: E402
 
 
 def _png(fig) -> bytes:
@@ -80,7 +79,7 @@ def boxplot_per_group(df: pd.DataFrame, column: str, ylabel: str, title: str) ->
     return _png(fig)
 
 
-def depth_sample(df: pd.DataFrame, n: int = DEPTH_SAMPLE) -> list:
+def curve_sample(df: pd.DataFrame, n: int = CURVE_SAMPLE) -> list:
     """Index labels of up to ``n`` trials: as many from each category x agent, spread over its files."""
     groups = [list(g.index) for _, g in df.groupby(["category", "agent"], sort=True)]
     if not groups:
@@ -92,17 +91,18 @@ def depth_sample(df: pd.DataFrame, n: int = DEPTH_SAMPLE) -> list:
     return interleaved[:n]
 
 
-def depth_over_time(curves: list[tuple[str, bool | None, dict]]) -> bytes:
-    """Insertion depth against time of a sample of trials: ``(label, success, depth_curve)``."""
+def curves_over_time(curves: list[tuple[str, bool | None, dict]], curve: Curve) -> bytes:
+    """A task's progress (``curve``: insertion depth, erased ink) against time of a sample of trials:
+    ``(label, success, cached curve)``."""
     fig, ax = plt.subplots(figsize=(7.0, 3.8))
-    for i, (label, success, curve) in enumerate(curves):
+    for i, (label, success, points) in enumerate(curves):
         style = ":" if success is None else ("-" if success else "--")
-        ax.plot(curve["t"], np.asarray(curve["depth_m"]) * 1000.0, style, color=plt.cm.tab20(i % 20), lw=1.3,
+        ax.plot(points["t"], np.asarray(points[curve.field]) * curve.scale, style, color=plt.cm.tab20(i % 20), lw=1.3,
                 label=label)
     ax.axhline(0.0, color="k", lw=0.6)
     ax.set_xlabel("time (s)")
-    ax.set_ylabel("insertion depth (mm)")
-    ax.set_title("Insertion depth over time (solid: success, dashed: failure, dotted: incomplete)", fontsize=10)
+    ax.set_ylabel(curve.ylabel)
+    ax.set_title(f"{curve.title} (solid: success, dashed: failure, dotted: incomplete)", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=6, ncol=2, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     return _png(fig)

@@ -1,17 +1,23 @@
 """``kpam2-replay TRIAL.mcap [--out FILE.rrd] [--fps N] [--spawn]``: a trial as a Rerun recording.
 
 On the timeline ``sim_time`` (seconds of the trial): the Panda's collision primitives posed by
-Pinocchio forward kinematics of the recorded joint positions, the peg in the hand and the hole fixture
-(``kpam2_data.fixture``, as the simulator built them), the oriented keypoint frames (true and perceived)
-and the nominal frame as axes, the keypoint wrench's force as an arrow at the peg tip, and as time series
-the keypoint force and torque (nominal axes) and the insertion depth; the agent's phase as a text log.
-The 3D scene is logged at ``--fps`` (display rate), the time series at the recorded rate.
+Pinocchio forward kinematics of the recorded joint positions, the task's scene as the simulator built
+it (``reports.tasks``, chosen by the trial's ``task``: peg-hole's peg and hole fixture, wiping's eraser,
+whiteboard and ink, erased as the felt passes), the oriented keypoint frames of the task's spec (true
+and perceived) and the nominal frame as axes, the keypoint wrench's force as an arrow at the agent
+keypoint, and as time series the keypoint force and torque (nominal axes) and the task's own; the
+agent's phase as a text log. The 3D scene is logged at ``--fps`` (display rate), the time series at the
+recorded rate.
 
-Entity paths (``ENTITIES``): ``world/robot/<link>`` (a Transform3D per frame) with its primitives
-logged once as static geometry under ``world/robot/<link>/collision/...``; ``world/robot/panda_hand/
-p_peg_end[/peg]``, ``world/robot/panda_hand/p_peg_end_perceived``, ``world/p_hole_top[/fixture]``,
-``world/p_hole_top_perceived``, ``world/nominal`` (static); ``world/keypoint_force``;
-``plots/force``, ``plots/torque``, ``plots/insertion_depth``; ``phase``; ``trial`` (a summary).
+Entity paths (``entities(task)``; ``ENTITIES`` is peg-hole's): ``world/robot/<link>`` (a Transform3D per
+frame) with its primitives logged once as static geometry under ``world/robot/<link>/collision/...``;
+``world/nominal``, per target keypoint ``world/<kp>`` and ``world/<kp>_perceived``, per tool keypoint
+``world/robot/panda_hand/<kp>`` and ``..._perceived`` (static); ``world/keypoint_force``;
+``plots/force``, ``plots/torque``; ``phase``; ``trial`` (a summary). Peg-hole adds
+``world/robot/panda_hand/p_peg_end/peg``, ``world/p_hole_top/fixture`` and ``plots/insertion_depth``;
+wiping adds ``world/p_board_edge/board``, ``world/p_board_edge/ink`` (logged when cells get erased),
+``world/robot/panda_hand/p_center/eraser``, ``plots/normal_force`` (true, and the commanded fz),
+``plots/front_edge_offset`` and ``plots/erased_fraction``.
 
 A file cut short (killed recorder) replays up to its last whole chunk. Reads trials only through
 ``kpam2_data.trial_arrays.load_trial``.
@@ -30,27 +36,27 @@ import rerun as rr
 from tqdm import tqdm
 
 from kpam2_data import se3
-from kpam2_data.fixture import hole_fixture_boxes, peg_solid
 from kpam2_data.mcap_format import TrialFileError, trial_stem
+from kpam2_data.tasks import TaskError
 from kpam2_data.trial_arrays import TrialArrays, load_trial
 from reports.robot_model import PandaModel, Primitive, frame_poses, load_panda
+from reports.tasks import LEGACY_TASK, ReportTask, Solids, keypoint_frames, report_task, task_of
 
 TIMELINE = "sim_time"
 FORCE_ARROW_M_PER_N = 0.005  # 10 N draws as 5 cm
 AXIS_LENGTH = 0.04  # m
 ROBOT_COLOR = (170, 170, 180)
-PEG_COLOR = (50, 100, 230)
-FIXTURE_COLOR = (205, 75, 75)
 FORCE_COLOR = (240, 200, 0)
-KEYPOINT_FRAMES = {  # entity path -> (parent frame, child frame) of /tf_static
-    "world/nominal": ("world", "nominal"),
-    "world/p_hole_top": ("world", "p_hole_top"),
-    "world/p_hole_top_perceived": ("world", "p_hole_top_perceived"),
-    "world/robot/panda_hand/p_peg_end": ("panda_hand", "p_peg_end"),
-    "world/robot/panda_hand/p_peg_end_perceived": ("panda_hand", "p_peg_end_perceived"),
-}
-ENTITIES = (*KEYPOINT_FRAMES, "world/robot/panda_hand/p_peg_end/peg", "world/p_hole_top/fixture",
-            "world/keypoint_force", "plots/force", "plots/torque", "plots/insertion_depth", "phase", "trial")
+GENERIC_ENTITIES = ("world/keypoint_force", "plots/force", "plots/torque", "phase", "trial")
+
+
+def entities(task: str) -> tuple[str, ...]:
+    """The entity paths of a replay of ``task``, besides the robot's links."""
+    parts = report_task(task)
+    return (*keypoint_frames(parts.spec), *parts.scene_paths, *parts.series_paths, *GENERIC_ENTITIES)
+
+
+ENTITIES = entities(LEGACY_TASK)
 
 
 class ReplayError(Exception):
@@ -104,60 +110,49 @@ def _log_primitives(rec: rr.RecordingStream, path: str, primitives: list[Primiti
         rec.log(f"{path}/collision/{kind}s", shape, static=True)
 
 
-def _log_static_scene(rec: rr.RecordingStream, trial: TrialArrays, panda: PandaModel) -> None:
+def _solids(s: Solids):
+    quats = [se3.rot_to_quat(T[:3, :3]) for T in s.poses]
+    centers = s.poses[:, :3, 3]
+    if s.kind == "box":
+        return rr.Boxes3D(half_sizes=s.sizes / 2, centers=centers, quaternions=quats, colors=s.colors,
+                          fill_mode="solid")
+    return rr.Cylinders3D(radii=s.sizes[:, 0], lengths=s.sizes[:, 1], centers=centers, quaternions=quats,
+                          colors=s.colors, fill_mode="solid")
+
+
+def _log_static_scene(rec: rr.RecordingStream, trial: TrialArrays, panda: PandaModel, parts: ReportTask) -> None:
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     for link in panda.links:
         _log_primitives(rec, f"world/robot/{link}", panda.primitives[link])
-    for path, (parent, child) in KEYPOINT_FRAMES.items():
+    for path, (parent, child) in keypoint_frames(parts.spec).items():
         rec.log(path, _transform(trial.static(parent, child)), rr.TransformAxes3D(AXIS_LENGTH, show_frame=True),
                 static=True)
-    geometry = trial.info.trial.get("instance", {})
-    try:
-        boxes = hole_fixture_boxes(geometry)
-        peg = peg_solid(geometry)
-    except (KeyError, TypeError) as err:
-        raise TrialFileError(f"{trial.info.path}: trial metadata 'instance' lacks the geometry key {err}") from None
-    rec.log("world/p_hole_top/fixture", rr.Boxes3D(
-        half_sizes=[size / 2 for size, _ in boxes], centers=[T[:3, 3] for _, T in boxes],
-        quaternions=[se3.rot_to_quat(T[:3, :3]) for _, T in boxes], colors=[FIXTURE_COLOR] * len(boxes), fill_mode="solid"),
-        static=True)
-    kind, size, T_peg_solid = peg
-    quat = se3.rot_to_quat(T_peg_solid[:3, :3])
-    if kind == "box":
-        solid = rr.Boxes3D(half_sizes=[size / 2], centers=[T_peg_solid[:3, 3]], quaternions=[quat],
-                           colors=PEG_COLOR, fill_mode="solid")
-    else:
-        solid = rr.Cylinders3D(radii=[size[0]], lengths=[size[1]], centers=[T_peg_solid[:3, 3]], quaternions=[quat],
-                               colors=PEG_COLOR, fill_mode="solid")
-    rec.log("world/robot/panda_hand/p_peg_end/peg", solid, static=True)
-    rec.log("trial", rr.TextDocument(_summary_markdown(trial), media_type=rr.MediaType.MARKDOWN), static=True)
+    for path, solids in parts.scene(trial).items():
+        rec.log(path, _solids(solids), static=True)
+    rec.log("trial", rr.TextDocument(_summary_markdown(trial, parts), media_type=rr.MediaType.MARKDOWN), static=True)
 
 
-def _summary_markdown(trial: TrialArrays) -> str:
+def _summary_markdown(trial: TrialArrays, parts: ReportTask) -> str:
     info = trial.info
     meta, outcome = info.trial, info.outcome or {}
     instance = meta.get("instance", {})
     lines = [
         f"# {info.path.name}",
         f"- status: **{info.status}**" + (f" ({outcome.get('reason')})" if outcome.get("reason") else ""),
-        f"- agent: {meta.get('agent')}, category: {meta.get('category')}, instance: {instance.get('instance_id')} "
-        f"({instance.get('split')})",
-        f"- detection error: hole {1e3 * meta.get('hole_detection_error_m', float('nan')):.1f} mm, "
-        f"peg {1e3 * meta.get('peg_detection_error_m', float('nan')):.1f} mm",
+        f"- task: {parts.name}, agent: {meta.get('agent')}, category: {meta.get('category')}, "
+        f"instance: {instance.get('instance_id')} ({instance.get('split')})",
         f"- replayed: {len(trial)} ticks, t = {trial.t[0]:.2f} .. {trial.t[-1]:.2f} s",
+        *parts.summary_lines(trial),
     ]
-    if outcome:
-        lines.append(f"- outcome: {outcome.get('detail', '')}, insertion depth "
-                     f"{1e3 * float(outcome.get('insertion_depth', float('nan'))):.1f} mm")
     return "\n".join(lines) + "\n"
 
 
-def _log_time_series(rec: rr.RecordingStream, trial: TrialArrays) -> None:
+def _log_time_series(rec: rr.RecordingStream, trial: TrialArrays, parts: ReportTask) -> None:
     times = [rr.TimeColumn(TIMELINE, duration=trial.t)]
     series = {
         "plots/force": (trial.wrench_keypoint[:, :3], ["fx", "fy", "fz"]),
         "plots/torque": (trial.wrench_keypoint[:, 3:], ["tx", "ty", "tz"]),
-        "plots/insertion_depth": (trial.insertion_depth()[:, None], ["insertion depth (m)"]),
+        **parts.series(trial),
     }
     for path, (values, names) in series.items():
         rec.log(path, rr.SeriesLines(names=names), static=True)
@@ -178,18 +173,28 @@ def _log_phases(rec: rr.RecordingStream, trial: TrialArrays) -> None:
                                     f"{out.get('detail', '')}".rstrip(), level=level))
 
 
+def _report_parts(trial: TrialArrays) -> ReportTask:
+    try:
+        return report_task(task_of(trial.info.trial))
+    except TaskError as err:
+        raise TrialFileError(f"{trial.info.path}: {err}") from None
+
+
 def log_trial(rec: rr.RecordingStream, trial: TrialArrays, fps: float = 30.0, progress: bool = True) -> Replay:
     """Log one trial into ``rec`` (any sink). Returns what was logged."""
+    parts = _report_parts(trial)
     panda = load_panda()
-    _log_static_scene(rec, trial, panda)
-    _log_time_series(rec, trial)
+    _log_static_scene(rec, trial, panda, parts)
+    _log_time_series(rec, trial, parts)
     _log_phases(rec, trial)
 
     frames = display_frames(trial.t, fps)
     links = frame_poses(panda, trial.q[frames], panda.links)
-    T_world_tip = trial.peg_end_in_world()[frames]
+    T_world_tip = trial.tool_in_world(parts.spec.agent_keypoint)[frames]
     R_world_nominal = trial.static("world", "nominal")[:3, :3]
     force_world = trial.wrench_keypoint[frames, :3] @ R_world_nominal.T
+    updates = parts.scene_updates(trial, frames)
+    update = next(updates, None)
     for k, i in enumerate(tqdm(frames, desc=f"replay {trial.info.path.name}", unit="frame", disable=not progress)):
         rec.set_time(TIMELINE, duration=trial.t[i])
         for link in panda.links:
@@ -197,6 +202,10 @@ def log_trial(rec: rr.RecordingStream, trial: TrialArrays, fps: float = 30.0, pr
         rec.log("world/keypoint_force", rr.Arrows3D(
             origins=[T_world_tip[k, :3, 3]], vectors=[force_world[k] * FORCE_ARROW_M_PER_N], colors=FORCE_COLOR,
             labels=[f"{np.linalg.norm(force_world[k]):.1f} N"]))
+        while update is not None and update[0] <= i:
+            for path, solids in update[1].items():
+                rec.log(path, _solids(solids))
+            update = next(updates, None)
     return Replay(output=Path(), frames=len(frames), samples=len(trial), duration=float(trial.t[-1] - trial.t[0]))
 
 
@@ -205,6 +214,7 @@ def replay_trial(path: str | os.PathLike, out: str | os.PathLike | None = None, 
     """Write the Rerun recording of a trial file to ``out`` (default ``default_output(path)``); with
     ``spawn`` also stream it to a Rerun viewer started for it. Raises ``TrialFileError`` for a bad file."""
     trial = load_trial(path)
+    _report_parts(trial)  # a task without a replay is refused before any file is written
     out = Path(out) if out is not None else default_output(Path(path))
     if not out.parent.is_dir():
         raise ReplayError(f"{out}: output folder {out.parent} does not exist")

@@ -16,8 +16,9 @@ import pandas as pd
 from kpam2_data.mcap_format import TrialInfo
 from reports import plots, summary
 from reports.collect import Unreadable, find_trial_files, read_infos
-from reports.metrics import CONTACT_FORCE_N, SURFACE_BAND_M, metrics_for
+from reports.metrics import metrics_for
 from reports.render import Section, write_html, write_markdown
+from reports.tasks import LEGACY_TASK, ReportTask, report_task_or_generic
 from reports.trials_table import trial_row, trials_frame, write_tables
 
 TITLE = "kpam2 trial report"
@@ -98,7 +99,7 @@ def report_sections(df: pd.DataFrame, infos: list[TrialInfo], unreadable: list[U
                      .rename(columns={"perception_error_mm": "perception error (mm)"}))],
             figures=[("failure_vs_perception_error", plots.failure_rate_vs_error(sweep))]))
     sections.append(failures_section(df))
-    sections.append(contact_section(df, infos, metrics))
+    sections.extend(contact_sections(df, infos, metrics))
     sections.append(problems_section(df, unreadable))
     return sections
 
@@ -112,46 +113,64 @@ def overview(df: pd.DataFrame, unreadable: list[Unreadable]) -> Section:
     return Section("Overview", text)
 
 
-def contact_section(df: pd.DataFrame, infos: list[TrialInfo], metrics: dict[Path, dict]) -> Section:
+def tasks_present(df: pd.DataFrame) -> list[str]:
+    return sorted(set(df["task"].dropna()))
+
+
+def contact_sections(df: pd.DataFrame, infos: list[TrialInfo], metrics: dict[Path, dict]) -> list[Section]:
+    """One section per task: its contact table (``reports.tasks``), box plots and progress curves."""
+    stems: set[str] = set()
+    sections = []
+    for task in tasks_present(df):
+        part = df[df["task"] == task]
+        section = contact_section(part, [infos[i] for i in part.index], metrics, report_task_or_generic(task))
+        for k, (stem, png) in enumerate(section.figures):  # one plots/ folder for every task's figures
+            section.figures[k] = (stem if stem not in stems else f"{task}_{stem}", png)
+            stems.add(section.figures[k][0])
+        sections.append(section)
+    return sections
+
+
+def contact_section(df: pd.DataFrame, infos: list[TrialInfo], metrics: dict[Path, dict], task: ReportTask) -> Section:
+    """One task's contact section; ``infos`` are the rows of ``df``, in its order."""
     figures = []
-    for column, ylabel, title, stem in (
-            ("metrics.peak_contact_force_n", "N", "Peak contact force per trial", "peak_contact_force"),
-            ("time_to_insert_s", "s", "Time to insert (successful trials)", "time_to_insert")):
+    for column, ylabel, title, stem in task.boxplots:
         if column in df:
             png = plots.boxplot_per_group(summary.finished(df), column, ylabel, title)
             if png is not None:
                 figures.append((stem, png))
-    have_curve = df[[("depth_curve" in metrics.get(info.path, {})) for info in infos]]
-    sample = plots.depth_sample(have_curve)
-    if sample:
-        curves = [(f"{df.at[i, 'category']}/{df.at[i, 'agent']} #{df.at[i, 'index']}",
+    curve = task.curve
+    if curve is not None:
+        have = df[[curve.key in metrics.get(info.path, {}) for info in infos]]
+        by_label = dict(zip(df.index, infos))
+        curves = [(f"{df.at[i, 'category']}/{df.at[i, 'agent']} s{df.at[i, 'seed']} #{df.at[i, 'index']}",
                    None if pd.isna(df.at[i, "success"]) else bool(df.at[i, "success"]),  # numpy bools are not False
-                   metrics[infos[i].path]["depth_curve"]) for i in sample]
-        figures.append(("insertion_depth", plots.depth_over_time(curves)))
-    text = (f"Contact: the norm of the keypoint wrench's force (/keypoint_wrench) above {CONTACT_FORCE_N:g} N. "
-            "Peak and mean are over the ticks in contact; time to insert is the duration of successful trials. "
-            f"The depth plot shows a sample of at most {plots.DEPTH_SAMPLE} trials (depth of the true peg tip "
-            "below the true hole top).")
-    return Section("Contact and insertion", text, tables=[("", summary.contact_summary(df))], figures=figures)
+                   metrics[by_label[i].path][curve.key]) for i in plots.curve_sample(have)]
+        if curves:
+            figures.append((curve.stem, plots.curves_over_time(curves, curve)))
+    return Section(task.contact_title, task.contact_text(), tables=[("", task.contact_table(summary.finished(df)))],
+                   figures=figures)
 
 
 def failures_section(df: pd.DataFrame) -> Section:
-    """Where the failed trials ended: one row per failure, then the failures counted by category,
-    agent, last phase and reason."""
-    fails = summary.failed_trials(df)
-    if fails.empty:
+    """Where the failed trials ended: one table of failures per task (its own columns), then the failures
+    counted by category, agent, last phase and reason."""
+    tasks = tasks_present(df) if "task" in df else [LEGACY_TASK]
+    fails = {task: table for task in tasks if not (table := summary.failed_trials(df, task)).empty}
+    if not fails:
         return Section("Where failures end", "None: no finished trial failed.")
-    base, relative = _short_paths(list(fails["file"]))
-    text = (f"Failed trials (incomplete ones are not failures); paths are relative to {base}. Last phase: the "
-            "outcome's phase, else the last /agent/phase message. Closest approach: least distance of the true "
-            "peg tip from the true hole axis over the ticks where the tip was at most "
-            f"{SURFACE_BAND_M * 1000:g} mm above the hole top ('-': it never came that low). Deepest insertion: "
-            "the true tip's greatest depth below the hole top (negative: it stayed above). Peak contact force: "
-            f"the greatest norm of the keypoint wrench's force, over the ticks above {CONTACT_FORCE_N:g} N "
-            "('-': no contact).")
+    files = [f for table in fails.values() for f in table["file"]]
+    base, relative = _short_paths(files)
+    short = dict(zip(files, relative))
+    several = len(fails) > 1
+    tables = [(f"Failed trials: {task}" if several else "Failed trials", table.assign(file=table["file"].map(short)))
+              for task, table in fails.items()]
+    texts = [(task, report_task_or_generic(task).failure_text()) for task in fails]
+    text = " ".join([f"Failed trials (incomplete ones are not failures); paths are relative to {base}. Last phase: "
+                     "the outcome's phase, else the last /agent/phase message.",
+                     *(f"{task}: {t}" if several else t for task, t in texts if t)])
     return Section("Where failures end", text, tables=[
-        ("Failed trials", fails.assign(file=relative)),
-        ("Failures by category, agent, last phase and reason", summary.failures_by_phase(df))])
+        *tables, ("Failures by category, agent, last phase and reason", summary.failures_by_phase(df))])
 
 
 def _short_paths(paths: list[str]) -> tuple[str, list[str]]:

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import pandas as pd
 
-from kpam2_data.tasks import all_reasons
-
-GROUP = ["task", "category", "agent"]
+from kpam2_data.tasks import TaskError, task_spec
+from reports.columns import GROUP
+from reports.tasks import LEGACY_TASK, report_task_or_generic
 
 
 def wilson_interval(failures: int, trials: int, z: float = 1.96) -> tuple[float, float]:
@@ -57,7 +56,7 @@ def failure_reasons(df: pd.DataFrame) -> pd.DataFrame:
     """Failure counts by reason per category and agent (other reasons, if any, get their own column)."""
     done = finished(df)
     fails = done[done["success"] != True]  # noqa: E712
-    reasons = all_reasons()
+    reasons = _reasons_of(set(done["task"].dropna()))
     extra = sorted(set(fails["reason"].dropna()) - set(reasons))
     rows = []
     for key, group in done.groupby(GROUP, sort=True):
@@ -65,6 +64,17 @@ def failure_reasons(df: pd.DataFrame) -> pd.DataFrame:
         rows.append({**dict(zip(GROUP, key)), "trials": len(group),
                      **{r: int(counts.get(r, 0)) for r in (*reasons, *extra)}})
     return pd.DataFrame(rows, columns=[*GROUP, "trials", *reasons, *extra])
+
+
+def _reasons_of(tasks: set[str]) -> tuple[str, ...]:
+    """The failure reasons of the given tasks, each once, in their specs' order (a task without a spec has none)."""
+    reasons: dict[str, None] = {}
+    for task in sorted(tasks):
+        try:
+            reasons.update(dict.fromkeys(task_spec(task).reasons))
+        except TaskError:
+            pass
+    return tuple(reasons)
 
 
 def table_two(df: pd.DataFrame) -> pd.DataFrame:
@@ -109,26 +119,10 @@ def error_sweep(df: pd.DataFrame) -> pd.DataFrame | None:
     return failure_rates(done[keep], [*GROUP, "perception_error_mm"])
 
 
-def contact_summary(df: pd.DataFrame) -> pd.DataFrame:
-    """Contact force and time to insert per category and agent (means and medians over trials)."""
+def contact_summary(df: pd.DataFrame, task: str = LEGACY_TASK) -> pd.DataFrame:
+    """The task's contact table (``reports.tasks``) over its finished trials, per category and agent."""
     done = finished(df)
-    rows = []
-    for key, group in done.groupby(GROUP, sort=True):
-        peak = group.get("metrics.peak_contact_force_n", pd.Series(dtype=float)).dropna().astype(float)
-        mean = group.get("metrics.mean_contact_force_n", pd.Series(dtype=float)).dropna().astype(float)
-        contact = group.get("metrics.contact_time_s", pd.Series(dtype=float)).dropna().astype(float)
-        insert = group["time_to_insert_s"].dropna().astype(float)
-        rows.append({**dict(zip(GROUP, key)), "trials": len(group), "with contact": len(peak),
-                     "peak force N (median)": _stat(peak, np.median), "peak force N (max)": _stat(peak, np.max),
-                     "mean contact force N (mean)": _stat(mean, np.mean),
-                     "contact time s (mean)": _stat(contact, np.mean),
-                     "successes": len(insert), "time to insert s (median)": _stat(insert, np.median),
-                     "time to insert s (min-max)": f"{insert.min():.1f}-{insert.max():.1f}" if len(insert) else "-"})
-    return pd.DataFrame(rows)
-
-
-def _stat(values: pd.Series, fn) -> str:
-    return f"{fn(values.to_numpy()):.2f}" if len(values) else "-"
+    return report_task_or_generic(task).contact_table(done[done["task"] == task] if "task" in done else done)
 
 
 def last_phase(df: pd.DataFrame) -> pd.Series:
@@ -140,26 +134,15 @@ def last_phase(df: pd.DataFrame) -> pd.Series:
     return phase.where(phase.notna(), None)
 
 
-def _number(df: pd.DataFrame, column: str) -> pd.Series:
-    """A metrics column as floats (NaN where missing: no metrics, or a column no trial has)."""
-    return pd.to_numeric(df.get(column, pd.Series(np.nan, index=df.index)), errors="coerce")
-
-
-def _mm(df: pd.DataFrame, column: str, decimals: int) -> pd.Series:
-    return (_number(df, column) * 1000.0).round(decimals)
-
-
-def failed_trials(df: pd.DataFrame) -> pd.DataFrame:
-    """One row per failed trial (incomplete ones are not failures): where it ended and how close it came.
-    Lengths in mm, force in N; ``file`` as in ``df``."""
-    fails = df[df["status"] == "failed"]
+def failed_trials(df: pd.DataFrame, task: str = LEGACY_TASK) -> pd.DataFrame:
+    """One row per failed trial of ``task`` (incomplete ones are not failures): where it ended, then its
+    task's columns (``reports.tasks``: for peg-hole how close it came, lengths in mm, force in N); ``file``
+    as in ``df``. A frame without a ``task`` column is all ``task``'s."""
+    fails = df[(df["status"] == "failed") & (df["task"] == task if "task" in df else True)]
     table = pd.DataFrame({
         "file": fails["file"], "category": fails["category"], "instance": fails["instance.instance_id"],
         "agent": fails["agent"], "split": fails["instance.split"], "last phase": last_phase(fails),
-        "reason": fails["reason"],
-        "closest approach to axis (mm)": _mm(fails, "metrics.closest_axis_approach_m", 2),
-        "deepest insertion (mm)": _mm(fails, "metrics.max_insertion_depth_m", 1),
-        "peak contact force (N)": _number(fails, "metrics.peak_contact_force_n").round(1)})
+        "reason": fails["reason"], **report_task_or_generic(task).failure_columns(fails)})
     return table.sort_values(["category", "agent", "file"], kind="stable").reset_index(drop=True)
 
 

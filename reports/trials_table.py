@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 
 from kpam2_data.mcap_format import TrialInfo
+from reports.tasks import report_task, report_task_names, task_of
 
 #: columns every frame has, in this order, before the flattened metadata.
 LEAD_COLUMNS = ("file", "status", "success", "reason", "task", "category", "agent", "seed", "index",
@@ -66,12 +67,18 @@ def trial_row(info: TrialInfo, metrics: dict | None) -> dict:
         "time_to_insert_s": outcome.get("duration") if success is True else None,
     }
     row.update(flatten(info.trial))
+    row["task"] = task_of(info.trial)
     row["agent_spec"], row["agent"] = row.get("agent"), agent_label(info.trial)
     row.update(flatten(outcome, "outcome"))
     metrics = dict(metrics or {})
-    metrics.pop("depth_curve", None)
+    for curve in _curve_keys():  # the plots' curves stay in the cache, out of the table
+        metrics.pop(curve, None)
     row.update(flatten(metrics, "metrics"))
     return row
+
+
+def _curve_keys() -> set[str]:
+    return {c.key for c in (report_task(t).curve for t in report_task_names()) if c is not None}
 
 
 def trials_frame(infos: list[TrialInfo], metrics: dict[Path, dict]) -> pd.DataFrame:

@@ -37,3 +37,14 @@ def _record_first(out: Path, status: str, args: list[str], seeds=range(40)) -> P
 def record_first():
     """``record_first(out, status, args, seeds=range(40)) -> Path`` (see ``_record_first``)."""
     return _record_first
+
+
+@pytest.fixture(scope="session")
+def wiping_trials(tmp_path_factory, record_first) -> dict[str, Path]:
+    """A kpam2 wiping trial that succeeds (the wiping phase ran, 25 s at most) and one that fails (3 s: the
+    felt has pressed only briefly or not at all), as the judge says."""
+    out = tmp_path_factory.mktemp("wiping")
+    wiping = ["--task", "wiping", "--category", "erasers", "--agent", "kpam2"]
+    # one folder each: the same seed may give both, under one name
+    return {"success": record_first(out / "success", "success", [*wiping, "--time-limit", "25"]),
+            "failed": record_first(out / "failed", "failed", [*wiping, "--time-limit", "3"])}

@@ -179,3 +179,28 @@ def test_stock_lerobot_train_runs_on_the_export(dataset, tmp_path):
     assert done.returncode == 0, done.stderr[-2000:]
     assert (tmp_path / "stock" / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file()
     shutil.rmtree(tmp_path / "stock")
+
+
+def test_wiping_exports_its_spec_and_a_dataset_holds_one_task(runs, wiping_trials, tmp_path, capsys):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from kpam2_data.tasks import task_spec
+    from kpam2_data.trial_arrays import load_trial
+
+    mixed = tmp_path / "mixed"
+    mixed.mkdir()
+    for f in [wiping_trials["success"], *_successes(runs)[:1]]:
+        shutil.copy(f, mixed)
+    assert export_main([str(mixed), "--out", str(tmp_path / "m"), "--repo-id", "local/m", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "a dataset holds one task" in err and "1 peg_hole, 1 wiping" in err and "\n" not in err
+    root = tmp_path / "wiping"
+    assert export_main([str(mixed), "--task", "wiping", "--out", str(root), "--repo-id", "local/w", "--quiet"]) == 0
+    spec = task_spec("wiping")
+    ds = LeRobotDataset("local/w", root=root)
+    assert ds.num_episodes == 1 and ds[0]["task"] == spec.instruction.format(category="erasers")
+    assert ds.meta.features["observation.state"]["names"] == list(spec.pose_names)
+    assert ds.meta.features["action"]["names"] == list(spec.action_names) and len(spec.action_names) == 12
+    a = load_trial(wiping_trials["success"])
+    item = ds[10]  # frame 10 at 0.2 s = agent tick 20
+    assert np.allclose(item["observation.state"].numpy(), a.state[20, :len(spec.pose_names)], atol=1e-6)
+    assert np.allclose(item["action"].numpy(), np.concatenate([a.twist[20], a.wrench_cmd[20]]), atol=1e-5)

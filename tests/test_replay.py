@@ -122,3 +122,24 @@ def test_unwritable_output_is_one_line_and_exit_2(trials, tmp_path, capsys):
     assert main([str(trials["failed"]), "--out", str(tmp_path), "--quiet"]) == 2  # a folder
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and "does not exist" in err[0] and "cannot write" in err[1]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["success", "failed"])
+def test_wiping_replay_draws_its_scene_and_erases_the_ink_as_the_judge(wiping_trials, kind, tmp_path):
+    from reports.replay import entities
+    from reports.tasks.wiping import INK_PATH, erase_ticks
+
+    out = tmp_path / "w.rrd"
+    assert main([str(wiping_trials[kind]), "--out", str(out), "--quiet"]) == 0
+    verify(out)
+    a = load_trial(wiping_trials[kind])
+    rows = rrd_chunks(out)
+    assert {f"/{e}" for e in entities("wiping")} <= set(rows) and "/world/p_hole_top/fixture" not in rows
+    first = erase_ticks(a)  # re-erased tick by tick from the true pose and force: the judge's ink at every tick
+    assert np.array_equal([(first <= i).mean() for i in range(len(a))], a.truth_of("erased_fraction"))
+    assert kind == "failed" or (first < len(a)).any()
+    frames = display_frames(a.t, 30.0)
+    assert rows[f"/{INK_PATH}"] == len({tuple(first <= i) for i in frames})  # logged at each change only
+    assert rows["/world/robot/panda_hand"] == rows["/world/keypoint_force"] == len(frames)
+    assert rows["/plots/normal_force"] == rows["/plots/erased_fraction"] == len(a) + 1

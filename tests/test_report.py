@@ -410,3 +410,88 @@ def test_last_phase_prefers_the_outcome_and_no_failures_say_so():
                                                      ["usb", "kpam2", "sink", "jammed", 1]]
     none = failures_section(df[df["status"] != "failed"])
     assert none.tables == [] and none.text == "None: no finished trial failed."
+
+
+def test_wiping_force_statistics_are_over_whole_windows_and_all_samples():
+    from reports.tasks.wiping import min_moving_mean, pooled_mean_std
+
+    force = np.array([10.0, 10.0, 1.0, 10.0, 10.0, 10.0, 0.0, 4.0])
+    wiping = np.array([True, True, True, True, True, True, False, True])
+    # windows of 3 inside the wiping ticks only: the 0 N tick outside is never counted
+    assert min_moving_mean(force, wiping, 3) == pytest.approx(7.0)
+    assert min_moving_mean(force, np.zeros(8, dtype=bool), 3) is None
+    assert min_moving_mean(force[:2], wiping[:2], 3) is None
+    parts = [np.array([1.0, 2.0, 3.0]), np.array([10.0, 20.0])]
+    pooled = pooled_mean_std(np.array([3, 2]), np.array([p.mean() for p in parts]), np.array([p.std() for p in parts]))
+    assert pooled == pytest.approx((np.concatenate(parts).mean(), np.concatenate(parts).std()))
+    assert pooled_mean_std(np.array([0]), np.array([np.nan]), np.array([np.nan])) is None
+
+
+def test_wiping_rows_get_wiping_columns_and_peg_rows_keep_theirs():
+    from reports.render import markdown_table
+    from reports.summary import contact_summary, failed_trials, failure_reasons
+
+    df = pd.DataFrame({
+        "file": ["w1", "w2", "p1"], "status": ["failed", "success", "failed"], "success": [False, True, False],
+        "task": ["wiping", "wiping", "peg_hole"], "category": ["erasers", "erasers", "usb"], "agent": "kpam2",
+        "instance.instance_id": ["block_a", "block_a", "usb_a"], "instance.split": "train",
+        "reason": ["off_edge", "", "jammed"], "outcome.phase": ["wipe", "done", "insert"],
+        "outcome.erased_fraction": [0.25, 1.0, None], "time_to_insert_s": [None, 9.5, None],
+        "metrics.wiping_ticks": [100, 300, None], "metrics.wiping_force_mean_n": [9.0, 11.0, None],
+        "metrics.wiping_force_std_n": [1.0, 1.0, None], "metrics.wiping_force_min_mean_n": [6.04, 8.0, None],
+        "metrics.max_front_edge_offset_m": [0.0213, 0.004, None], "metrics.peak_contact_force_n": [14.0, 13.0, 30.0]})
+    wiping = failed_trials(df, "wiping")
+    assert wiping["file"].tolist() == ["w1"]
+    assert "| w1 | erasers | block_a | kpam2 | train | wipe | off_edge | 6 | 21.3 | 25 |" in markdown_table(wiping)
+    assert failed_trials(df)["file"].tolist() == ["p1"] and "deepest insertion (mm)" in failed_trials(df)
+    row = contact_summary(df, "wiping").iloc[0]
+    # pooled over the 400 ticks: mean 10.5, variance 1 + (100 * 1.5^2 + 300 * 0.5^2) / 400
+    assert row["wiping"] == 2 and row["normal force N (mean)"] == "10.50" and row["normal force N (std)"] == "1.32"
+    assert row["least 50 ms mean force N"] == "6.04" and row["max edge offset mm"] == "21.30"
+    assert row["erased % (mean)"] == "62.50" and row["successes"] == 1
+    assert "time to insert s (median)" in contact_summary(df, "peg_hole")
+    reasons = failure_reasons(df)
+    assert {"off_edge", "lost_contact", "jammed"} <= set(reasons.columns)
+    assert "off_edge" not in failure_reasons(df[df["task"] == "peg_hole"]).columns
+
+
+@pytest.mark.slow
+def test_wiping_report_reads_the_truth_while_wiping(wiping_trials, tmp_path):
+    from kpam2_data.trial_arrays import load_trial
+
+    root = tmp_path / "runs"
+    files = {}
+    for kind, path in wiping_trials.items():
+        (root / kind).mkdir(parents=True)
+        files[kind] = Path(shutil.copy(path, root / kind))
+    out = tmp_path / "report"
+    assert report_main([str(root), "--out", str(out), "--quiet"]) == 0
+    df = pd.read_csv(out / "trials.csv").set_index("file")
+    pooled = []
+    for kind, f in files.items():
+        a, row = load_trial(f), df.loc[str(f)]
+        on, force = a.truth_of("wiping") > 0.5, a.truth_of("normal_force")
+        assert row["task"] == "wiping" and row["metrics.wiping_ticks"] == on.sum()
+        pooled.append(force[on])
+        if not on.any():
+            assert np.isnan(row["metrics.wiping_force_mean_n"])
+            continue
+        assert row["metrics.wiping_force_mean_n"] == pytest.approx(force[on].mean())
+        offset = np.abs(a.truth_of("front_edge_offset")[on]).max()
+        assert row["metrics.max_front_edge_offset_m"] == pytest.approx(offset)
+        means = [force[i:i + 5].mean() for i in range(len(a) - 4) if on[i:i + 5].all()]  # 50 ms at 100 Hz
+        assert row["metrics.wiping_force_min_mean_n"] == pytest.approx(min(means) if means else np.nan, nan_ok=True)
+    assert len(pooled[0]) > 100, "the successful trial barely wiped: no test of the force while wiping"
+    md = (out / "report.md").read_text()
+    contact = _section(md, "Contact and wiping")
+    every = np.concatenate(pooled)
+    wiped = 1 + int(len(pooled[1]) > 0)
+    assert f"| wiping | erasers | kpam2 | 2 | {wiped} | {every.mean():.2f} | {every.std():.2f} |" in contact
+    failures = _section(md, "Where failures end")
+    (failed,) = _table_rows(failures, "Failed trials")
+    assert failed[0] == files["failed"].name  # relative to the folder of the failures
+    assert failed[6] == read_trial_info(files["failed"]).outcome["reason"]
+    assert "least normal force, 50 ms mean (N)" in failures and "closest approach" not in failures
+    header = next(line for line in _section(md, "Failure reasons").splitlines() if line.startswith("| task |"))
+    assert "lost_contact" in header and "off_edge" in header and "jammed" not in header
+    assert (out / "plots" / "erased_fraction.png").stat().st_size > 1000

@@ -1,0 +1,104 @@
+"""Peg-hole's report parts: insertion depth and the closest approach to the hole axis, the hole fixture
+and the peg as the simulator built them (``kpam2_data.fixture``), and its failure columns."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from kpam2_data.fixture import hole_fixture_boxes, peg_solid
+from kpam2_data.mcap_format import TrialFileError
+from kpam2_data.trial_arrays import TrialArrays
+from reports.columns import number, per_group, present, stat
+from reports.tasks import (CONTACT_FORCE_N, CURVE_SAMPLE, Curve, ReportTask, Solids, contact_columns,
+                           register_report_task, thin)
+
+#: height of the true peg tip above the true hole top (m) up to which a tick counts for the closest
+#: approach to the hole axis: the tip at the fixture's surface or below it. Far above the fixture the
+#: tip's distance to the axis says nothing about the search (it passes over the axis on the way down).
+#: 3 mm: a peg tilted to search rests on the plate with its tip centre 1-3 mm up (radius x sin(tilt)).
+SURFACE_BAND_M = 0.003
+PEG_COLOR = (50, 100, 230)
+FIXTURE_COLOR = (205, 75, 75)
+PEG_PATH = "world/robot/panda_hand/p_peg_end/peg"
+FIXTURE_PATH = "world/p_hole_top/fixture"
+
+
+def closest_axis_approach(tip_in_hole: np.ndarray) -> float | None:
+    """Least lateral distance (m) of the tip from the hole axis, ``hypot(x, y)`` in ``p_hole_top``,
+    over the ticks where the tip is at most ``SURFACE_BAND_M`` above the hole top; None if it never was."""
+    low = tip_in_hole[:, 2] <= SURFACE_BAND_M
+    if not low.any():
+        return None
+    return float(np.hypot(tip_in_hole[low, 0], tip_in_hole[low, 1]).min())
+
+
+def _boxes(boxes: list[tuple[np.ndarray, np.ndarray]], color) -> Solids:
+    return Solids("box", np.array([size for size, _ in boxes]), np.array([T for _, T in boxes]),
+                  np.array([color] * len(boxes)))
+
+
+def _peg(geometry: dict) -> Solids:
+    kind, size, T = peg_solid(geometry)
+    return Solids(kind, size[None], T[None], np.array([PEG_COLOR]))
+
+
+@register_report_task("peg_hole")
+class PegHoleReport(ReportTask):
+    scene_paths = (PEG_PATH, FIXTURE_PATH)
+    series_paths = ("plots/insertion_depth",)
+    contact_title = "Contact and insertion"
+    boxplots = (*ReportTask.boxplots,
+                ("time_to_insert_s", "s", "Time to insert (successful trials)", "time_to_insert"))
+    curve = Curve("depth_curve", "depth_m", "insertion depth (mm)", 1000.0, "Insertion depth over time",
+                  "insertion_depth")
+
+    def metrics(self, trial: TrialArrays) -> dict:
+        depth = trial.insertion_depth()
+        return {"max_insertion_depth_m": float(depth.max()), "final_insertion_depth_m": float(depth[-1]),
+                "closest_axis_approach_m": closest_axis_approach(trial.tip_in_hole()),
+                "depth_curve": thin(trial.t, depth, "depth_m", 6)}
+
+    def scene(self, trial: TrialArrays) -> dict[str, Solids]:
+        geometry = trial.info.trial.get("instance", {})
+        try:
+            return {FIXTURE_PATH: _boxes(hole_fixture_boxes(geometry), FIXTURE_COLOR), PEG_PATH: _peg(geometry)}
+        except (KeyError, TypeError) as err:
+            raise TrialFileError(f"{trial.info.path}: trial metadata 'instance' lacks the geometry key {err}") from None
+
+    def series(self, trial: TrialArrays) -> dict[str, tuple[np.ndarray, list[str]]]:
+        return {"plots/insertion_depth": (trial.insertion_depth()[:, None], ["insertion depth (m)"])}
+
+    def summary_lines(self, trial: TrialArrays) -> list[str]:
+        meta, outcome = trial.info.trial, trial.info.outcome or {}
+        lines = [f"- detection error: hole {1e3 * meta.get('hole_detection_error_m', float('nan')):.1f} mm, "
+                 f"peg {1e3 * meta.get('peg_detection_error_m', float('nan')):.1f} mm"]
+        if outcome:
+            lines.append(f"- outcome: {outcome.get('detail', '')}, insertion depth "
+                         f"{1e3 * float(outcome.get('insertion_depth', float('nan'))):.1f} mm")
+        return lines
+
+    def contact_text(self) -> str:
+        return (f"{super().contact_text()} Time to insert is the duration of successful trials. The depth plot "
+                f"shows a sample of at most {CURVE_SAMPLE} trials (depth of the true peg tip below the true hole top).")
+
+    def contact_table(self, done: pd.DataFrame) -> pd.DataFrame:
+        def row(group: pd.DataFrame) -> dict:
+            insert = present(group, "time_to_insert_s")
+            return {**contact_columns(group), "successes": len(insert),
+                    "time to insert s (median)": stat(insert, np.median),
+                    "time to insert s (min-max)": f"{insert.min():.1f}-{insert.max():.1f}" if len(insert) else "-"}
+
+        return per_group(done, row)
+
+    def failure_text(self) -> str:
+        return ("Closest approach: least distance of the true peg tip from the true hole axis over the ticks where "
+                f"the tip was at most {SURFACE_BAND_M * 1000:g} mm above the hole top ('-': it never came that low). "
+                "Deepest insertion: the true tip's greatest depth below the hole top (negative: it stayed above). "
+                "Peak contact force: the greatest norm of the keypoint wrench's force, over the ticks above "
+                f"{CONTACT_FORCE_N:g} N ('-': no contact).")
+
+    def failure_columns(self, fails: pd.DataFrame) -> dict[str, pd.Series]:
+        return {"closest approach to axis (mm)": (number(fails, "metrics.closest_axis_approach_m") * 1000.0).round(2),
+                "deepest insertion (mm)": (number(fails, "metrics.max_insertion_depth_m") * 1000.0).round(1),
+                "peak contact force (N)": number(fails, "metrics.peak_contact_force_n").round(1)}

@@ -1,0 +1,45 @@
+"""Every registered task is whole: a spec, a simulated task, an agent of its own and its report parts
+(``reports.tasks``), and the report's view of it agrees with its spec."""
+
+from __future__ import annotations
+
+import pytest
+
+from kpam2_data.lerobot_export import features
+from kpam2_data.tasks import task_names, task_spec
+from policies.agents import agent_names, agent_tasks
+from reports.replay import entities
+from reports.tasks import keypoint_frames, report_task, report_task_names
+from sim_dart.tasks import sim_task_names
+
+
+@pytest.mark.parametrize("task", task_names())
+def test_every_task_has_a_spec_a_simulation_an_agent_and_a_report(task):
+    spec = task_spec(task)
+    assert spec.name == task
+    assert task in sim_task_names(), f"no simulated task '{task}' (sim_dart.tasks)"
+    own = [name for name in agent_names(task) if task in agent_tasks(name)]  # lerobot serves any task
+    assert own, f"no agent registered for '{task}' (policies.agents)"
+    assert task in report_task_names(), f"no report task '{task}' (reports.tasks)"
+
+
+@pytest.mark.parametrize("task", report_task_names())
+def test_report_parts_follow_the_spec(task):
+    spec, parts = task_spec(task), report_task(task)
+    frames = keypoint_frames(spec)
+    for kp in spec.tool_keypoints:
+        assert frames[f"world/robot/panda_hand/{kp}_perceived"] == ("panda_hand", f"{kp}_perceived")
+    for kp in spec.target_keypoints:
+        assert frames[f"world/{kp}"] == ("world", kp)
+    paths = entities(task)
+    assert len(set(paths)) == len(paths) and set(parts.scene_paths) | set(parts.series_paths) <= set(paths)
+    assert parts.contact_title and (parts.curve is None or parts.curve.key)
+    f = features(spec)
+    assert f["observation.state"]["names"] == list(spec.pose_names)
+    assert f["action"]["names"] == list(spec.action_names)
+    assert f["observation.state"]["shape"][0] + f["observation.environment_state"]["shape"][0] == len(spec.state_names)
+
+
+def test_wiping_exports_twist_then_wrench():
+    names = features(task_spec("wiping"))["action"]["names"]
+    assert len(names) == 12 and names[0] == "twist.vx" and names[6] == "wrench_cmd.fx"
