@@ -40,30 +40,33 @@ shift || true
 case "$cmd" in
   demo)
     setup
-    # The whole pipeline on a small default: record kpam2 trials on training instances, export the
-    # successful ones to a LeRobot dataset, train ACT briefly, evaluate it beside kpam2 and open-loop
-    # on held-out instances, write the report.
+    # The whole pipeline on a small default: record kpam2 peg-hole trials on training instances, export
+    # the successful ones to a LeRobot dataset, train ACT briefly, evaluate it beside kpam2 and open-loop
+    # on held-out instances, add a small wiping batch (kpam2 and open-loop, held-out erasers), write the report.
     out=${KPAM2_DEMO_OUT:-runs/demo}
     n_train=${KPAM2_DEMO_TRAIN_TRIALS:-12}
     n_eval=${KPAM2_DEMO_EVAL_TRIALS:-6}
     steps=${KPAM2_DEMO_STEPS:-1500}
-    rec() { .venv/bin/kpam2-record --task peg_hole --workers 2 --quiet --no-table "$@"; }
+    rec() { .venv/bin/kpam2-record --workers 2 --quiet --no-table "$@"; }
     echo "== 1/5 record: kpam2 on training instances, $n_train trials per category"
     for category in printed lego usb; do
       extra=(); [ "$category" = usb ] && extra=(--two-step)
-      rec --category "$category" --agent kpam2 --split train --trials "$n_train" --seed 100 --out "$out/train" "${extra[@]}"
+      rec --task peg_hole --category "$category" --agent kpam2 --split train --trials "$n_train" --seed 100 --out "$out/train" "${extra[@]}"
     done
     echo "== 2/5 export: successful trials -> LeRobot dataset"
     rm -rf "$out/dataset" "$out/act" "$out/eval" "$out/report"  # a new model: nothing evaluated before counts
     .venv/bin/kpam2-export "$out/train" --out "$out/dataset" --repo-id local/kpam2_demo --fps 50 --agent kpam2 --split train --quiet
     echo "== 3/5 train: LeRobot ACT, $steps steps"
     .venv/bin/kpam2-train "$out/dataset" --policy act --steps "$steps" --out "$out/act"
-    echo "== 4/5 evaluate on held-out instances: learned, kpam2, open-loop, $n_eval trials per category"
+    echo "== 4/5 evaluate on held-out instances: learned, kpam2, open-loop, $n_eval trials per category; wiping: kpam2, open-loop"
     for category in printed lego usb; do
       extra=(); [ "$category" = usb ] && extra=(--two-step)
       for agent in "lerobot:$out/act/checkpoints/last/pretrained_model" kpam2 open_loop; do
-        rec --category "$category" --agent "$agent" --split heldout --trials "$n_eval" --seed 1000 --out "$out/eval" "${extra[@]}"
+        rec --task peg_hole --category "$category" --agent "$agent" --split heldout --trials "$n_eval" --seed 1000 --out "$out/eval" "${extra[@]}"
       done
+    done
+    for agent in kpam2 open_loop; do
+      rec --task wiping --category erasers --agent "$agent" --split heldout --trials "$n_eval" --seed 1000 --out "$out/eval"
     done
     echo "== 5/5 report"
     .venv/bin/kpam2-report "$out/eval" --out "$out/report"
