@@ -204,3 +204,32 @@ def test_wiping_exports_its_spec_and_a_dataset_holds_one_task(runs, wiping_trial
     item = ds[10]  # frame 10 at 0.2 s = agent tick 20
     assert np.allclose(item["observation.state"].numpy(), a.state[20, :len(spec.pose_names)], atol=1e-6)
     assert np.allclose(item["action"].numpy(), np.concatenate([a.twist[20], a.wrench_cmd[20]]), atol=1e-5)
+
+
+def test_a_policy_learned_from_wiping_drives_a_wiping_trial_with_wrench_actions(wiping_trials, dataset, tmp_path):
+    """Export a successful wiping trial, train ACT on it briefly, and let it drive a wiping trial: the
+    learned action is the twist and the wrench, which the torque interface applies. A peg-hole policy is
+    refused for wiping in one line."""
+    from policies.imitation import main as train_main
+
+    root = tmp_path / "wiping_ds"
+    assert export_main([str(wiping_trials["success"]), "--out", str(root), "--repo-id", "local/w", "--fps", str(FPS),
+                        "--quiet"]) == 0
+    run = tmp_path / "train"
+    assert train_main([str(root), "--policy", "act", "--steps", "20", "--batch-size", "16", "--out", str(run), "--quiet"]) == 0
+    model = run / "checkpoints" / "last" / "pretrained_model"
+    out = tmp_path / "eval"
+    assert record_main(["--task", "wiping", "--category", "erasers", "--agent", f"lerobot:{model}", "--trials", "1",
+                        "--time-limit", "1.0", "--quiet", "--no-table", "--out", str(out)]) == 0
+    from kpam2_data.trial_arrays import load_trial
+
+    a = load_trial(next(out.glob("*.mcap")))
+    assert a.info.trial["agent_config"]["policy_type"] == "act" and 45 <= len(a) <= 52
+    assert np.abs(a.wrench_cmd[:, :3]).max() > 0.1  # the policy's own wrench, not the pure impedance's zero
+
+    peg_run = tmp_path / "peg"
+    assert train_main([str(dataset), "--policy", "act", "--steps", "2", "--batch-size", "8", "--out", str(peg_run), "--quiet"]) == 0
+    peg_model = peg_run / "checkpoints" / "last" / "pretrained_model"
+    proc = subprocess.run([sys.executable, "-m", "recorders.cli", "--task", "wiping", "--agent", f"lerobot:{peg_model}",
+                           "--out", str(tmp_path / "x")], capture_output=True, text=True)
+    assert proc.returncode == 2 and "trained on another task's layout" in proc.stderr and "Traceback" not in proc.stderr

@@ -72,7 +72,11 @@ def make_agent(spec: str, overrides: dict | None = None, task: str = "peg_hole")
     unknown = set(overrides) - known
     if unknown:
         raise AgentError(f"agent '{name}' has no option(s) {', '.join(sorted(unknown))} (known: {', '.join(sorted(known))})")
-    return factory(config_cls(**overrides), spec)
+    agent = factory(config_cls(**overrides), spec)
+    check = getattr(agent, "check_task", None)
+    if check is not None:  # an agent serving any task may still have been made for one (a checkpoint)
+        check(task)
+    return agent
 
 
 @dataclass(frozen=True)

@@ -77,6 +77,21 @@ class LeRobotAgent:
         self.policy_type = pcfg.type
         self._torch = torch
 
+    def check_task(self, task: str) -> None:
+        """Refuse a checkpoint trained on another task's layout (kpam2-train's note names its features)."""
+        from kpam2_data.tasks import task_spec
+
+        info = self.path / AGENT_INFO
+        if not info.is_file():
+            return  # a stock lerobot-train checkpoint: its dataset says nothing here; shapes are checked by torch
+        features = json.loads(info.read_text()).get("features") or {}
+        spec = task_spec(task)
+        want = {"observation.state": list(spec.pose_names), "action": list(spec.action_names)}
+        for key, names in want.items():
+            if key in features and list(features[key]) != names:
+                raise AgentError(f"{self.path}: trained on another task's layout ({key} has {len(features[key])} "
+                                 f"values, task '{task}' has {len(names)})")
+
     def reset(self, obs: KeypointObservation) -> None:
         self.policy.reset()
         self.pre.reset()
