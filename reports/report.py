@@ -148,7 +148,8 @@ def contact_section(df: pd.DataFrame, infos: list[TrialInfo], metrics: dict[Path
                    metrics[by_label[i].path][curve.key]) for i in plots.curve_sample(have)]
         if curves:
             figures.append((curve.stem, plots.curves_over_time(curves, curve)))
-    return Section(task.contact_title, task.contact_text(), tables=[("", task.contact_table(summary.finished(df)))],
+    return Section(task.contact_title, task.contact_text(),
+                   tables=[("", task.contact_table(summary.finished(df))), *task.extra_tables(summary.finished(df))],
                    figures=figures)
 
 

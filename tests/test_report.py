@@ -495,3 +495,10 @@ def test_wiping_report_reads_the_truth_while_wiping(wiping_trials, tmp_path):
     header = next(line for line in _section(md, "Failure reasons").splitlines() if line.startswith("| task |"))
     assert "lost_contact" in header and "off_edge" in header and "jammed" not in header
     assert (out / "plots" / "erased_fraction.png").stat().st_size > 1000
+    # failures by the board's true tilt, from the metadata: each trial in the bin of its tilt
+    tilts = _table_rows(contact, "Failure rate by board tilt")
+    for f in files.values():
+        tilt = read_trial_info(f).trial["board_tilt_deg"]
+        label = next(f"{lo:g}-{hi:g}" for lo, hi in ((0, 3), (3, 6), (6, 10)) if tilt <= hi)
+        assert any(row[3] == label for row in tilts), (tilt, tilts)
+    assert sum(int(row[4].split("/")[1].split()[0]) for row in tilts) == 2

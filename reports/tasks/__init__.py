@@ -121,6 +121,10 @@ class ReportTask:
     def contact_table(self, done: pd.DataFrame) -> pd.DataFrame:
         return per_group(done, contact_columns)
 
+    def extra_tables(self, done: pd.DataFrame) -> list[tuple[str, pd.DataFrame]]:
+        """Tables of the task's own beside its contact table (title, table)."""
+        return []
+
     def failure_text(self) -> str:
         return ""
 

@@ -12,12 +12,15 @@ from kpam2_data import se3
 from kpam2_data.mcap_format import TrialFileError
 from kpam2_data.trial_arrays import TrialArrays
 from kpam2_data.wiping import board_box, eraser_boxes, erase, ink_cells
+from reports import summary
 from reports.columns import number, per_group, present, stat
 from reports.tasks import Curve, ReportTask, Solids, register_report_task, thin, tick_period
 
 #: window of the moving mean whose least value says how far the normal force sagged while wiping (s):
 #: long enough to ignore a single noisy tick, short enough to catch a lift of the felt.
 FORCE_WINDOW_S = 0.05
+#: board tilt bins (deg) of the failure-by-tilt table: level-ish, moderate, steep within the 10-degree range.
+TILT_BINS_DEG = (0.0, 3.0, 6.0, 10.0)
 BOARD_COLOR = (240, 240, 235)
 ERASER_COLOR = (60, 60, 70)
 INK_COLOR = (30, 60, 200)
@@ -184,6 +187,16 @@ class WipingReport(ReportTask):
                 "erased % (mean)": stat(present(group, f"outcome.{self.spec.progress}") * 100.0, np.mean),
                 "peak force N (max)": stat(present(group, "metrics.peak_contact_force_n"), np.max),
                 "successes": len(done), "duration s (median)": stat(done, np.median)}
+
+    def extra_tables(self, done: pd.DataFrame) -> list[tuple[str, pd.DataFrame]]:
+        """Failure rate by the board's true tilt: where a plan without force feedback is expected to fail."""
+        if "board_tilt_deg" not in done or done["board_tilt_deg"].isna().all():
+            return []
+        labels = [f"{lo:g}-{hi:g}" for lo, hi in zip(TILT_BINS_DEG[:-1], TILT_BINS_DEG[1:])]
+        bins = pd.cut(number(done, "board_tilt_deg"), TILT_BINS_DEG, labels=labels, include_lowest=True).astype(str)
+        rates = summary.failure_rates(done.assign(**{"board tilt (deg)": bins}), [*summary.GROUP, "board tilt (deg)"])
+        return [("Failure rate by board tilt", rates[[*summary.GROUP, "board tilt (deg)", "#failure/#trial (rate)",
+                                                      "95% interval"]])]
 
     def failure_text(self) -> str:
         return (f"Least normal force: the lowest {FORCE_WINDOW_S * 1000:g} ms moving mean of the felt's true normal "
