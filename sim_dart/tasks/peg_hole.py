@@ -22,7 +22,7 @@ from kpam2_data.keypoints import OrientedKeypoint
 from kpam2_data.robot import FINGER_REACH, FINGER_SPHERE_OFFSET, TCP_OFFSET
 from sim_dart.objects import Instance, ObjectsError, instance_entries, positive, register_category_parser
 from sim_dart.perception import detect
-from sim_dart.scene import Scene, add_shape, build_scene, static_skeleton
+from sim_dart.scene import DETECTORS, Scene, add_shape, build_scene, static_skeleton
 from sim_dart.tasks import Evaluation, Setup, SimTask, pick, register_sim_task
 
 SHAPES = {"square": ("side",), "round": ("diameter",), "rect": ("x", "y")}
@@ -45,6 +45,16 @@ class PegHoleConfig:
     grasp_finger_clearance: float = 0.005  # m
     grasp_tilt_room_deg: float = 10.0
     grasp_min_held: float = 0.012  # m
+    # Collision detector of the world (sim_dart.scene.DETECTORS) for box pegs and for round ones: ODE's
+    # cylinder is the only one that finds a round peg's wall contacts; for boxes DART's passes the same
+    # contact-fidelity tests.
+    box_detector: str = "ode"
+    round_detector: str = "ode"
+
+    def __post_init__(self):
+        for name in ("box_detector", "round_detector"):
+            if getattr(self, name) not in DETECTORS:
+                raise ValueError(f"{name} must be one of {', '.join(DETECTORS)}, got {getattr(self, name)!r}")
 
 
 JAMMED_DEPTH = 0.002  # m: a peg stopped deeper than this is jammed, not timed out
@@ -128,11 +138,12 @@ def build_fixture(instance: Instance, T_world_hole: np.ndarray) -> tuple[dart.dy
     return fixture, fixture_body
 
 
-def build_world(instance: Instance, T_world_hole: np.ndarray, T_hand_peg: np.ndarray, q_arm: np.ndarray) -> Scene:
+def build_world(instance: Instance, T_world_hole: np.ndarray, T_hand_peg: np.ndarray, q_arm: np.ndarray,
+                detector: str = "ode") -> Scene:
     """The peg-hole scene: the peg (body ``peg``, frame ``p_peg_end``) at ``T_hand_peg`` in the hand and
     the fixture (static body ``fixture``, frame ``p_hole_top``) at ``T_world_hole``."""
     return build_scene(q_arm, T_hand_peg, "peg", lambda body: make_peg_body(body, instance),
-                       {"fixture": lambda: build_fixture(instance, T_world_hole)})
+                       {"fixture": lambda: build_fixture(instance, T_world_hole)}, detector=detector)
 
 
 def _derive(where: str, shape: str, entry: dict, clearance: float, chamfer: float) -> dict:
@@ -218,7 +229,9 @@ class PegHoleTask(SimTask):
             success_depth=c.success_depth_fraction * g["depth"])
 
     def build(self, setup: PegHoleSetup, q_arm: np.ndarray) -> Scene:
-        return build_world(setup.instance, setup.T_world_hole, setup.T_hand_peg, q_arm)
+        c = self.config
+        detector = c.round_detector if setup.instance.geometry["shape"] == "round" else c.box_detector
+        return build_world(setup.instance, setup.T_world_hole, setup.T_hand_peg, q_arm, detector)
 
     def evaluate(self, scene, setup: PegHoleSetup) -> Evaluation:
         g = setup.instance.geometry

@@ -12,8 +12,9 @@ the true ``p_front``'s offset from the true edge, and the ink erased under the f
 at least ``erase_force``. The wiping phase starts ``wiping_delay`` after the first contact of at least
 ``contact_force``; in it the trial fails ``off_edge`` when ``p_front`` is more than ``edge_tolerance``
 from the edge, ``lost_contact`` when the normal force, averaged over ``force_window``, is below
-``min_force``. It succeeds when the agent says it is done, the wiping phase having run; it is
-``lost_contact`` if the felt never pressed, ``timeout`` if the agent never finished.
+``min_force``; it succeeds once the wiping phase has run ``wipe_time`` without either, whatever the agent
+(a learned one never says it is done). It is ``lost_contact`` if the felt never pressed, ``timeout`` if
+the trial ended (time limit, or the agent stopped) before.
 """
 
 from __future__ import annotations
@@ -66,6 +67,7 @@ class WipingConfig:
     edge_tolerance: float = 0.02  # m: p_front further than this from the edge fails (paper)
     min_force: float = 5.0  # N: the normal force below this fails (paper)
     force_window: float = 0.05  # s: the normal force is judged averaged over this window
+    wipe_time: float = 4.0  # s of wiping phase without a failure: success
 
 
 @dataclass
@@ -234,14 +236,10 @@ class WipingTask(SimTask):
 
     def end(self, setup, last, agent_done, time_limit) -> tuple[str, str]:
         judge = self._judge
-        erased = f"erased {100 * judge.fraction():.0f}% of the ink"
         if judge.t_contact is None:
             return "lost_contact", "the felt never pressed the board"
-        if not agent_done:
-            return "timeout", f"{time_limit:.0f} s passed, {erased}"
-        if not judge.wiping:
-            return "lost_contact", "the agent finished before the wiping phase began"
-        return "success", f"wiped {judge.t - judge.t_contact - self.config.wiping_delay:.1f} s, {erased}"
+        wiped = f"wiped {judge.wiped_time():.1f} s of {self.config.wipe_time:g}, erased {100 * judge.fraction():.0f}% of the ink"
+        return "timeout", (f"the agent stopped: {wiped}" if agent_done else f"{time_limit:.0f} s passed: {wiped}")
 
 
 def felt_normal_force(scene: Scene, n_world: np.ndarray) -> float:
@@ -273,6 +271,10 @@ class _Judge:
     def fraction(self) -> float:
         return float(self.erased.mean())
 
+    def wiped_time(self) -> float:
+        """s of the wiping phase so far."""
+        return max(0.0, self.t - self.t_contact - self.c.wiping_delay) if self.t_contact is not None else 0.0
+
     def tick(self, scene: Scene) -> Evaluation:
         c = self.c
         self.t = t = scene.time
@@ -294,4 +296,6 @@ class _Judge:
             elif mean_force < c.min_force:
                 outcome = ("lost_contact", f"normal force {mean_force:.1f} N over {c.force_window * 1000:.0f} ms, "
                                            f"under {c.min_force:g} N")
+            elif self.wiped_time() >= c.wipe_time - 1e-9:
+                outcome = ("success", f"wiped {self.wiped_time():.1f} s, erased {100 * self.fraction():.0f}% of the ink")
         return Evaluation(self.fraction(), outcome, truth)
