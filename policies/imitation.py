@@ -12,6 +12,13 @@ The one thing done differently from ``lerobot-train`` is the data path: the data
 once into memory and the windows that the policy's ``delta_indices`` ask for are gathered with numpy,
 with the same clamping and ``*_is_pad`` masks at episode ends as ``LeRobotDataset`` (per item through
 the dataset that cost ~4 ms, which made loading, not the model, the bottleneck on a CPU).
+
+It runs unchanged under ``accelerate launch`` (LeRobot's own way to train on several GPUs or
+machines; ``--multi_gpu --num_processes 2`` with ``--device cpu`` on one machine's CPUs, as
+``accelerate launch --cpu`` starts one process without MPI): accelerate's ``Accelerator`` prepares the model,
+optimizer, scheduler and the window loader as ``lerobot-train`` does (each process gets its own batches
+and the gradients are averaged, so the effective batch is ``--batch-size`` x processes), and only the
+main process writes the checkpoints and ``kpam2_agent.json``.
 """
 
 from __future__ import annotations
@@ -19,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from dataclasses import fields
 from pathlib import Path
@@ -84,7 +92,10 @@ class WindowSampler:
         return len(self.ep_start)
 
     def batch(self, size: int) -> dict[str, np.ndarray]:
-        idx = self.rng.integers(0, len(self), size)
+        return self.windows(self.rng.integers(0, len(self), size))
+
+    def windows(self, idx: np.ndarray) -> dict[str, np.ndarray]:
+        """The windows around frames ``idx``, one row each."""
         out = {}
         for key, values in self.columns.items():
             d = self.delta.get(key)
@@ -113,29 +124,92 @@ def load_columns(dataset_dir: Path, repo_id: str):
     return ds.meta, columns, np.asarray(table["episode_index"])
 
 
-def optimizer_step(policy, preprocessor, optimizer, batch: dict, grad_clip: float) -> float:
-    """One step on a batch: forward through the preprocessor, backward, clip, update. Returns the loss."""
+class _Windows:
+    """A map-style dataset of windows, fetched a whole batch at a time (``__getitems__``)."""
+
+    def __init__(self, sampler: WindowSampler):
+        self.sampler = sampler
+
+    def __len__(self) -> int:
+        return len(self.sampler)
+
+    def __getitems__(self, idx: list[int]) -> dict[str, np.ndarray]:
+        return self.sampler.windows(np.asarray(idx))
+
+
+def _as_tensors(batch: dict[str, np.ndarray]) -> dict:
+    import torch
+
+    return {k: torch.from_numpy(v) for k, v in batch.items()}
+
+
+def window_loader(sampler: WindowSampler, batch_size: int, n_batches: int, seed: int):
+    """A DataLoader of ``n_batches`` batches of windows around frames drawn at random (with replacement).
+    ``accelerator.prepare`` shards its batches across processes, as ``lerobot-train``'s loader."""
+    import torch
+    from torch.utils.data import BatchSampler, DataLoader, RandomSampler
+
+    frames = RandomSampler(range(len(sampler)), replacement=True, num_samples=n_batches * batch_size,
+                           generator=torch.Generator().manual_seed(seed))
+    return DataLoader(_Windows(sampler), batch_sampler=BatchSampler(frames, batch_size, drop_last=True),
+                      collate_fn=_as_tensors)
+
+
+def make_accelerator(device: str):
+    """``lerobot-train``'s Accelerator: one process, or one of many under ``accelerate launch``; the
+    scheduler steps once per optimizer step whatever the number of processes."""
+    import torch
+    from accelerate import Accelerator
+    from accelerate.utils import DistributedDataParallelKwargs
+
+    # Without a GPU, Accelerator(cpu=False) does not join a multi-process launch: each process would
+    # train alone and write the checkpoints. cpu=True makes it one process of a MULTI_CPU group.
+    cpu = device == "cpu" or (device == "auto" and not torch.cuda.is_available())
+    ddp = DistributedDataParallelKwargs(find_unused_parameters=True)
+    return Accelerator(step_scheduler_with_optimizer=False, kwargs_handlers=[ddp], cpu=cpu)
+
+
+def run_device(requested: str, accelerator) -> str:
+    """The policy's device: the accelerator's (``auto``: a GPU where there is one, unless launched with --cpu)."""
+    kind = accelerator.device.type
+    if requested not in ("auto", kind):
+        raise TrainError(f"--device {requested}: this process runs on {kind}"
+                         f"{' (no CUDA device here)' if requested == 'cuda' else ''}")
+    return kind
+
+
+def optimizer_step(policy, preprocessor, optimizer, batch: dict, grad_clip: float, accelerator=None) -> float:
+    """One step on a batch: forward through the preprocessor, backward, clip, update. Returns the loss
+    (with an accelerator, its mean over the processes, so that all of them stop on a non-finite one)."""
     import torch
 
     loss, _ = policy.forward(preprocessor(batch))
-    loss.backward()
-    torch.nn.utils.clip_grad_norm_(policy.parameters(), grad_clip)
+    if accelerator is None:
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(policy.parameters(), grad_clip)
+    else:
+        accelerator.backward(loss)
+        accelerator.clip_grad_norm_(policy.parameters(), grad_clip)
     optimizer.step()
     optimizer.zero_grad()
-    return loss.item()
+    if accelerator is None:
+        return loss.item()
+    return accelerator.reduce(loss.detach(), reduction="mean").item()
 
 
 def train(dataset_dir: Path, policy_type: str, steps: int, out: Path, batch_size: int = 64, seed: int = 0,
-          device: str = "cpu", options: dict | None = None, save_every: int = 0, progress: bool = True) -> Path:
+          device: str = "cpu", options: dict | None = None, save_every: int = 0, progress: bool = True,
+          accelerator=None) -> Path:
     offline_quiet_lerobot()
     import torch
-    from lerobot.common.train_utils import get_step_checkpoint_dir, save_checkpoint, update_last_checkpoint
     from lerobot.configs.default import DatasetConfig
     from lerobot.configs.train import TrainPipelineConfig
     from lerobot.policies.factory import make_policy, make_pre_post_processors
     from lerobot.optim.factory import make_optimizer_and_scheduler
-    from tqdm import tqdm
 
+    accelerator = accelerator or make_accelerator(device)
+    device = run_device(device, accelerator)
+    accelerator.wait_for_everyone()  # every process has checked its arguments before any writes
     torch.manual_seed(seed)
     repo_id = f"local/{dataset_dir.name}"
     meta, columns, episode_index = load_columns(dataset_dir, repo_id)
@@ -153,30 +227,65 @@ def train(dataset_dir: Path, policy_type: str, steps: int, out: Path, batch_size
     sampler = WindowSampler(columns, episode_index, {
         **{k: pcfg.observation_delta_indices for k in columns if k.startswith("observation.")},
         "action": pcfg.action_delta_indices}, seed)
-    grad_clip = cfg.optimizer.grad_clip_norm
-
-    policy.train()
-    bar = tqdm(range(1, steps + 1), desc=f"train {policy_type}", unit="step", disable=not progress)
-    last_dir = None
-    for step in bar:
-        batch = {k: torch.from_numpy(v) for k, v in sampler.batch(batch_size).items()}
-        loss = optimizer_step(policy, preprocessor, optimizer, batch, grad_clip)
-        if not math.isfinite(loss):
-            raise TrainError(f"loss became {loss} at step {step}")
-        if scheduler is not None:
-            scheduler.step()
-        if step % 10 == 0 or step == steps:
-            bar.set_postfix(loss=f"{loss:.4f}")
-        if step == steps or (save_every and step % save_every == 0):
-            last_dir = get_step_checkpoint_dir(out, steps, step)
-            save_checkpoint(last_dir, step, cfg, policy, optimizer, scheduler, preprocessor, postprocessor)
-            update_last_checkpoint(last_dir)
-    bar.close()
+    loader = window_loader(sampler, batch_size, steps * accelerator.num_processes, seed)
+    policy, optimizer, loader = accelerator.prepare(policy, optimizer, loader)
+    if scheduler is not None:
+        scheduler = accelerator.prepare(scheduler)
+    run = _Run(cfg, accelerator, policy, optimizer, scheduler, preprocessor, postprocessor)
+    last_dir = run.loop(loader, save_every, progress and accelerator.is_main_process)
     model_dir = last_dir / "pretrained_model"
-    note = {"fps": meta.fps, "dataset": str(dataset_dir.resolve()), "policy": policy_type, "steps": steps,
-            "features": {k: meta.features[k]["names"] for k in columns}}
-    (model_dir / AGENT_INFO).write_text(json.dumps(note, indent=2))
+    if accelerator.is_main_process:
+        note = {"fps": meta.fps, "dataset": str(dataset_dir.resolve()), "policy": policy_type, "steps": steps,
+                "features": {k: meta.features[k]["names"] for k in columns}}
+        (model_dir / AGENT_INFO).write_text(json.dumps(note, indent=2))
+    accelerator.wait_for_everyone()
+    accelerator.end_training()
     return model_dir
+
+
+class _Run:
+    """The training loop's parts, prepared by the accelerator."""
+
+    def __init__(self, cfg, accelerator, policy, optimizer, scheduler, preprocessor, postprocessor):
+        self.cfg, self.accelerator = cfg, accelerator
+        self.policy, self.optimizer, self.scheduler = policy, optimizer, scheduler
+        self.preprocessor, self.postprocessor = preprocessor, postprocessor
+
+    def loop(self, loader, save_every: int, progress: bool) -> Path:
+        """Every batch of ``loader`` is one step; returns the last checkpoint's folder."""
+        from tqdm import tqdm
+
+        steps, grad_clip = self.cfg.steps, self.cfg.optimizer.grad_clip_norm
+        self.policy.train()
+        bar = tqdm(total=steps, desc=f"train {self.cfg.policy.type}", unit="step", disable=not progress)
+        last_dir = None
+        for step, batch in enumerate(loader, start=1):
+            loss = optimizer_step(self.policy, self.preprocessor, self.optimizer, batch, grad_clip, self.accelerator)
+            if not math.isfinite(loss):
+                raise TrainError(f"loss became {loss} at step {step}")
+            if self.scheduler is not None:
+                self.scheduler.step()
+            bar.update(1)
+            if step % 10 == 0 or step == steps:
+                bar.set_postfix(loss=f"{loss:.4f}")
+            if step == steps or (save_every and step % save_every == 0):
+                last_dir = self.save(step)
+        bar.close()
+        return last_dir
+
+    def save(self, step: int) -> Path:
+        """LeRobot's checkpoint of this step, written by the main process only."""
+        from lerobot.common.train_utils import get_step_checkpoint_dir, save_checkpoint, update_last_checkpoint
+
+        acc = self.accelerator
+        folder = get_step_checkpoint_dir(self.cfg.output_dir, self.cfg.steps, step)
+        if acc.is_main_process:
+            save_checkpoint(folder, step, self.cfg, acc.unwrap_model(self.policy), self.optimizer, self.scheduler,
+                            self.preprocessor, self.postprocessor, num_processes=acc.num_processes,
+                            batch_size=self.cfg.batch_size)
+            update_last_checkpoint(folder)
+        acc.wait_for_everyone()
+        return folder
 
 
 def _parse_option(text: str):
@@ -203,6 +312,11 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _main_process() -> bool:
+    """Before the accelerator exists: rank 0 of an ``accelerate launch``, or a lone process."""
+    return os.environ.get("RANK", "0") == "0"
+
+
 def main(argv: list[str] | None = None) -> int:
     offline_quiet_lerobot()
     args = _parser().parse_args(argv)
@@ -214,22 +328,25 @@ def main(argv: list[str] | None = None) -> int:
             raise TrainError(f"{out} already exists: choose a new --out")
         if args.steps < 1 or args.batch_size < 1:
             raise TrainError("--steps and --batch-size must be at least 1")
-        import torch
-
-        device = ("cuda" if torch.cuda.is_available() else "cpu") if args.device == "auto" else args.device
-        if device == "cuda" and not torch.cuda.is_available():
-            raise TrainError("--device cuda: no CUDA device here")
+        if args.device not in ("auto", "cpu", "cuda"):
+            raise TrainError(f"--device {args.device}: expected auto, cpu or cuda")
         options = dict(_parse_option(o) for o in args.option)
-        model_dir = train(dataset, args.policy, args.steps, out, args.batch_size, args.seed, device, options,
-                          args.save_every, progress=not args.quiet)
+        accelerator = make_accelerator(args.device)
+        device = run_device(args.device, accelerator)
+        model_dir = train(dataset, args.policy, args.steps, out, args.batch_size, args.seed, args.device, options,
+                          args.save_every, progress=not args.quiet, accelerator=accelerator)
     except TrainError as err:
-        print(f"kpam2-train: error: {err}", file=sys.stderr)
+        if _main_process():
+            print(f"kpam2-train: error: {err}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("kpam2-train: interrupted", file=sys.stderr)
         return 130
-    print(f"kpam2-train: {args.policy} trained {args.steps} steps on {device} -> {model_dir}")
-    print(f"  evaluate: kpam2-record --agent lerobot:{model_dir} ...")
+    if accelerator.is_main_process:
+        n = accelerator.num_processes
+        print(f"kpam2-train: {args.policy} trained {args.steps} steps on {device}"
+              f"{f' in {n} processes (batch {args.batch_size} each)' if n > 1 else ''} -> {model_dir}")
+        print(f"  evaluate: kpam2-record --agent lerobot:{model_dir} ...")
     return 0
 
 

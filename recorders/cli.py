@@ -6,7 +6,8 @@ Trial ``i`` of a batch draws everything from the generator seeded with (seed, i)
 split, resumed or run on several workers and still give the same files. Finished trials are final
 files ``<out>/<task>_<category>[_<split>]_<agent>_s<seed>_<i>.mcap``; a trial in progress is a ``.part`` file,
 so a crash or a kill loses at most the trials that were running. Re-running the same command skips
-finished trials and redoes unfinished ones.
+finished trials and redoes unfinished ones. ``--backend ray`` runs one Ray task per trial on a local
+instance or a cluster (``recorders.ray_backend``) and writes the same files.
 """
 
 from __future__ import annotations
@@ -53,7 +54,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--two-step-error", type=float, default=2.0, metavar="MM", help="error of the second look (default 2)")
     p.add_argument("--no-sensor-noise", action="store_true", help="noise-free sensors (for debugging only)")
     p.add_argument("--time-limit", type=float, default=40.0, metavar="S", help="sim seconds per trial (default 40)")
-    p.add_argument("--workers", type=int, default=1, help="parallel worker processes")
+    p.add_argument("--workers", type=int, default=1,
+                   help="parallel worker processes (with --backend ray and no --address: the local instance's CPUs)")
+    p.add_argument("--backend", choices=("local", "ray"), default="local",
+                   help="local: a process pool on this machine (default); ray: one Ray task per trial")
+    p.add_argument("--address", default=None, metavar="auto|HOST:PORT",
+                   help="with --backend ray: the Ray cluster to run on (auto: the running one); unset: start a local instance")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--no-table", action="store_true", help="print only the one-line summary, not the folder's table")
     return p
@@ -98,6 +104,8 @@ def build_config(args):
     for name, value, lo in (("--trials", args.trials, 1), ("--workers", args.workers, 1)):
         if value < lo:
             raise UsageError(f"{name} must be at least {lo}")
+    if args.address is not None and args.backend != "ray":
+        raise UsageError("--address needs --backend ray")
     errors_mm = parse_error_list(args.perception_error)
     for name, value in (("--two-step-error", args.two_step_error), ("--time-limit", args.time_limit)):
         if not math.isfinite(value) or value < 0:
@@ -252,43 +260,81 @@ def summarize(out: Path) -> str:
     return "\n".join(lines)
 
 
-def record(args) -> int:
-    config, instances, errors_mm = build_config(args)
-    out = _prepare_out(args.out)
+def pending_trials(out: Path, config, seed: int, trials: int) -> list[tuple[int, Path]]:
+    """The trials of the batch still to run: a finished file is kept (resume without duplicating), a
+    ``.part`` left by a killed run is removed and its trial redone."""
     todo = []
-    for i in range(args.trials):
-        path = trial_path(out, config, args.seed, i)
+    for i in range(trials):
+        path = trial_path(out, config, seed, i)
         if path.exists():
-            continue  # finished earlier: resume without duplicating
+            continue
         part = Path(str(path) + ".part")
         if part.exists():
-            part.unlink()  # left by a killed run: redo it
+            part.unlink()
         todo.append((i, path))
+    return todo
+
+
+def run_local(jobs: list, instances, seed: int, workers: int, bar) -> list[dict]:
+    """``jobs`` (index, trial config, path) in this process or a pool of ``workers`` processes."""
+    results = []
+    if workers == 1 or len(jobs) <= 1:
+        for i, cfg, path in jobs:
+            results.append(run_one(cfg, instances, seed, i, str(path)))
+            bar.update(1)
+        return results
+    import multiprocessing
+
+    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                             initializer=_exit_with_parent, initargs=(os.getpid(),)) as pool:
+        futures = [pool.submit(run_one, cfg, instances, seed, i, str(path)) for i, cfg, path in jobs]
+        for fut in as_completed(futures):
+            results.append(fut.result())
+            bar.update(1)
+    return results
+
+
+def ray_config(args):
+    """``--backend ray``'s settings, checked (Ray installed, the address answers) before any trial runs."""
+    from recorders import ray_backend
+
+    config = ray_backend.RayConfig(address=args.address, num_cpus=args.workers)
+    try:
+        ray_backend.check(config)
+    except ray_backend.RayBackendError as err:
+        raise UsageError(str(err)) from None
+    return config
+
+
+def run_ray(config, jobs: list, instances, seed: int, bar) -> list[dict]:
+    from recorders import ray_backend
+
+    try:
+        return ray_backend.run_batch(config, jobs, instances, seed, bar)
+    except ray_backend.RayBackendError as err:
+        raise UsageError(str(err)) from None
+
+
+def record(args) -> int:
+    config, instances, errors_mm = build_config(args)
+    backend = ray_config(args) if args.backend == "ray" else None
+    out = _prepare_out(args.out)
+    todo = pending_trials(out, config, args.seed, args.trials)
+    jobs = [(i, config_for_trial(config, errors_mm, i), path) for i, path in todo]
     from tqdm import tqdm
 
-    results = []
-    bar = tqdm(total=len(todo), desc=f"{config.category}/{config.agent}", unit="trial", disable=args.quiet or not todo)
-    if args.workers == 1 or len(todo) <= 1:
-        for i, path in todo:
-            results.append(run_one(config_for_trial(config, errors_mm, i), instances, args.seed, i, str(path)))
-            bar.update(1)
+    bar = tqdm(total=len(jobs), desc=f"{config.category}/{config.agent}", unit="trial", disable=args.quiet or not jobs)
+    if backend is not None and jobs:
+        results = run_ray(backend, jobs, instances, args.seed, bar)
     else:
-        import multiprocessing
-
-        with ProcessPoolExecutor(max_workers=args.workers, mp_context=multiprocessing.get_context("spawn"),
-                                 initializer=_exit_with_parent, initargs=(os.getpid(),)) as pool:
-            futures = [pool.submit(run_one, config_for_trial(config, errors_mm, i), instances, args.seed, i, str(path))
-                       for i, path in todo]
-            for fut in as_completed(futures):
-                results.append(fut.result())
-                bar.update(1)
+        results = run_local(jobs, instances, args.seed, args.workers, bar)
     bar.close()
     ok = sum(1 for r in results if r.get("success"))
-    setup_errors = [r for r in results if r.get("reason") == "setup_error"]
+    not_run = [r for r in results if r.get("reason") in ("setup_error", "worker_lost")]
     skipped = args.trials - len(todo)
     print(f"kpam2-record: {len(results)} trial(s) run ({ok} succeeded, {len(results) - ok} failed)"
           f"{f', {skipped} already recorded' if skipped else ''} -> {out}")
-    for r in setup_errors:
+    for r in not_run:
         print(f"  trial {r['index']}: not run: {r['detail']}")
     if not args.no_table:
         print(summarize(out))

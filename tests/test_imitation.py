@@ -159,6 +159,43 @@ def test_train_diffusion_and_act_through_the_agent_interface(dataset, tmp_path):
     assert all(np.linalg.norm(t[:3]) <= 0.05 + 1e-9 for t in twists)
 
 
+def test_train_under_accelerate_launch_in_two_cpu_processes(dataset, tmp_path):
+    """kpam2-train unchanged under ``accelerate launch`` with 2 processes on the CPU (accelerate's torchrun
+    launcher; ``--cpu`` alone starts one process unless MPI is there): one checkpoint in LeRobot's layout,
+    written by the main process, that the ``lerobot:PATH`` agent loads."""
+    import socket
+
+    from kpam2_data.keypoints import OrientedKeypoint
+    from kpam2_data.state import KeypointObservation
+    from policies.agents import make_agent
+
+    with socket.socket() as s:  # not the default 29500: another launch may hold it
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    bin_dir, run = Path(sys.executable).parent, tmp_path / "ddp"
+    cmd = [str(bin_dir / "accelerate"), "launch", "--multi_gpu", "--num_processes", "2", "--num_machines", "1",
+           "--mixed_precision", "no", "--dynamo_backend", "no", "--main_process_port", str(port),
+           str(bin_dir / "kpam2-train"), str(dataset), "--steps", "3", "--batch-size", "8", "--device", "cpu",
+           "--out", str(run), "--quiet"]
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_DATASETS_OFFLINE": "1"}
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "on cpu in 2 processes" in done.stdout and done.stdout.count("kpam2-train:") == 1, done.stdout
+    checkpoints = run / "checkpoints"
+    assert sorted(p.name for p in checkpoints.iterdir()) == ["000003", "last"]
+    assert (checkpoints / "last").resolve() == (checkpoints / "000003").resolve()
+    state = json.loads((checkpoints / "000003" / "training_state" / "training_step.json").read_text())
+    assert state["step"] == 3 and state["num_processes"] == 2
+    model = checkpoints / "last" / "pretrained_model"
+    assert json.loads((model / "kpam2_agent.json").read_text())["fps"] == FPS
+    agent = make_agent(f"lerobot:{model}")
+    obs = KeypointObservation(0.0, {n: OrientedKeypoint.from_T(n, np.eye(4)) for n in ("p_peg_end", "p_hole_top")},
+                              np.zeros(6))
+    agent.reset(obs)
+    twist = agent.act(obs).twist
+    assert twist.shape == (6,) and np.all(np.isfinite(twist)) and agent.rate_hz == FPS
+
+
 def test_bad_training_input_is_one_line(tmp_path, capsys):
     from policies.imitation import main as train_main
 
