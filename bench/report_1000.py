@@ -1,14 +1,16 @@
-"""kpam2-report over 1,000 trial files: cold (metrics computed), warm (metrics cached), and
-metadata-only reading against decoding every message, in one process.
+"""kpam2-report over 1,000 trial files: fresh files (the recorder's metrics in their outcome, no cache),
+the decoding path of older files (cold, then warm from the cache), and metadata-only reading against
+decoding every message, in one process.
 
-    .venv/bin/python bench/report_1000.py [--files 1000] [--workers 2] [--data bench/_data]
+    .venv/bin/python bench/report_1000.py [--files 1000] [--decode-files 200] [--workers 2] [--data bench/_data]
 
-Records a few real short trials once into ``<data>/source`` (kept for the next run), hard-links them
-to ``--files`` files in ``<data>/files`` (hard links share their bytes, so the OS file cache holds
-them all after the first pass: the times are CPU, not disk), then times
-1. the report with no metrics cache (every file decoded, ``--workers`` processes),
-2. the same report again (every metric from the cache: the target is under 10 s for 1,000 files),
-3. ``read_trial_info`` over all files against ``load_trial`` over the same files.
+Records a few real short trials once into ``<data>/source`` (kept for the next run, redone when they
+lack the recorder's metrics), hard-links them to ``--files`` files in ``<data>/files`` (hard links share
+their bytes, so the OS file cache holds them all after the first pass: the times are CPU, not disk), then times
+1. the report of the fresh files, no cache (the target is under 10 s for 1,000 files: nothing decoded),
+2. the report of ``--decode-files`` of them as if recorded before (the outcome's metrics ignored): every
+   file decoded, ``--workers`` processes; then again, from the cache,
+3. ``read_trial_info`` over all files against ``load_trial`` over the decoded ones.
 """
 
 from __future__ import annotations
@@ -60,37 +62,52 @@ def timed(fn):
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--files", type=int, default=1000)
+    ap.add_argument("--decode-files", type=int, default=200, help="files reported through the decoding path")
     ap.add_argument("--trials-each", type=int, default=3, help="source trials per (category, agent)")
     ap.add_argument("--time-limit", type=float, default=4.0, help="sim seconds per source trial")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--data", default=str(Path(__file__).parent / "_data"))
     args = ap.parse_args()
 
+    import reports.metrics
     from kpam2_data.mcap_format import read_trial_info
     from kpam2_data.trial_arrays import load_trial
     from reports.report import build_report
 
     data = Path(args.data)
     sources = sorted((data / "source").glob("*.mcap"))
-    if len(sources) < len(SOURCE) * args.trials_each:
+    fresh = all(reports.metrics.recorded_metrics(read_trial_info(s).outcome) for s in sources)
+    if len(sources) < len(SOURCE) * args.trials_each or not fresh:
+        for old in sources:
+            old.unlink()
         sources = record_sources(data / "source", args.trials_each, args.time_limit, args.workers)
     files = link_files(sources, data / "files", args.files)
     out = data / "report"
     ticks = sum(read_trial_info(s).message_counts["/joint_states"] for s in sources) / len(sources)
     print(f"{len(files)} files, hard links to {len(sources)} real trials of {ticks:.0f} ticks on average")
 
-    cold, t_cold = timed(lambda: build_report([data / "files"], out, workers=args.workers, progress=False))
-    warm, t_warm = timed(lambda: build_report([data / "files"], out, workers=args.workers, progress=False))
-    assert cold.metrics_computed == len(files) and warm.metrics_computed == 0
+    report, t_fresh = timed(lambda: build_report([data / "files"], out, workers=args.workers, progress=False))
+    assert report.metrics_computed == 0
+    older = link_files(sources, data / "older", args.decode_files)
+    recorded = reports.metrics.recorded_metrics
+    reports.metrics.recorded_metrics = lambda outcome: None  # as files recorded before: decoded
+    try:
+        cold, t_cold = timed(lambda: build_report([data / "older"], out, workers=args.workers, progress=False))
+        warm, t_warm = timed(lambda: build_report([data / "older"], out, workers=args.workers, progress=False))
+    finally:
+        reports.metrics.recorded_metrics = recorded
+    assert cold.metrics_computed == len(older) and warm.metrics_computed == 0
     _, t_info = timed(lambda: [read_trial_info(f) for f in files])
-    _, t_load = timed(lambda: [load_trial(f) for f in files])
+    _, t_load = timed(lambda: [load_trial(f) for f in older])
 
-    print(f"report cold ({args.workers} worker(s), metrics computed): {t_cold:7.2f} s")
-    print(f"report warm (metrics cached):                 {t_warm:7.2f} s   target < 10 s: "
-          f"{'met' if t_warm < 10 else 'MISSED'}")
-    print(f"read_trial_info, all files:                   {t_info:7.2f} s   ({t_info / len(files) * 1e3:.2f} ms/file)")
-    print(f"load_trial, all files:                        {t_load:7.2f} s   ({t_load / len(files) * 1e3:.1f} ms/file)")
-    print(f"metadata-only / decode-all time ratio:        {t_info / t_load:.4f}  (decoding is {t_load / t_info:.0f}x slower)")
+    n, m = len(files), len(older)
+    print(f"report, {n} fresh files (recorder's metrics, no cache): {t_fresh:7.2f} s   target < 10 s: "
+          f"{'met' if t_fresh < 10 else 'MISSED'}")
+    print(f"report, {m} older files decoded ({args.workers} worker(s)): {t_cold:7.2f} s   ({t_cold / m * 1e3:.0f} ms/file)")
+    print(f"report, {m} older files from the cache:        {t_warm:7.2f} s")
+    print(f"read_trial_info, all {n} files:                 {t_info:7.2f} s   ({t_info / n * 1e3:.2f} ms/file)")
+    print(f"load_trial, {m} files:                          {t_load:7.2f} s   ({t_load / m * 1e3:.1f} ms/file)")
+    print(f"fresh report / decoding report, per file:      {(t_fresh / n) / (t_cold / m):.4f}")
 
 
 if __name__ == "__main__":

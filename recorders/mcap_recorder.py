@@ -13,10 +13,47 @@ from pathlib import Path
 
 import numpy as np
 
-from kpam2_data.mcap_format import TrialWriter
+from kpam2_data import se3
+from kpam2_data.mcap_format import TrialInfo, TrialWriter
 from kpam2_data.robot import ARM_JOINTS
 from kpam2_data.tasks import task_spec
+from kpam2_data.trial_arrays import TrialArrays
+from kpam2_data.trial_metrics import METRICS_VERSION, trial_metrics
 from recorders.episode import Recorder
+
+
+def as_logged(T: np.ndarray) -> np.ndarray:
+    """A pose as a reader gets it back from /tf (translation and the [x, y, z, w] quaternion)."""
+    q = np.array(se3.rot_to_quat_tuple(np.asarray(T, dtype=float).tolist()))
+    return se3.T_from_pos_quat(np.asarray(T, dtype=float)[:3, 3].copy(), q)
+
+
+class _Ticks:
+    """What the report's metrics need of the recorded ticks, kept as they are written."""
+
+    def __init__(self, static_frames):
+        self.static = {(parent, child): as_logged(T) for parent, child, T in static_frames}
+        self.t, self.wrench, self.hand, self.truth, self.phases = [], [], [], [], []
+
+    def add(self, tick: dict, truth_names) -> None:
+        t = int(round(float(tick["t"]) * 1e9)) / 1e9  # the clock as logged, in whole nanoseconds
+        self.t.append(t)
+        self.wrench.append(np.asarray(tick["wrench_keypoint"], dtype=float))
+        self.hand.append(as_logged(tick["T_world_hand"]))
+        self.truth.append([float(tick["truth"][n]) for n in truth_names])
+        phase = str(tick["action"].phase)
+        if not self.phases or self.phases[-1][1] != phase:
+            self.phases.append((t, phase, ""))
+
+    def arrays(self, meta: dict, truth_names) -> TrialArrays:
+        n = len(self.t)
+        empty = np.zeros((n, 0))
+        info = TrialInfo(path=Path(), trial=meta, outcome=None, status="incomplete", message_counts={}, duration=None)
+        return TrialArrays(info=info, t=np.array(self.t), joint_names=list(ARM_JOINTS), q=empty, qd=empty, tau=empty,
+                           tau_ext=empty, wrench_wrist=empty, wrench_keypoint=np.array(self.wrench),
+                           wrench_estimate=empty, twist=empty, state_names=[], state=empty,
+                           T_world_hand=np.array(self.hand), static_frames=self.static, phases=self.phases,
+                           truth_names=list(truth_names), truth=np.array(self.truth) if truth_names else None)
 
 
 class McapRecorder(Recorder):
@@ -30,6 +67,7 @@ class McapRecorder(Recorder):
         self.spec = task_spec(trial_meta["task"])
         self.writer = TrialWriter(self.path, {**trial_meta, **self.extra}, self.spec.extra_topics, self.spec.progress)
         self.writer.tf(0.0, static_frames, topic="/tf_static")
+        self.ticks = _Ticks(static_frames)
 
     def agent_tick(self, tick: dict) -> None:
         w, t, r = self.writer, tick["t"], tick["reading"]
@@ -47,10 +85,17 @@ class McapRecorder(Recorder):
         w.phase(t, tick["action"].phase)
         if self.spec.truth_names:
             w.keypoint_state(t, self.spec.truth_names, [tick["truth"][n] for n in self.spec.truth_names], topic="/task/truth")
+        self.ticks.add(tick, self.spec.truth_names)
 
     def finish(self, outcome: dict) -> None:
         # The last phase goes into the outcome metadata too: the report's "where failures end" reads it
         # there without decoding /agent/phase.
+        # So do the report's metrics, computed here over the ticks as written (kpam2_data.trial_metrics):
+        # a report of fresh files decodes no message.
         keys = ("success", "reason", self.spec.progress, "duration", "detail", "phase")
-        self.writer.finish({k: outcome[k] for k in keys if k in outcome})
+        record = {k: outcome[k] for k in keys if k in outcome}
+        if self.ticks.t:
+            record["metrics"] = {"version": METRICS_VERSION,
+                                 **trial_metrics(self.ticks.arrays(self.meta, self.spec.truth_names))}
+        self.writer.finish(record)
         self.writer = None

@@ -1,4 +1,5 @@
-"""Per-trial metrics that need the messages, computed once per file and cached beside it.
+"""Per-trial metrics: those the recorder wrote into the outcome (files of this version), else computed
+from the messages once per file and cached beside it (older files).
 
 The cache ``<file>.metrics.json`` holds the file's size and mtime_ns and ``METRICS_VERSION``; any
 change of those recomputes it. It is written atomically (temporary file + ``os.replace``), and a
@@ -20,31 +21,15 @@ from tqdm import tqdm
 
 from kpam2_data.mcap_format import TrialFileError
 from kpam2_data.trial_arrays import TrialArrays, load_trial
-from reports.tasks import CONTACT_FORCE_N, report_task_or_generic, task_of, tick_period
-from reports.tasks.peg_hole import SURFACE_BAND_M, closest_axis_approach  # noqa: F401  (their old home)
+from kpam2_data.trial_metrics import (CONTACT_FORCE_N, METRICS_VERSION, SURFACE_BAND_M,  # noqa: F401  (re-exported)
+                                      closest_axis_approach, trial_metrics)
 
-#: bump when the metrics change: every cache is recomputed.
-METRICS_VERSION = 4
 CACHE_SUFFIX = ".metrics.json"
 
 
 def contact_metrics(arrays: TrialArrays) -> dict:
-    """The generic contact metrics of one decoded trial (contact force and time, the agent's last phase),
-    merged with its task's own (``reports.tasks``: insertion depth for peg-hole, the normal force while
-    wiping, ...); SI units."""
-    force = np.linalg.norm(arrays.wrench_keypoint[:, :3], axis=1)
-    contact = force > CONTACT_FORCE_N
-    in_contact = force[contact]
-    generic = {
-        "ticks": int(len(arrays.t)),
-        "contact_threshold_n": CONTACT_FORCE_N,
-        "peak_contact_force_n": float(in_contact.max()) if in_contact.size else None,
-        "mean_contact_force_n": float(in_contact.mean()) if in_contact.size else None,
-        "contact_time_s": float(contact.sum() * tick_period(arrays.t)),
-        "first_contact_s": float(arrays.t[np.argmax(contact)]) if contact.any() else None,
-        "last_phase": arrays.phases[-1][1] if arrays.phases else None,
-    }
-    return generic | report_task_or_generic(task_of(arrays.info.trial)).metrics(arrays)
+    """The metrics of one decoded trial (``kpam2_data.trial_metrics``)."""
+    return trial_metrics(arrays)
 
 
 def cache_path(path: Path) -> Path:
@@ -100,15 +85,26 @@ def compute_metrics(path: Path) -> dict:
     return metrics
 
 
-def metrics_for(paths: Iterable[Path], workers: int = 1, progress: bool = True) -> tuple[dict[Path, dict], int]:
-    """Metrics of every file (cache or compute), with a progress bar over the files.
-    Returns ``(path -> metrics, number computed)``."""
+def recorded_metrics(outcome: dict | None) -> dict | None:
+    """The metrics the recorder wrote into the outcome, if they are of this version."""
+    metrics = (outcome or {}).get("metrics")
+    if not isinstance(metrics, dict) or metrics.get("version") != METRICS_VERSION:
+        return None
+    return {k: v for k, v in metrics.items() if k != "version"}
+
+
+def metrics_for(paths: Iterable[Path], workers: int = 1, progress: bool = True,
+                outcomes: dict[Path, dict | None] | None = None) -> tuple[dict[Path, dict], int]:
+    """Metrics of every file: those the recorder wrote into its outcome (``outcomes``), else the cache,
+    else decoded and computed, with a progress bar over the files. Returns ``(path -> metrics, number
+    computed)``."""
     paths = list(paths)
+    outcomes = outcomes or {}
     result: dict[Path, dict] = {}
     todo = []
     with tqdm(total=len(paths), desc="trial metrics", unit="file", disable=not progress) as bar:
         for path in paths:
-            cached = read_cache(path)
+            cached = recorded_metrics(outcomes.get(path)) or read_cache(path)
             if cached is None:
                 todo.append(path)
             else:

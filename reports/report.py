@@ -44,7 +44,8 @@ def build_report(roots: Iterable[str | os.PathLike], out: Path, workers: int = 1
     if not infos:
         where = ", ".join(map(str, roots))
         raise NoTrials(f"no readable trial among {len(files)} trial file(s) under {where}")
-    metrics, computed = metrics_for([i.path for i in infos], workers=workers, progress=progress)
+    metrics, computed = metrics_for([i.path for i in infos], workers=workers, progress=progress,
+                                    outcomes={i.path: i.outcome for i in infos})
     df = trials_frame(infos, metrics)
     out.mkdir(parents=True, exist_ok=True)
     write_tables(df, out)

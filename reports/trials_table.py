@@ -69,7 +69,8 @@ def trial_row(info: TrialInfo, metrics: dict | None) -> dict:
     row.update(flatten(info.trial))
     row["task"] = task_of(info.trial)
     row["agent_spec"], row["agent"] = row.get("agent"), agent_label(info.trial)
-    row.update(flatten(outcome, "outcome"))
+    # The recorder's metrics are the metrics columns (below), not outcome columns.
+    row.update(flatten({k: v for k, v in outcome.items() if k != "metrics"}, "outcome"))
     metrics = dict(metrics or {})
     for curve in _curve_keys():  # the plots' curves stay in the cache, out of the table
         metrics.pop(curve, None)

@@ -154,7 +154,9 @@ def test_csv_and_parquet_have_one_row_per_trial(runs, tmp_path):
 
 
 @pytest.mark.slow
-def test_metrics_cache_is_used_and_invalidated(runs, tmp_path):
+def test_metrics_cache_is_used_and_invalidated(runs, tmp_path, monkeypatch):
+    # As for files recorded before the recorder wrote its metrics (or of another metrics version).
+    monkeypatch.setattr("reports.metrics.recorded_metrics", lambda outcome: None)
     folder = _copy(runs, tmp_path / "runs")
     out = tmp_path / "report"
     assert build_report([folder], out, progress=False).metrics_computed == 6
@@ -502,3 +504,27 @@ def test_wiping_report_reads_the_truth_while_wiping(wiping_trials, tmp_path):
         label = next(f"{lo:g}-{hi:g}" for lo, hi in ((0, 3), (3, 6), (6, 10)) if tilt <= hi)
         assert any(row[3] == label for row in tilts), (tilt, tilts)
     assert sum(int(row[4].split("/")[1].split()[0]) for row in tilts) == 2
+
+
+@pytest.mark.slow
+def test_the_recorders_metrics_are_the_decoded_ones_and_a_fresh_report_decodes_nothing(wiping_trials, tmp_path):
+    """The recorder writes the report's metrics into the outcome from the ticks it wrote; decoding the
+    same file gives the very same numbers, so a report of fresh files reads only metadata."""
+    from kpam2_data.trial_arrays import load_trial
+    from reports.metrics import contact_metrics, recorded_metrics
+    from reports.report import build_report
+
+    root = tmp_path / "runs"
+    assert record_main(["--category", "lego", "--agent", "kpam2", "--trials", "1", "--seed", "3", "--time-limit", "6",
+                        "--quiet", "--no-table", "--out", str(root)]) == 0
+    for f in wiping_trials.values():
+        shutil.copy(f, root)
+    files = sorted(root.glob("*.mcap"))
+    assert len(files) == 3
+    for f in files:
+        recorded = recorded_metrics(read_trial_info(f).outcome)
+        assert recorded is not None and recorded == contact_metrics(load_trial(f)), f.name
+    result = build_report([root], tmp_path / "report", progress=False)
+    assert result.trials == 3 and result.metrics_computed == 0 and not list(root.glob("*.metrics.json"))
+    df = pd.read_csv(tmp_path / "report" / "trials.csv")
+    assert not [c for c in df.columns if c.startswith("outcome.metrics")]

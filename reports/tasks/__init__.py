@@ -1,8 +1,8 @@
 """The per-task parts of ``kpam2-report`` and ``kpam2-replay``, registered by task name and chosen by
 the ``task`` of a trial's metadata (files from before the task layer name none: ``LEGACY_TASK``).
 
-A report task (``ReportTask``) gives, from a decoded trial (``kpam2_data.trial_arrays.TrialArrays``):
-its metrics (merged into the cached contact metrics of ``reports.metrics``), the replay's static
+A report task (``ReportTask``) gives, from a decoded trial (``kpam2_data.trial_arrays.TrialArrays``; its
+metrics are ``kpam2_data.trial_metrics``, which the recorder computes too), the replay's static
 geometry (``scene``) and the geometry that changes over time (``scene_updates``), its time series and
 the lines of the replay's summary; and, from the one-row-per-trial frame, its contact table and the
 columns of its failed trials. The keypoint frames a replay draws come from the task's spec
@@ -19,15 +19,9 @@ import pandas as pd
 
 from kpam2_data.tasks import TaskError, TaskSpec, task_spec
 from kpam2_data.trial_arrays import TrialArrays
+from kpam2_data.trial_metrics import CONTACT_FORCE_N, LEGACY_TASK, thin, tick_period  # noqa: F401  (re-exported)
 from reports.columns import per_group, present, stat
 
-#: the task of a trial file whose metadata names none (recorded before the task layer).
-LEGACY_TASK = "peg_hole"
-#: |force| of the keypoint wrench above which the tool is "in contact" (N). The tared virtual sensor
-#: reads up to ~0.6 N in free motion (sensor noise and dynamics), contacts push 2-10 N.
-CONTACT_FORCE_N = 1.0
-#: points kept of a progress curve (for the report's plot without decoding again).
-CURVE_POINTS = 200
 #: at most this many trials in a progress-over-time plot.
 CURVE_SAMPLE = 12
 
@@ -59,17 +53,6 @@ def task_of(trial_meta: dict) -> str:
     return trial_meta.get("task") or LEGACY_TASK
 
 
-def tick_period(t: np.ndarray) -> float:
-    """The agent's tick (s): the median step of the clock (0 for a single tick)."""
-    return float(np.median(np.diff(t))) if len(t) > 1 else 0.0
-
-
-def thin(t: np.ndarray, values: np.ndarray, field: str, decimals: int) -> dict:
-    """At most ``CURVE_POINTS`` evenly spaced samples of a series, as the metrics cache keeps them."""
-    step = max(1, int(np.ceil(len(values) / CURVE_POINTS)))
-    return {"t": t[::step].round(4).tolist(), field: values[::step].round(decimals).tolist()}
-
-
 def keypoint_frames(spec: TaskSpec) -> dict[str, tuple[str, str]]:
     """Entity path -> ``/tf_static`` (parent, child) of the frames a replay draws: the nominal frame, each
     target keypoint (true and perceived) in the world and each tool keypoint (true and perceived) in the
@@ -96,10 +79,7 @@ class ReportTask:
     def spec(self) -> TaskSpec:
         return task_spec(self.name)
 
-    # --- from a decoded trial
-    def metrics(self, trial: TrialArrays) -> dict:
-        return {}
-
+    # --- from a decoded trial (its metrics: kpam2_data.trial_metrics)
     def scene(self, trial: TrialArrays) -> dict[str, Solids]:
         return {}
 

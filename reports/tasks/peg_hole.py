@@ -9,28 +9,14 @@ import pandas as pd
 from kpam2_data.fixture import hole_fixture_boxes, peg_solid
 from kpam2_data.mcap_format import TrialFileError
 from kpam2_data.trial_arrays import TrialArrays
+from kpam2_data.trial_metrics import SURFACE_BAND_M, closest_axis_approach  # noqa: F401  (re-exported)
 from reports.columns import number, per_group, present, stat
-from reports.tasks import (CONTACT_FORCE_N, CURVE_SAMPLE, Curve, ReportTask, Solids, contact_columns,
-                           register_report_task, thin)
+from reports.tasks import CONTACT_FORCE_N, CURVE_SAMPLE, Curve, ReportTask, Solids, contact_columns, register_report_task
 
-#: height of the true peg tip above the true hole top (m) up to which a tick counts for the closest
-#: approach to the hole axis: the tip at the fixture's surface or below it. Far above the fixture the
-#: tip's distance to the axis says nothing about the search (it passes over the axis on the way down).
-#: 3 mm: a peg tilted to search rests on the plate with its tip centre 1-3 mm up (radius x sin(tilt)).
-SURFACE_BAND_M = 0.003
 PEG_COLOR = (50, 100, 230)
 FIXTURE_COLOR = (205, 75, 75)
 PEG_PATH = "world/robot/panda_hand/p_peg_end/peg"
 FIXTURE_PATH = "world/p_hole_top/fixture"
-
-
-def closest_axis_approach(tip_in_hole: np.ndarray) -> float | None:
-    """Least lateral distance (m) of the tip from the hole axis, ``hypot(x, y)`` in ``p_hole_top``,
-    over the ticks where the tip is at most ``SURFACE_BAND_M`` above the hole top; None if it never was."""
-    low = tip_in_hole[:, 2] <= SURFACE_BAND_M
-    if not low.any():
-        return None
-    return float(np.hypot(tip_in_hole[low, 0], tip_in_hole[low, 1]).min())
 
 
 def _boxes(boxes: list[tuple[np.ndarray, np.ndarray]], color) -> Solids:
@@ -52,12 +38,6 @@ class PegHoleReport(ReportTask):
                 ("time_to_insert_s", "s", "Time to insert (successful trials)", "time_to_insert"))
     curve = Curve("depth_curve", "depth_m", "insertion depth (mm)", 1000.0, "Insertion depth over time",
                   "insertion_depth")
-
-    def metrics(self, trial: TrialArrays) -> dict:
-        depth = trial.insertion_depth()
-        return {"max_insertion_depth_m": float(depth.max()), "final_insertion_depth_m": float(depth[-1]),
-                "closest_axis_approach_m": closest_axis_approach(trial.tip_in_hole()),
-                "depth_curve": thin(trial.t, depth, "depth_m", 6)}
 
     def scene(self, trial: TrialArrays) -> dict[str, Solids]:
         geometry = trial.info.trial.get("instance", {})

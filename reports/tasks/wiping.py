@@ -14,11 +14,9 @@ from kpam2_data.trial_arrays import TrialArrays
 from kpam2_data.wiping import board_box, eraser_boxes, erase, ink_cells
 from reports import summary
 from reports.columns import number, per_group, present, stat
-from reports.tasks import Curve, ReportTask, Solids, register_report_task, thin, tick_period
+from kpam2_data.trial_metrics import FORCE_WINDOW_S, min_moving_mean  # noqa: F401  (re-exported)
+from reports.tasks import Curve, ReportTask, Solids, register_report_task
 
-#: window of the moving mean whose least value says how far the normal force sagged while wiping (s):
-#: long enough to ignore a single noisy tick, short enough to catch a lift of the felt.
-FORCE_WINDOW_S = 0.05
 #: board tilt bins (deg) of the failure-by-tilt table: level-ish, moderate, steep within the 10-degree range.
 TILT_BINS_DEG = (0.0, 3.0, 6.0, 10.0)
 BOARD_COLOR = (240, 240, 235)
@@ -30,16 +28,6 @@ INK_THICKNESS = 0.0005  # m, drawn on top of the board's surface
 BOARD_PATH = "world/p_board_edge/board"
 INK_PATH = "world/p_board_edge/ink"
 ERASER_PATH = "world/robot/panda_hand/p_center/eraser"
-
-
-def min_moving_mean(values: np.ndarray, mask: np.ndarray, n: int) -> float | None:
-    """Least mean of ``n`` consecutive values that all lie in ``mask``; None if no such run exists."""
-    if len(values) < n:
-        return None
-    sums = np.concatenate([[0.0], np.cumsum(np.where(mask, values, 0.0))])
-    inside = np.concatenate([[0], np.cumsum(mask)])
-    full = (inside[n:] - inside[:-n]) == n
-    return float(((sums[n:] - sums[:-n])[full] / n).min()) if full.any() else None
 
 
 def pooled_mean_std(n: np.ndarray, mean: np.ndarray, std: np.ndarray) -> tuple[float, float] | None:
@@ -108,20 +96,6 @@ class WipingReport(ReportTask):
                 ("metrics.wiping_force_min_mean_n", "N", f"Least {FORCE_WINDOW_S * 1000:g} ms mean normal force "
                  "while wiping", "wiping_min_normal_force"))
     curve = Curve("erased_curve", "erased", "erased ink (%)", 100.0, "Erased ink over time", "erased_fraction")
-
-    def metrics(self, trial: TrialArrays) -> dict:
-        force, offset, erased = (trial.truth_of(n) for n in ("normal_force", "front_edge_offset", "erased_fraction"))
-        on = trial.truth_of("wiping") > 0.5
-        dt = tick_period(trial.t)
-        window = max(1, int(round(FORCE_WINDOW_S / dt))) if dt > 0 else 1
-        some = bool(on.any())
-        return {"wiping_ticks": int(on.sum()), "wiping_time_s": float(on.sum() * dt),
-                "wiping_force_mean_n": float(force[on].mean()) if some else None,
-                "wiping_force_std_n": float(force[on].std()) if some else None,
-                "wiping_force_min_mean_n": min_moving_mean(force, on, window),
-                "max_front_edge_offset_m": float(np.abs(offset[on]).max()) if some else None,
-                "final_erased_fraction": float(erased[-1]),
-                "erased_curve": thin(trial.t, erased, "erased", 4)}
 
     def scene(self, trial: TrialArrays) -> dict[str, Solids]:
         eraser, board = _geometry(trial)
