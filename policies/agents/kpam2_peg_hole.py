@@ -103,11 +103,6 @@ class Kpam2Config:
     # allows hundredths of a millimetre and tenths of a degree.
     insert_max_lateral_speed: float = 0.002  # m/s
     insert_max_rot_speed: float = 0.05  # rad/s
-    # The rotation the insertion holds drifts with the contact torque about the tip (rad/s per N m), so it
-    # settles where the walls no longer twist the peg: a brick straightened 0.4 degrees off the bore's axis
-    # (more than 0.05 mm of clearance allows 10 mm deep) wedged there while the spring held it off.
-    insert_rot_admittance: float = 0.1
-    insert_max_realign_deg: float = 1.0  # the most that drift may turn it from where the insertion began
     insert_anchor_follow_time: float = 1.0  # s: the lateral anchor of the insertion follows the peg this slowly
     rot_compliance: float = 0.15  # rad per N m of contact torque, in contact with the hole
     insert_dither: float = 0.0001  # m: radius of the small circle the lateral anchor runs while inserting
@@ -342,16 +337,6 @@ class Kpam2Agent:
         c = obs["p_peg_end"].rotation @ self.c_tip
         return np.concatenate([f[:3], f[3:] - se3.cross(c, f[:3])])
 
-    def _realign(self, torque: np.ndarray) -> None:
-        """Turn the held rotation along the tip torque, within ``insert_max_realign_deg`` of the start."""
-        c = self.config
-        R = se3.so3_exp(c.insert_rot_admittance * torque / self.rate_hz) @ self.R_hold
-        turn = se3.so3_log(R @ self.R_insert0.T)
-        limit = np.deg2rad(c.insert_max_realign_deg)
-        if np.linalg.norm(turn) > limit:
-            R = se3.so3_exp(turn * (limit / np.linalg.norm(turn))) @ self.R_insert0
-        self.R_hold = R
-
     def _compliant_servo(self, obs, R_nominal: np.ndarray) -> np.ndarray:
         """Hold a rotation, yielding to the contact torque like a spring (bounded: the peg cannot walk
         itself into a jam), translation left to the caller."""
@@ -437,7 +422,6 @@ class Kpam2Agent:
             # Off the walls by a hair: flush against them the peg catches on the edges at the rim.
             self.insert_anchor = obs["p_peg_end"].position[:2] - c.wall_backoff * self.d[:2]
             self.R_hold = obs["p_peg_end"].rotation.copy()
-            self.R_insert0 = self.R_hold.copy()
             self.insert_z0 = float(obs["p_peg_end"].position[2])
         else:
             # The anchor follows the peg (less its circle): a chamfer that pushes the peg towards the bore
@@ -452,7 +436,6 @@ class Kpam2Agent:
         # Yield to the contact torque about the tip centre around the orientation the insertion began
         # with (straightened against the walls), not the perceived axis, off by the perception's error.
         twist[3:] = self._compliant_servo(obs, self.R_hold)[3:]
-        self._realign(self._tip_wrench(obs)[3:])
         twist[:2] = _clip_norm(twist[:2], c.insert_max_lateral_speed)
         twist[3:] = _clip_norm(twist[3:], c.insert_max_rot_speed)
         # Not 1 mm further down after 3 s: standing on the rim (or stuck at the entrance): search again.
