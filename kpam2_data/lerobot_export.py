@@ -36,7 +36,7 @@ from kpam2_data.lerobot_env import offline_quiet_lerobot
 from kpam2_data.mcap_format import TrialFileError, TrialInfo, find_trial_files, read_trial_info
 from kpam2_data.state import WRENCH_NAMES
 from kpam2_data.tasks import TaskError, TaskSpec, task_spec
-from kpam2_data.trial_arrays import load_trial
+from kpam2_data.trial_arrays import load_vectors
 
 EXIT_USAGE = 2
 PROVENANCE_FILE = "meta/kpam2_episodes.parquet"
@@ -134,18 +134,17 @@ def resample(t: np.ndarray, values: np.ndarray, fps: float, path) -> np.ndarray:
 
 def episode_frames(path: Path, fps: float, spec: TaskSpec | None = None) -> tuple[dict, TrialInfo]:
     spec = spec or task_spec(LEGACY_TASK)
-    a = load_trial(path)
-    if a.state_names != list(spec.state_names):
+    # Only the topics the dataset holds, decoded in bulk (``load_vectors``).
+    topics = ("/agent/state", "/action/keypoint_twist") + (("/action/keypoint_wrench",) if spec.action == "wrench_twist" else ())
+    info, t, values, state_names = load_vectors(path, topics)
+    if state_names != list(spec.state_names):
         raise ExportError(f"{path}: /agent/state names differ from this version's {spec.name} layout")
-    action = [a.twist]
-    if spec.action == "wrench_twist":
-        if a.wrench_cmd is None:
-            raise ExportError(f"{path}: a {spec.name} trial without /action/keypoint_wrench")
-        action.append(a.wrench_cmd)
-    both = resample(a.t, np.hstack([a.state, *action]), fps, path).astype(np.float32)
+    if any(v is None for v in values.values()):
+        raise ExportError(f"{path}: a {spec.name} trial without /action/keypoint_wrench")
+    both = resample(t, np.hstack([values[k] for k in topics]), fps, path).astype(np.float32)
     n_pose, n_state = len(spec.pose_names), len(spec.state_names)
     frames = {STATE_KEY: both[:, :n_pose], ENV_KEY: both[:, n_pose:n_state], ACTION_KEY: both[:, n_state:]}
-    return frames, a.info
+    return frames, info
 
 
 def dataset_task(selected: Selected, task: str | None) -> TaskSpec:

@@ -877,3 +877,24 @@ def _iter_messages(p: Path, size: int, has_index: bool, wanted: set[str] | None)
                     continue
                 yield channel.topic, rec.log_time / 1e9, decode(schemas.get(channel.schema_id), channel, rec)
 
+
+
+def read_raw_messages(path: str | os.PathLike, topics: Iterable[str]) -> Iterator[tuple[str, int, bytes]] | None:
+    """``(topic, log_time_ns, CDR payload)`` of a complete file's messages on ``topics``, in log-time
+    order, undecoded (for bulk decoding of fixed layouts); None for a file without a readable summary,
+    whose messages only ``read_messages`` can stream. CRCs are checked."""
+    p, f, size = _open_checked(path)
+    found = _summary_or_none(f, size)
+    if found is None or not found[1].chunk_indexes:
+        f.close()
+        return None
+
+    def messages():
+        with f:
+            try:
+                for _schema, channel, message in found[0].iter_messages(topics=list(topics), log_time_order=True):
+                    yield channel.topic, message.log_time, message.data
+            except CORRUPT_DATA_ERRORS as err:
+                raise TrialFileError(f"{p}: corrupt MCAP data: {err}") from None
+
+    return messages()

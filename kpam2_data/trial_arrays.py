@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from kpam2_data import se3
-from kpam2_data.mcap_format import TrialFileError, TrialInfo, read_messages, read_trial_info
+from kpam2_data.mcap_format import (KEYPOINT_STATE, TWIST_STAMPED, WRENCH_STAMPED, TrialFileError, TrialInfo,
+                                     read_messages, read_raw_messages, read_trial_info, typestore)
 
 #: topics written once per agent tick (``recorders.mcap_recorder``).
 TICK_TOPICS = ("/joint_states", "/joint_torque_external", "/wrist_wrench", "/keypoint_wrench",
@@ -158,3 +159,64 @@ def load_trial(path: str | os.PathLike) -> TrialArrays:
         T_world_hand=arrays["/tf"], static_frames=static, phases=phases,
         wrench_cmd=arrays.get("/action/keypoint_wrench"), truth_names=truth_names, truth=arrays.get("/task/truth"),
     )
+
+
+#: fixed-layout topics whose values are the payload's trailing float64s: 6 for a twist or wrench, the
+#: state's length for a KeypointState (``kpam2_data.mcap_format.CUSTOM_MSGDEFS``: its values come last).
+_VECTOR_TOPICS = {"/action/keypoint_twist": 6, "/action/keypoint_wrench": 6, "/keypoint_wrench": 6}
+
+
+def load_vectors(path: str | os.PathLike, topics: tuple[str, ...]) -> tuple[TrialInfo, np.ndarray, dict[str, np.ndarray], list[str]]:
+    """A few per-tick topics of a complete file, decoded in bulk: ``(info, t, {topic: (N, k) values},
+    state names)``. A twist, a wrench or ``/agent/state`` ends in its float64 values, so they are read
+    off the payload's tail with numpy; the first and the last message of each topic are decoded the full
+    way (rosbags) and must agree. Falls back to ``load_trial`` for a file without a summary."""
+    info = read_trial_info(path)
+    raw = read_raw_messages(path, topics)
+    if raw is None:
+        a = load_trial(path)
+        by_topic = {"/agent/state": a.state, "/action/keypoint_twist": a.twist, "/keypoint_wrench": a.wrench_keypoint,
+                    "/action/keypoint_wrench": a.wrench_cmd}
+        return info, a.t, {k: by_topic[k] for k in topics}, a.state_names
+    payloads: dict[str, list[bytes]] = {k: [] for k in topics}
+    times: dict[str, list[int]] = {k: [] for k in topics}
+    for topic, ns, data in raw:
+        payloads[topic].append(data)
+        times[topic].append(ns)
+    state_names: list[str] = []
+    values = {}
+    for topic in topics:
+        msgs = payloads[topic]
+        if not msgs:
+            raise TrialFileError(f"{path}: no {topic} messages")
+        if topic == "/agent/state":
+            first = typestore().deserialize_cdr(msgs[0], KEYPOINT_STATE)
+            state_names = list(first.names)
+            k = len(state_names)
+        else:
+            k = _VECTOR_TOPICS[topic]
+        try:
+            values[topic] = np.frombuffer(b"".join(m[-8 * k:] for m in msgs), dtype="<f8").reshape(len(msgs), k)
+        except ValueError as err:
+            raise TrialFileError(f"{path}: {topic} payloads of unexpected size: {err}") from None
+        _check_tail_decode(path, topic, msgs, values[topic])
+    n = min(len(v) for v in times.values())
+    t = np.asarray(times[topics[0]][:n], dtype=np.int64)
+    for topic in topics:
+        if not np.array_equal(np.asarray(times[topic][:n], dtype=np.int64), t):
+            raise TrialFileError(f"{path}: topic {topic} is not on the agent clock of {topics[0]}")
+    return info, t / 1e9, {k: v[:n] for k, v in values.items()}, state_names
+
+
+def _check_tail_decode(path, topic: str, msgs: list[bytes], values: np.ndarray) -> None:
+    """The bulk decoding against rosbags' own on the first and the last message."""
+    msgtype = KEYPOINT_STATE if topic == "/agent/state" else (TWIST_STAMPED if "twist" in topic else WRENCH_STAMPED)
+    for i in (0, len(msgs) - 1):
+        msg = typestore().deserialize_cdr(msgs[i], msgtype)
+        if msgtype == KEYPOINT_STATE:
+            full = np.asarray(msg.values, dtype=float)
+        else:
+            a, b = (msg.twist.linear, msg.twist.angular) if msgtype == TWIST_STAMPED else (msg.wrench.force, msg.wrench.torque)
+            full = np.array(_vec3(a) + _vec3(b))
+        if not np.array_equal(full, values[i]):
+            raise TrialFileError(f"{path}: {topic}: the bulk decoding disagrees with the message's own")

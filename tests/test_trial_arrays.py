@@ -52,3 +52,17 @@ def test_garbage_is_a_trial_file_error(tmp_path):
     with pytest.raises(TrialFileError, match="not an MCAP file"):
         load_trial(bad)
     shutil.rmtree(tmp_path)
+
+
+@pytest.mark.slow
+def test_bulk_decoded_vectors_are_the_full_decodings(trial_file, tmp_path):
+    """load_vectors reads a twist, a wrench and the state off the payloads' tails: the same values and
+    clock as the full (rosbags) decoding."""
+    from kpam2_data.trial_arrays import load_vectors
+
+    a = load_trial(trial_file)
+    topics = ("/agent/state", "/action/keypoint_twist", "/keypoint_wrench")
+    info, t, values, names = load_vectors(trial_file, topics)
+    assert names == a.state_names and np.array_equal(t, a.t) and info.outcome == a.info.outcome
+    for topic, full in zip(topics, (a.state, a.twist, a.wrench_keypoint)):
+        assert np.array_equal(values[topic], full), topic
