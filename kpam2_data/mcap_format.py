@@ -888,6 +888,13 @@ def read_raw_messages(path: str | os.PathLike, topics: Iterable[str]) -> Iterato
     if found is None or not found[1].chunk_indexes:
         f.close()
         return None
+    decoders = _Decoders(p)
+    for channel in found[1].channels.values():  # every schema must be one a full decoding accepts
+        try:
+            decoders.get(found[1].schemas.get(channel.schema_id), channel)
+        except TrialFileError:
+            f.close()
+            raise
 
     def messages():
         with f:

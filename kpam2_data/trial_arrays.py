@@ -172,6 +172,7 @@ def load_vectors(path: str | os.PathLike, topics: tuple[str, ...]) -> tuple[Tria
     off the payload's tail with numpy; the first and the last message of each topic are decoded the full
     way (rosbags) and must agree. Falls back to ``load_trial`` for a file without a summary."""
     info = read_trial_info(path)
+    _check_whole(path, info)
     raw = read_raw_messages(path, topics)
     if raw is None:
         a = load_trial(path)
@@ -206,6 +207,20 @@ def load_vectors(path: str | os.PathLike, topics: tuple[str, ...]) -> tuple[Tria
         if not np.array_equal(np.asarray(times[topic][:n], dtype=np.int64), t):
             raise TrialFileError(f"{path}: topic {topic} is not on the agent clock of {topics[0]}")
     return info, t / 1e9, {k: v[:n] for k, v in values.items()}, state_names
+
+
+def _check_whole(path, info: TrialInfo) -> None:
+    """What ``load_trial`` would refuse of a file read only in part: a channel whose topic is not the
+    format's (a damaged record), or per-tick topics whose counts differ (ticks missing somewhere)."""
+    from kpam2_data.mcap_format import TASK_TOPICS, TOPICS
+
+    strange = sorted(t for t, n in info.message_counts.items() if n and t not in TOPICS and t not in TASK_TOPICS)
+    if strange:
+        raise TrialFileError(f"{path}: messages on unknown topic(s) {strange} (damaged file)")
+    counts = {info.message_counts.get(t, 0) for t in TICK_TOPICS} | \
+        {info.message_counts[t] for t in TASK_TICK_TOPICS if info.message_counts.get(t)}
+    if len(counts) != 1:
+        raise TrialFileError(f"{path}: per-tick topics hold different numbers of messages {sorted(counts)} (damaged file)")
 
 
 def _check_tail_decode(path, topic: str, msgs: list[bytes], values: np.ndarray) -> None:
