@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from kpam2_data import se3
-from kpam2_data.mcap_format import (KEYPOINT_STATE, TWIST_STAMPED, WRENCH_STAMPED, TrialFileError, TrialInfo,
+from kpam2_data.mcap_format import (KEYPOINT_STATE, TASK_TOPICS, TOPICS, TWIST_STAMPED, TrialFileError, TrialInfo,
                                      read_messages, read_raw_messages, read_trial_info, typestore)
 
 #: topics written once per agent tick (``recorders.mcap_recorder``).
@@ -212,8 +212,6 @@ def load_vectors(path: str | os.PathLike, topics: tuple[str, ...]) -> tuple[Tria
 def _check_whole(path, info: TrialInfo) -> None:
     """What ``load_trial`` would refuse of a file read only in part: a channel whose topic is not the
     format's (a damaged record), or per-tick topics whose counts differ (ticks missing somewhere)."""
-    from kpam2_data.mcap_format import TASK_TOPICS, TOPICS
-
     strange = sorted(t for t, n in info.message_counts.items() if n and t not in TOPICS and t not in TASK_TOPICS)
     if strange:
         raise TrialFileError(f"{path}: messages on unknown topic(s) {strange} (damaged file)")
@@ -225,7 +223,7 @@ def _check_whole(path, info: TrialInfo) -> None:
 
 def _check_tail_decode(path, topic: str, msgs: list[bytes], values: np.ndarray) -> None:
     """The bulk decoding against rosbags' own on the first and the last message."""
-    msgtype = KEYPOINT_STATE if topic == "/agent/state" else (TWIST_STAMPED if "twist" in topic else WRENCH_STAMPED)
+    msgtype = {**TOPICS, **TASK_TOPICS}[topic][0]
     for i in (0, len(msgs) - 1):
         msg = typestore().deserialize_cdr(msgs[i], msgtype)
         if msgtype == KEYPOINT_STATE:

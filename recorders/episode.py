@@ -93,9 +93,9 @@ def check_reachable(config: TrialConfig, instances: list[Instance], draws: int =
     home = hand_at_home()
     for _ in range(draws):
         setup = task.sample(rng, instances, config.split, home, config.category)
-        controller = JointSpaceController(setup.tool_perceived[task.spec.agent_keypoint])
-        _, ok = controller.ik(np.array(Q_HOME), setup.T_world_start)
-        if not ok:
+        try:
+            pick_and_place(JointSpaceController(setup.tool_perceived[task.spec.agent_keypoint]), setup.T_world_start)
+        except ValueError:
             p = setup.T_world_start[:3, 3]
             raise ValueError(f"task '{config.task}': the start pose at ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) m cannot be "
                              "reached by the arm (check the task options' placement ranges)")

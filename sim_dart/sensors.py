@@ -78,7 +78,7 @@ class Sensors:
         n, rng, robot, dofs = self.noise, self.rng, self.sim.robot, self.sim.arm_dofs
         k = len(dofs)
         q = self.joint_positions()
-        qd = robot.getVelocities()[dofs] + rng.normal(0.0, n.joint_velocity_std, k)
+        qd = self.joint_velocities()
         tau_ext_true = self.true_external_torque()
         tau = tau_cmd + tau_ext_true + self.tau_bias + rng.normal(0.0, n.joint_torque_std, k)
         tau_ext = tau_ext_true + self.tau_ext_bias + rng.normal(0.0, n.joint_torque_std, k)
