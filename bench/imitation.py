@@ -2,8 +2,9 @@
 
     .venv/bin/python bench/imitation.py [--runs DIR] [--trials 6] [--steps 100] [--batch-size 64]
 
-1. export: frames/s of ``kpam2-export`` (decode, resample, LeRobot's writer) against decoding the
-   same trial files alone (``load_trial``): the ratio is what writing through LeRobot costs.
+1. export: frames/s of ``kpam2-export`` (bulk read, resample, LeRobot's writer) against decoding the
+   same trial files alone (``load_trial``), and against LeRobot's writer alone on the same frames held
+   in memory (``add_frame`` + ``save_episode``): that is the floor through LeRobot's API.
 2. training: ACT steps/s of ``kpam2-train``'s loop with the in-memory window sampler, against the
    same model, batch size and optimizer fed by LeRobot's ``LeRobotDataset`` with ``delta_timestamps``
    through a ``DataLoader`` (lerobot-train's data path; num_workers 0 on 2 cores).
@@ -30,6 +31,24 @@ def _steps_per_s(policy, pre, optimizer, batches, steps: int, grad_clip: float) 
     return steps / (time.perf_counter() - start)
 
 
+def writer_floor(episodes: list[dict], root: Path, fps: int) -> tuple[float, float]:
+    """Seconds LeRobot's writer takes for ``episodes`` held in memory (the floor through its API), and
+    the part of them spent in ``save_episode``."""
+    from kpam2_data.lerobot_export import features
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    start, saving = time.perf_counter(), 0.0
+    ds = LeRobotDataset.create("local/floor", fps, features(), root=root, robot_type="franka_panda", use_videos=False)
+    for frames in episodes:
+        for k in range(len(next(iter(frames.values())))):
+            ds.add_frame({key: frames[key][k] for key in frames} | {"task": "bench"})
+        t = time.perf_counter()
+        ds.save_episode()
+        saving += time.perf_counter() - t
+    ds.finalize()
+    return time.perf_counter() - start, saving
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", help="folder of trial files (default: record --trials new ones)")
@@ -42,7 +61,7 @@ def main() -> None:
 
     offline_quiet_lerobot()
     import torch
-    from kpam2_data.lerobot_export import export, select_trials, trial_files
+    from kpam2_data.lerobot_export import episode_frames, export, select_trials, trial_files
     from kpam2_data.trial_arrays import load_trial
     from recorders.cli import main as record
 
@@ -57,13 +76,25 @@ def main() -> None:
     frames_decoded = sum(len(load_trial(f)) for f in files)
     decode_s = time.perf_counter() - start
     start = time.perf_counter()
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset  # imported once, before either is timed
+    import_s = time.perf_counter() - start
+    start = time.perf_counter()
     summary = export(files, tmp / "ds", "local/bench", 50, progress=False)
     export_s = time.perf_counter() - start
-    print(f"export: {len(files)} trials, {summary['frames']} frames in {export_s:.2f} s = "
-          f"{summary['frames'] / export_s:,.0f} frames/s; decoding alone {frames_decoded / decode_s:,.0f} ticks/s "
-          f"({decode_s:.2f} s); export/decode time ratio {export_s / decode_s:.2f}")
+    start = time.perf_counter()
+    episodes = [episode_frames(f, 50)[0] for f in files]
+    read_s = time.perf_counter() - start
+    floor_s, save_s = writer_floor(episodes, tmp / "floor", 50)
+    frames = summary["frames"]
+    print(f"export: {len(files)} trials, {frames} frames in {export_s:.2f} s = {frames / export_s:,.0f} frames/s")
+    print(f"  decoding alone (load_trial, every topic): {decode_s:.2f} s = {frames_decoded / decode_s:,.0f} ticks/s; "
+          f"export/decode time {export_s / decode_s:.2f}")
+    print(f"  export's own read + resample: {read_s:.2f} s; LeRobot's writer alone on those in-memory arrays "
+          f"(create, add_frame, save_episode, finalize): {floor_s:.2f} s = {frames / floor_s:,.0f} frames/s, "
+          f"of which save_episode {save_s:.2f} s ({save_s / len(episodes):.2f} s per episode)")
+    print(f"  export / writer floor time ratio {export_s / floor_s:.2f} (target <= 1.3); "
+          f"importing LeRobot once, before both: {import_s:.2f} s")
 
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from lerobot.policies.factory import make_policy, make_pre_post_processors
     from policies.imitation import WindowSampler, load_columns, policy_config
 

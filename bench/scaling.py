@@ -1,13 +1,14 @@
 """Parallel efficiency of kpam2-record: the same batch with 1 and 2 local workers and through Ray, in one process.
 
-    .venv/bin/python bench/scaling.py [--trials 8] [--seconds 5] [--agent kpam2] [--cpus 2]
+    .venv/bin/python bench/scaling.py [--trials 8] [--seconds S] [--agent kpam2] [--cpus 2]
 
 Each run is ``recorders.cli.main`` (the command itself) into a fresh folder, timed from the call to
 its return: pool and Ray worker start-up and imports included. Ray's local instance (``--cpus`` CPUs)
 is started once before its run and timed apart, as a cluster outlives its batches. Prints the wall
 times (and the local runs' CPU time: on a busy machine the wall times say little), the 2-worker
 speedup over 1 worker, the Ray run's speed relative to 2 local workers, and whether the three runs
-wrote the same bytes.
+wrote the same bytes. The default is the task's own time limit: with ``--seconds 5`` a trial takes about
+1 s and the batch measures the workers' start-up (0.3 s each) more than the trials.
 """
 
 from __future__ import annotations
@@ -44,7 +45,8 @@ def timed_batch(batch: list[str], out: Path, *extra: str) -> tuple[float, float,
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--trials", type=int, default=8)
-    ap.add_argument("--seconds", type=float, default=5.0, help="time limit per trial (sim s)")
+    ap.add_argument("--seconds", type=float, default=None,
+                    help="time limit per trial (sim s; default: the task's own, as a real batch runs)")
     ap.add_argument("--agent", default="kpam2")
     ap.add_argument("--category", default="printed")
     ap.add_argument("--cpus", type=int, default=2, help="workers of the parallel runs and CPUs of the Ray instance")
@@ -53,7 +55,9 @@ def main() -> None:
     import ray
 
     batch = ["--task", "peg_hole", "--category", args.category, "--agent", args.agent, "--trials", str(args.trials),
-             "--seed", "0", "--time-limit", str(args.seconds), "--quiet", "--no-table"]
+             "--seed", "0", "--quiet", "--no-table"]
+    if args.seconds is not None:
+        batch += ["--time-limit", str(args.seconds)]
     with tempfile.TemporaryDirectory() as tmp:
         one, cpu_one, files_one = timed_batch(batch, Path(tmp) / "w1", "--workers", "1")
         many, cpu_many, files_many = timed_batch(batch, Path(tmp) / "w2", "--workers", str(args.cpus))
@@ -67,7 +71,8 @@ def main() -> None:
             on_ray, _, files_ray = timed_batch(batch, Path(tmp) / "ray", "--backend", "ray")
         finally:
             ray.shutdown()
-    print(f"{args.trials} trials of {args.agent} on {args.category}, {args.seconds:g} s sim each, "
+    print(f"{args.trials} trials of {args.agent} on {args.category}, "
+          f"{'the default' if args.seconds is None else f'{args.seconds:g} s'} time limit, "
           f"{os.cpu_count()} cores here (load average {os.getloadavg()[0]:.1f} at the end)")
     print(f"local, 1 worker  : {one:6.1f} s  ({one / args.trials:.2f} s per trial; CPU {cpu_one:.1f} s)")
     print(f"local, {args.cpus} workers : {many:6.1f} s  (CPU {cpu_many:.1f} s, workers' start-up included)")
