@@ -221,6 +221,10 @@ ODE_CYLINDER_RIM = ("ODE's cylinder-box collider: a cylinder's tilted rim presse
 # 5 um into a wall, and 1000-1800 contacts in the bore (DART's default cap is 1000); a 16-trial batch of round pegs ran
 # 3-4x slower. A 0.5 mm mesh disc at the tip under a raised cylinder cut the wall contacts to 12 but still hit 1000+
 # in trials and ran about 2x slower, so the trials keep the cylinder and its fault.
+# A rounded rim instead (a ring of 0.15 mm spheres 0.5 mm apart under a cylinder raised by 0.15 mm, sphere-box being
+# exact in ODE): the force of a rim 10 um into a face lay within 0.25 mm of the rounded rim's lowest point (0.12 mm at
+# 0.3 mm spacing), but trials ran 3.3x slower and round pegs stalled 1-2 mm into the bore: 10/24 training trials
+# failed against 7/24 with the cylinder (seed 1100, round_12 and round_20 only).
 
 
 def _trial_peg_is_cylinder() -> bool:

@@ -23,6 +23,10 @@ Strategy, each step a phase:
    dip means the line missed the opening: ``approach`` again on the next parallel line.
 5. ``sink``: press straight down for a moment, so a lowest point just over the rim slides into the
    opening far enough to catch on its wall.
+   ``center``: a dip still shallow after the sink is the lowest point at the side of the opening, the
+   end held up by the surface beside it (a round peg's rim on a line 2-4 mm off the hole's middle). The
+   depth grows towards the middle and falls away from it, so step across the line (along n), first one
+   way, then the other, while the peg sinks deeper; lock at the deepest step.
    ``lock``: push back along +d and down under force control: the lowest point, now below the rim,
    settles into the hole's corner (or against a round wall). If it rises instead, it is riding up a
    chamfer: from then on the push is as hard down as sideways (45 degrees), which no friction lets
@@ -32,7 +36,8 @@ Strategy, each step a phase:
 7. ``insert``: push down under compliance in every other direction (translation and rotation, about
    the tip centre), no faster than ``insert_speed``, the lateral anchor circling by a tenth of a
    millimetre and following the peg (a chamfer carries it to the bore), with periodic feed-forward
-   pushes.
+   pushes. A peg that stands on the rim (not 1 mm down in 3 s) is within a millimetre or two of the bore:
+   the same line is searched again once, from just outside where it stands, before the next line.
 Every press (touch, measure, slide, sink, insert) holds the arm up when its support gives way: the arm's
 joint servo, its reference run ahead while pressed, would spring after it and land hard.
 """
@@ -86,6 +91,16 @@ class Kpam2Config:
     # (45 deg), which no friction lets ride up a 45-deg chamfer, while it still slides along one
     chamfer_push: float = 3.0  # N, sideways and down each, on a chamfer
     sink_time: float = 0.3  # s: after a dip, press straight down so the lowest point sinks below the rim
+    # A dip that stays shallower than center_below after the sink is the lowest point at the opening's side,
+    # the end held up by the surface beside it (round pegs: 43 of 91 locks slid off from such dips, at
+    # 0-0.36 mm). Across the line the depth grows towards the opening's middle and falls away from it:
+    # step along n while it grows, then lock.
+    center_below: float = 0.0004  # m below the surface before the dip
+    center_step: float = 0.001  # m across the line per step
+    center_dwell: float = 0.3  # s pressed at each step before its depth is read
+    center_gain: float = 0.00003  # m deeper than the best so far that counts as towards the middle
+    center_max_steps: int = 6
+    center_step_time: float = 1.0  # s: a step friction keeps short of its target is read where it stopped
     straighten_rate_deg: float = 4.0  # deg/s
     straighten_extra_time: float = 2.0  # s past upright that the rotation may take to settle before inserting
     catch_fraction: float = 0.3  # of the pressing force: a reading below it, with the filtered force above, is a lost support
@@ -107,6 +122,9 @@ class Kpam2Config:
     rot_compliance: float = 0.15  # rad per N m of contact torque, in contact with the hole
     insert_dither: float = 0.0001  # m: radius of the small circle the lateral anchor runs while inserting
     insert_dither_hz: float = 2.0
+    # A peg stuck on the rim stands within a millimetre or two of the bore: search that line again from
+    # retry_back outside where it stands, once, before the next line (a new line costs 10-13 s of the 40).
+    retry_back: float = 0.003  # m
     admittance: float = 0.004  # m/s per N of force error
     position_gain: float = 4.0  # 1/s
     rotation_gain: float = 3.0  # 1/s
@@ -160,6 +178,15 @@ class Kpam2Agent:
         self.hop_target = None
         self.lock_anchor = None
         self.lock_start = None
+        self.dip_surface_z = 0.0
+        self.line_override = None  # the start of a retried line, instead of line pass_index
+        self.retried = False
+        self.supported_z: list[tuple[float, float]] = []  # (t, z) of this slide's ticks pressed on the surface
+        self.center_origin = None
+        self.center_offset = 0.0  # m along n from center_origin, of the step being read
+        self.center_best = (np.inf, 0.0)  # (keypoint height, offset) of the deepest step so far
+        self.center_flipped = False
+        self.center_done = False
         self.lock_low_z = np.inf
         self.on_chamfer = False
         self.lock_still_since = obs.t
@@ -196,6 +223,13 @@ class Kpam2Agent:
     def _next_pass(self, obs) -> None:
         """This line found no hole (or lost it): approach the next parallel line."""
         self.pass_index = (self.pass_index + 1) % self.config.max_passes
+        self.line_override, self.retried = None, False
+        self._goto("approach", obs)
+
+    def _retry_line(self, obs) -> None:
+        """Slide again through where the peg stands, from ``retry_back`` outside it along +d."""
+        self.line_override = self._lowest_point(obs) * [1.0, 1.0, 0.0] + self.config.retry_back * self.d
+        self.retried = True
         self._goto("approach", obs)
 
     def _elapsed(self, obs) -> float:
@@ -216,6 +250,8 @@ class Kpam2Agent:
 
     def _line_start(self) -> np.ndarray:
         """Where the lowest point begins a slide: outside the opening on the +d side, on line k."""
+        if self.line_override is not None:
+            return self.line_override
         k = self.pass_index
         offset = self.config.pass_spacing * ((k + 1) // 2) * (1 if k % 2 else -1) if k else 0.0
         return self._reach() * self.d + offset * self.n
@@ -259,6 +295,7 @@ class Kpam2Agent:
             if not self.hopping:
                 self.z_contact = float(obs["p_peg_end"].position[2])
             self.hopping = False
+            self.supported_z = []
             self._goto("measure" if self.r_back is None else "slide", obs)
         return twist
 
@@ -296,11 +333,15 @@ class Kpam2Agent:
         twist[2] = self._press_z(c.press_force)
         resisting = float(self.f_filtered[:3] @ self.d)
         z = float(obs["p_peg_end"].position[2])
-        # Against the highest point of this slide's last dip_window.
-        dipped = z < max(zz for t, zz in self.z_history if t > self.phase_start and obs.t - t <= c.dip_window) - c.dip_depth
+        # Against the highest supported point of this slide's last dip_window: the touch's landing can
+        # bounce the peg 0.1 mm off the surface (a one-tick 24 N), and its return is no dip.
+        if self.f_filtered[2] > c.catch_fraction * c.press_force:
+            self.supported_z = [(t, zz) for t, zz in self.supported_z if obs.t - t <= c.dip_window] + [(obs.t, z)]
+        dipped = bool(self.supported_z) and z < max(zz for _, zz in self.supported_z) - c.dip_depth
         if (dipped or z > self.z_contact + c.catch_rise) and self._elapsed(obs) > 0.1:
             # Dipped into the opening, or (a narrow one) caught its far edge and tipped up over it.
             self.lock_start = obs["p_peg_end"].position[:2].copy()
+            self.dip_surface_z = z + c.dip_depth if dipped else -np.inf
             self.lock_low_z, self.on_chamfer = np.inf, False
             self._goto("sink", obs)
         elif resisting > c.stall_force and self._elapsed(obs) > 0.2:
@@ -351,8 +392,47 @@ class Kpam2Agent:
         twist[:2] = 0.0
         twist[2] = self._press_z(c.press_force)
         if self._elapsed(obs) > c.sink_time:
-            self._goto("lock", obs)
+            shallow = float(obs["p_peg_end"].position[2]) > self.dip_surface_z - c.center_below
+            if shallow:
+                self.center_origin = obs["p_peg_end"].position[:2].copy()
+                self.center_offset, self.center_flipped, self.center_done = c.center_step, False, False
+                self.center_best = (float(obs["p_peg_end"].position[2]), 0.0)
+            self._goto("center" if shallow else "lock", obs)
         return twist
+
+    def _center(self, obs):
+        c = self.config
+        target = self.center_origin + self.center_offset * self.n[:2]
+        twist = self._servo(obs, obs["p_peg_end"].position, self.R_tilt)
+        twist[:2] = _clip_norm(c.position_gain * (target - obs["p_peg_end"].position[:2]), c.push_speed)
+        twist[2] = self._press_z(c.press_force)
+        z = float(obs["p_peg_end"].position[2])
+        if z < self.dip_surface_z - c.lock_min_descent:  # caught deep in the opening
+            self._end_center(obs)
+        elif ((np.linalg.norm(target - obs["p_peg_end"].position[:2]) < 1e-4 and self._elapsed(obs) > c.center_dwell)
+              or self._elapsed(obs) > c.center_step_time):
+            if self.center_done:
+                self._end_center(obs)
+            elif z < self.center_best[0] - c.center_gain:
+                self.center_best = (z, self.center_offset)
+                self._center_step(obs, self.center_offset + np.sign(self.center_offset) * c.center_step)
+            elif not self.center_flipped and self.center_best[1] == 0.0:
+                self.center_flipped = True
+                self._center_step(obs, -c.center_step)
+            else:  # back to the deepest step, then lock there
+                self.center_done = True
+                self._center_step(obs, self.center_best[1])
+        return twist
+
+    def _center_step(self, obs, offset: float) -> None:
+        if abs(offset) > self.config.center_max_steps * self.config.center_step:
+            self.center_done, offset = True, self.center_best[1]
+        self.center_offset = offset
+        self.phase_start = obs.t
+
+    def _end_center(self, obs) -> None:
+        self.lock_start = obs["p_peg_end"].position[:2].copy()
+        self._goto("lock", obs)
 
     def _slid_off(self, obs) -> bool:
         """The corner push has carried the peg across the surface without it going down: the dip was
@@ -440,7 +520,9 @@ class Kpam2Agent:
         twist[3:] = _clip_norm(twist[3:], c.insert_max_rot_speed)
         # Not 1 mm further down after 3 s: standing on the rim (or stuck at the entrance): search again.
         stuck_on_top = self._elapsed(obs) > 3.0 and obs["p_peg_end"].position[2] > self.insert_z0 - 0.001
-        if obs["p_peg_end"].position[2] > self.z_contact + 0.004 or stuck_on_top:
+        if stuck_on_top and not self.retried:
+            self._retry_line(obs)
+        elif obs["p_peg_end"].position[2] > self.z_contact + 0.004 or stuck_on_top:
             self._next_pass(obs)
         return twist
 
