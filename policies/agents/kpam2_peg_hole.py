@@ -100,6 +100,7 @@ class Kpam2Config:
     center_dwell: float = 0.3  # s pressed at each step before its depth is read
     center_gain: float = 0.00003  # m deeper than the best so far that counts as towards the middle
     center_max_steps: int = 6
+    center_reach: float = 0.0001  # m from a step's target where it counts as reached
     center_step_time: float = 1.0  # s: a step friction keeps short of its target is read where it stopped
     straighten_rate_deg: float = 4.0  # deg/s
     straighten_extra_time: float = 2.0  # s past upright that the rotation may take to settle before inserting
@@ -409,7 +410,7 @@ class Kpam2Agent:
         z = float(obs["p_peg_end"].position[2])
         if z < self.dip_surface_z - c.lock_min_descent:  # caught deep in the opening
             self._end_center(obs)
-        elif ((np.linalg.norm(target - obs["p_peg_end"].position[:2]) < 1e-4 and self._elapsed(obs) > c.center_dwell)
+        elif ((np.linalg.norm(target - obs["p_peg_end"].position[:2]) < c.center_reach and self._elapsed(obs) > c.center_dwell)
               or self._elapsed(obs) > c.center_step_time):
             if self.center_done:
                 self._end_center(obs)
