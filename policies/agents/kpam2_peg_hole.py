@@ -92,7 +92,7 @@ class Kpam2Config:
     chamfer_push: float = 3.0  # N, sideways and down each, on a chamfer
     sink_time: float = 0.3  # s: after a dip, press straight down so the lowest point sinks below the rim
     # A dip that stays shallower than center_below after the sink is the lowest point at the opening's side,
-    # the end held up by the surface beside it (round pegs: 43 of 91 locks slid off from such dips, at
+    # the end held up by the surface beside it (round pegs: 43 of 98 locks slid off from such dips, at
     # 0-0.36 mm). Across the line the depth grows towards the opening's middle and falls away from it:
     # step along n while it grows, then lock.
     center_below: float = 0.0004  # m below the surface before the dip
