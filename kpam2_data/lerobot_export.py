@@ -35,7 +35,7 @@ import numpy as np
 from kpam2_data.lerobot_env import offline_quiet_lerobot
 from kpam2_data.mcap_format import TrialFileError, TrialInfo, find_trial_files, read_trial_info
 from kpam2_data.state import WRENCH_NAMES
-from kpam2_data.tasks import TaskError, TaskSpec, task_spec
+from kpam2_data.tasks import LEGACY_TASK, TaskError, TaskSpec, task_of, task_spec
 from kpam2_data.trial_arrays import load_vectors
 
 EXIT_USAGE = 2
@@ -45,14 +45,6 @@ STATE_KEY, ENV_KEY, ACTION_KEY = "observation.state", "observation.environment_s
 
 class ExportError(Exception):
     """One-line reason why the export cannot go on."""
-
-
-#: the task of a trial file whose metadata names none (recorded before the task layer).
-LEGACY_TASK = "peg_hole"
-
-
-def trial_task(trial: dict) -> str:
-    return trial.get("task") or LEGACY_TASK
 
 
 def features(spec: TaskSpec | None = None) -> dict:
@@ -65,7 +57,7 @@ def features(spec: TaskSpec | None = None) -> dict:
 
 
 def task_text(trial: dict) -> str:
-    return task_spec(trial_task(trial)).instruction.format(category=trial.get("category", "?"))
+    return task_spec(task_of(trial)).instruction.format(category=trial.get("category", "?"))
 
 
 def trial_files(runs: list[str]) -> list[Path]:
@@ -101,7 +93,7 @@ def select_trials(files: list[Path], task=None, category=None, agent=None, split
         t = info.trial
         if info.status != "success":
             skip(info.status)
-        elif (task and trial_task(t) != task) or (category and t.get("category") != category) \
+        elif (task and task_of(t) != task) or (category and t.get("category") != category) \
                 or (agent and t.get("agent") != agent):
             skip("filtered out")
         elif split and (t.get("instance") or {}).get("split") != split:
@@ -151,7 +143,7 @@ def dataset_task(selected: Selected, task: str | None) -> TaskSpec:
     """The one task of the dataset: ``task`` if given, else that of every selected trial."""
     tasks: dict[str, int] = {}
     for info in selected.infos:
-        tasks[trial_task(info.trial)] = tasks.get(trial_task(info.trial), 0) + 1
+        tasks[task_of(info.trial)] = tasks.get(task_of(info.trial), 0) + 1
     if task is None and len(tasks) > 1:
         held = ", ".join(f"{n} {name}" for name, n in sorted(tasks.items()))
         raise ExportError(f"a dataset holds one task, the selected trials hold several ({held}): "

@@ -13,6 +13,8 @@ from typing import Callable
 
 import numpy as np
 
+from kpam2_data.tasks import task_of
+
 #: bump when the metrics change: every cache is recomputed and outcome metrics of another version are ignored.
 METRICS_VERSION = 5
 #: |force| of the keypoint wrench above which the tool is "in contact" (N). The tared virtual sensor
@@ -28,7 +30,6 @@ SURFACE_BAND_M = 0.003
 #: window of the moving mean whose least value says how far the normal force sagged while wiping (s):
 #: long enough to ignore a single noisy tick, short enough to catch a lift of the felt.
 FORCE_WINDOW_S = 0.05
-LEGACY_TASK = "peg_hole"  # the task of a file whose metadata names none (recorded before the task layer)
 
 _TASK_METRICS: dict[str, Callable] = {}
 
@@ -66,7 +67,7 @@ def trial_metrics(arrays) -> dict:
         "first_contact_s": float(arrays.t[np.argmax(contact)]) if contact.any() else None,
         "last_phase": arrays.phases[-1][1] if arrays.phases else None,
     }
-    task = arrays.info.trial.get("task") or LEGACY_TASK
+    task = task_of(arrays.info.trial)
     return generic | (_TASK_METRICS[task](arrays) if task in _TASK_METRICS else {})
 
 

@@ -40,7 +40,8 @@ from kpam2_data.mcap_format import TrialFileError, trial_stem
 from kpam2_data.tasks import TaskError
 from kpam2_data.trial_arrays import TrialArrays, load_trial
 from reports.robot_model import PandaModel, Primitive, frame_poses, load_panda
-from reports.tasks import LEGACY_TASK, ReportTask, Solids, keypoint_frames, report_task, task_of
+from kpam2_data.tasks import LEGACY_TASK, task_of
+from reports.tasks import ReportTask, Solids, keypoint_frames, report_task
 
 TIMELINE = "sim_time"
 FORCE_ARROW_M_PER_N = 0.005  # 10 N draws as 5 cm

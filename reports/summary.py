@@ -8,7 +8,8 @@ import pandas as pd
 
 from kpam2_data.tasks import TaskError, task_spec
 from reports.columns import GROUP
-from reports.tasks import LEGACY_TASK, report_task_or_generic
+from kpam2_data.tasks import LEGACY_TASK
+from reports.tasks import report_task_or_generic
 
 
 def wilson_interval(failures: int, trials: int, z: float = 1.96) -> tuple[float, float]:

@@ -9,7 +9,8 @@ import numpy as np
 import pandas as pd
 
 from kpam2_data.mcap_format import TrialInfo
-from reports.tasks import report_task, report_task_names, task_of
+from kpam2_data.tasks import task_of
+from reports.tasks import report_task, report_task_names
 
 #: columns every frame has, in this order, before the flattened metadata.
 LEAD_COLUMNS = ("file", "status", "success", "reason", "task", "category", "agent", "seed", "index",

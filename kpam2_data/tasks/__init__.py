@@ -100,6 +100,15 @@ def task_spec(name: str) -> TaskSpec:
         raise TaskError(f"unknown task '{name}' (known: {', '.join(task_names())})") from None
 
 
+#: the task of a trial file whose metadata names none (recorded before the task layer).
+LEGACY_TASK = "peg_hole"
+
+
+def task_of(trial_meta: dict) -> str:
+    """The task a trial's metadata names: ``LEGACY_TASK`` for a file from before the task layer."""
+    return trial_meta.get("task") or LEGACY_TASK
+
+
 def all_reasons() -> tuple[str, ...]:
     """Every task's reasons, each once: peg-hole's order first (the registry's order after)."""
     seen: dict[str, None] = {}

@@ -1,5 +1,5 @@
 """The per-task parts of ``kpam2-report`` and ``kpam2-replay``, registered by task name and chosen by
-the ``task`` of a trial's metadata (files from before the task layer name none: ``LEGACY_TASK``).
+the ``task`` of a trial's metadata (``kpam2_data.tasks.task_of``: files from before the task layer name none).
 
 A report task (``ReportTask``) gives, from a decoded trial (``kpam2_data.trial_arrays.TrialArrays``; its
 metrics are ``kpam2_data.trial_metrics``, which the recorder computes too), the replay's static
@@ -19,7 +19,7 @@ import pandas as pd
 
 from kpam2_data.tasks import TaskError, TaskSpec, task_spec
 from kpam2_data.trial_arrays import TrialArrays
-from kpam2_data.trial_metrics import CONTACT_FORCE_N, LEGACY_TASK, thin, tick_period  # noqa: F401  (re-exported)
+from kpam2_data.trial_metrics import CONTACT_FORCE_N
 from reports.columns import per_group, present, stat
 
 #: at most this many trials in a progress-over-time plot.
@@ -47,10 +47,6 @@ class Curve:
     scale: float  # multiply the cached values to show them in ``ylabel``'s unit
     title: str
     stem: str  # figure file stem
-
-
-def task_of(trial_meta: dict) -> str:
-    return trial_meta.get("task") or LEGACY_TASK
 
 
 def keypoint_frames(spec: TaskSpec) -> dict[str, tuple[str, str]]:
