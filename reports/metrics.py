@@ -16,20 +16,13 @@ from collections.abc import Iterable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
-import numpy as np
 from tqdm import tqdm
 
 from kpam2_data.mcap_format import TrialFileError
-from kpam2_data.trial_arrays import TrialArrays, load_trial
-from kpam2_data.trial_metrics import (CONTACT_FORCE_N, METRICS_VERSION, SURFACE_BAND_M,  # noqa: F401  (re-exported)
-                                      closest_axis_approach, trial_metrics)
+from kpam2_data.trial_arrays import load_trial
+from kpam2_data.trial_metrics import METRICS_VERSION, trial_metrics
 
 CACHE_SUFFIX = ".metrics.json"
-
-
-def contact_metrics(arrays: TrialArrays) -> dict:
-    """The metrics of one decoded trial (``kpam2_data.trial_metrics``)."""
-    return trial_metrics(arrays)
 
 
 def cache_path(path: Path) -> Path:
@@ -72,7 +65,7 @@ def compute_metrics(path: Path) -> dict:
     except FileNotFoundError:
         return gone
     try:
-        metrics = contact_metrics(load_trial(path))
+        metrics = trial_metrics(load_trial(path))
     except TrialFileError as err:
         metrics = {"error": str(err)}
     except Exception as err:  # noqa: BLE001 - damaged data the decoder did not foresee: listed, never fatal

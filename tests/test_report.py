@@ -19,9 +19,10 @@ from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 
 from kpam2_data.mcap_format import read_trial_info
+from kpam2_data.trial_metrics import SURFACE_BAND_M
 from recorders.cli import main as record_main
 from reports.cli import main as report_main
-from reports.metrics import SURFACE_BAND_M, cache_path
+from reports.metrics import cache_path
 from reports.report import build_report
 from reports.summary import wilson_interval
 from reports.trials_table import flatten
@@ -384,7 +385,7 @@ def test_closest_approach_is_empty_when_the_tip_never_came_down(runs, tmp_path):
 
 
 def test_closest_approach_counts_only_ticks_at_most_3mm_above_the_top():
-    from reports.metrics import closest_axis_approach
+    from kpam2_data.trial_metrics import closest_axis_approach
 
     assert SURFACE_BAND_M == 0.003
     tips = np.array([[0.0001, 0.0, 0.0031],  # nearest the axis, but 3.1 mm above the top: not counted
@@ -415,7 +416,8 @@ def test_last_phase_prefers_the_outcome_and_no_failures_say_so():
 
 
 def test_wiping_force_statistics_are_over_whole_windows_and_all_samples():
-    from reports.tasks.wiping import min_moving_mean, pooled_mean_std
+    from kpam2_data.trial_metrics import min_moving_mean
+    from reports.tasks.wiping import pooled_mean_std
 
     force = np.array([10.0, 10.0, 1.0, 10.0, 10.0, 10.0, 0.0, 4.0])
     wiping = np.array([True, True, True, True, True, True, False, True])
@@ -511,7 +513,8 @@ def test_the_recorders_metrics_are_the_decoded_ones_and_a_fresh_report_decodes_n
     """The recorder writes the report's metrics into the outcome from the ticks it wrote; decoding the
     same file gives the very same numbers, so a report of fresh files reads only metadata."""
     from kpam2_data.trial_arrays import load_trial
-    from reports.metrics import contact_metrics, recorded_metrics
+    from kpam2_data.trial_metrics import trial_metrics
+    from reports.metrics import recorded_metrics
     from reports.report import build_report
 
     root = tmp_path / "runs"
@@ -523,7 +526,7 @@ def test_the_recorders_metrics_are_the_decoded_ones_and_a_fresh_report_decodes_n
     assert len(files) == 3
     for f in files:
         recorded = recorded_metrics(read_trial_info(f).outcome)
-        assert recorded is not None and recorded == contact_metrics(load_trial(f)), f.name
+        assert recorded is not None and recorded == trial_metrics(load_trial(f)), f.name
     result = build_report([root], tmp_path / "report", progress=False)
     assert result.trials == 3 and result.metrics_computed == 0 and not list(root.glob("*.metrics.json"))
     df = pd.read_csv(tmp_path / "report" / "trials.csv")

@@ -9,7 +9,7 @@ import pandas as pd
 from kpam2_data.fixture import hole_fixture_boxes, peg_solid
 from kpam2_data.mcap_format import TrialFileError
 from kpam2_data.trial_arrays import TrialArrays
-from kpam2_data.trial_metrics import SURFACE_BAND_M, closest_axis_approach  # noqa: F401  (re-exported)
+from kpam2_data.trial_metrics import SURFACE_BAND_M
 from reports.columns import number, per_group, present, stat
 from reports.tasks import CONTACT_FORCE_N, CURVE_SAMPLE, Curve, ReportTask, Solids, contact_columns, register_report_task
 

@@ -14,7 +14,7 @@ from kpam2_data.trial_arrays import TrialArrays
 from kpam2_data.wiping import board_box, eraser_boxes, erase, ink_cells
 from reports import summary
 from reports.columns import number, per_group, present, stat
-from kpam2_data.trial_metrics import FORCE_WINDOW_S, min_moving_mean  # noqa: F401  (re-exported)
+from kpam2_data.trial_metrics import FORCE_WINDOW_S
 from reports.tasks import Curve, ReportTask, Solids, register_report_task
 
 #: board tilt bins (deg) of the failure-by-tilt table: level-ish, moderate, steep within the 10-degree range.
