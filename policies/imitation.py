@@ -332,7 +332,6 @@ def main(argv: list[str] | None = None) -> int:
             raise TrainError(f"--device {args.device}: expected auto, cpu or cuda")
         options = dict(_parse_option(o) for o in args.option)
         accelerator = make_accelerator(args.device)
-        device = run_device(args.device, accelerator)
         model_dir = train(dataset, args.policy, args.steps, out, args.batch_size, args.seed, args.device, options,
                           args.save_every, progress=not args.quiet, accelerator=accelerator)
     except TrainError as err:
@@ -344,7 +343,7 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     if accelerator.is_main_process:
         n = accelerator.num_processes
-        print(f"kpam2-train: {args.policy} trained {args.steps} steps on {device}"
+        print(f"kpam2-train: {args.policy} trained {args.steps} steps on {accelerator.device.type}"
               f"{f' in {n} processes (batch {args.batch_size} each)' if n > 1 else ''} -> {model_dir}")
         print(f"  evaluate: kpam2-record --agent lerobot:{model_dir} ...")
     return 0
