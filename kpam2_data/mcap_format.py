@@ -341,6 +341,11 @@ def _check_fields(record: dict, types: dict, where: str, name: str) -> None:
             raise TrialFileError(f"{where}: {name} field {key!r} is a {type(value).__name__} (damaged file)")
 
 
+def part_path(path: str | os.PathLike) -> Path:
+    """Where a trial file is written until it is whole: ``<path>.part`` (renamed to ``<path>`` when done)."""
+    return Path(str(path) + ".part")
+
+
 def _ns(t: float) -> int:
     t = float(t)
     if not (math.isfinite(t) and t >= 0.0):
@@ -371,7 +376,7 @@ class TrialWriter:
         self.topics = {**TOPICS, **{t: TASK_TOPICS[t] for t in extra_topics}}
         self.progress = progress
         self.path = Path(path)
-        self.part_path = Path(str(self.path) + ".part")
+        self.part_path = part_path(self.path)
         meta = dict(trial_metadata)
         if "schema_version" in meta and str(meta.pop("schema_version")) != SCHEMA_VERSION:
             raise ValueError(f"trial_metadata['schema_version'] must be {SCHEMA_VERSION!r} if given")

@@ -263,12 +263,14 @@ def summarize(out: Path) -> str:
 def pending_trials(out: Path, config, seed: int, trials: int) -> list[tuple[int, Path]]:
     """The trials of the batch still to run: a finished file is kept (resume without duplicating), a
     ``.part`` left by a killed run is removed and its trial redone."""
+    from kpam2_data.mcap_format import part_path
+
     todo = []
     for i in range(trials):
         path = trial_path(out, config, seed, i)
         if path.exists():
             continue
-        part = Path(str(path) + ".part")
+        part = part_path(path)
         if part.exists():
             part.unlink()
         todo.append((i, path))

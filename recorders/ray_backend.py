@@ -106,7 +106,9 @@ def record_trial(config, instances, seed: int, index: int, name: str) -> tuple[d
 
 
 def write_atomic(path: Path, data: bytes) -> None:
-    part = Path(str(path) + ".part")
+    from kpam2_data.mcap_format import part_path
+
+    part = part_path(path)
     part.write_bytes(data)
     os.replace(part, path)
 
