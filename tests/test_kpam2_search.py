@@ -1,5 +1,5 @@
-"""The peg-hole kpam2 agent's decisions after a dip and on the rim, driven tick by tick with scripted keypoint
-heights (what the agent reads), at its 100 Hz.
+"""The peg-hole kpam2 agent's decisions after a dip and on the rim, and its limits in contact, driven tick by
+tick with scripted keypoint heights and wrenches (what the agent reads), at its 100 Hz.
 
 The trials in DART are what show these steps pay (round pegs, seed 1100 and 1200 training trials: 16/56 failed
 before them, 8/56 after); these tests pin the decisions themselves: where the centring steps go and where it
@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from kpam2_data import se3
 from kpam2_data.keypoints import OrientedKeypoint
 from kpam2_data.state import KeypointObservation
 from policies.agents import make_agent
@@ -19,10 +20,10 @@ DT = 0.01
 PRESS = 3.0  # N, the search's press force: the scripted surface pushes back with it
 
 
-def _obs(t: float, p: np.ndarray, R: np.ndarray, fz: float = PRESS) -> KeypointObservation:
+def _obs(t: float, p: np.ndarray, R: np.ndarray, fz: float = PRESS, wrench=None) -> KeypointObservation:
+    wrench = np.array([0.0, 0.0, fz, 0.0, 0.0, 0.0]) if wrench is None else np.asarray(wrench, dtype=float)
     return KeypointObservation(t, {"p_peg_end": OrientedKeypoint("p_peg_end", p.copy(), R.copy()),
-                                   "p_hole_top": OrientedKeypoint("p_hole_top", np.zeros(3), np.eye(3))},
-                               np.array([0.0, 0.0, fz, 0.0, 0.0, 0.0]))
+                                   "p_hole_top": OrientedKeypoint("p_hole_top", np.zeros(3), np.eye(3))}, wrench)
 
 
 def _searching_agent(p0: np.ndarray):
@@ -100,3 +101,76 @@ def test_a_peg_stuck_on_the_rim_searches_its_own_line_once_then_the_next():
     agent._goto("insert", _obs(t, p, agent.R_tilt))
     _run(agent, p, lambda q: 0.0, t, lambda a: a.phase == "approach")
     assert agent.pass_index == 1 and agent.line_override is None and not agent.retried
+
+
+def test_each_tilt_slows_its_touch_near_its_own_last_touch_height():
+    """Tilted back (the second measurement), the keypoint lands up to 2 e sin(tilt) higher or lower than tilted
+    forwards: that first touch descends slowly all the way from the approach; touches tilted forwards slow
+    down only near the height of the last forward touch."""
+    agent = make_agent("kpam2")
+    c = agent.config
+    p = np.array([0.05, 0.05, 0.0025])
+    agent.reset(_obs(0.0, p, agent.R_tilt, fz=0.0))
+    agent.z_contact, agent.r_contact = 0.0, 0.006 * agent.d  # past the first measurement
+    agent.R_search = agent.R_tilt_back
+    agent._goto("touch", _obs(0.0, p, agent.R_tilt_back, fz=0.0))
+    assert agent.act(_obs(0.01, p, agent.R_tilt_back, fz=0.0)).twist[2] == pytest.approx(-c.touch_slow_speed)
+    agent.r_back = -0.006 * agent.d  # past both: a slide's touch, 2.5 mm above the last forward touch
+    agent.R_search = agent.R_tilt
+    assert agent.act(_obs(0.02, p, agent.R_tilt, fz=0.0)).twist[2] == pytest.approx(-c.touch_speed)
+    p[2] = 0.001
+    assert agent.act(_obs(0.03, p, agent.R_tilt, fz=0.0)).twist[2] == pytest.approx(-c.touch_slow_speed)
+
+
+def test_a_slide_that_loses_its_support_stops_sideways_and_holds_up():
+    """Dragged on while the lowest point drops into a narrow port, it struck the far wall at 10 mm/s."""
+    p = np.array([0.01, 0.0, 0.0])
+    agent = _searching_agent(p)
+    c = agent.config
+    agent._goto("slide", _obs(0.0, p, agent.R_tilt))
+    for k in range(1, 20):
+        twist = agent.act(_obs(k * DT, p, agent.R_tilt)).twist
+    assert float(twist[:3] @ agent.d) == pytest.approx(-c.slide_speed)  # sliding along -d
+    twist = agent.act(_obs(0.2, p, agent.R_tilt, fz=0.0)).twist  # the surface under the lowest point is gone
+    np.testing.assert_allclose(twist[:2], 0.0)
+    assert twist[2] == pytest.approx(c.touch_slow_speed)
+
+
+def test_straightening_pushes_into_the_corner_no_faster_down_than_its_limit():
+    """On a chamfer the corner push wants 3 N down; with the end sinking freely into the bore (no vertical
+    force) it must not chase that force down while the peg is still tilted."""
+    p = np.array([0.0, 0.0, -0.001])
+    agent = _searching_agent(p)
+    agent.r_contact = np.zeros(3)  # rotate about the keypoint itself: the twist is the corner push alone
+    agent.on_chamfer, agent.lock_start = True, p[:2].copy()
+    agent.f_filtered = np.zeros(6)
+    agent._goto("straighten", _obs(0.0, p, agent.R_tilt, fz=0.0))
+    twist = agent.act(_obs(0.01, p, agent.R_tilt, fz=0.0)).twist
+    assert twist[2] == pytest.approx(-agent.config.straighten_max_descent)
+
+
+def test_the_insertion_turns_its_yaw_with_a_steady_yaw_torque_up_to_its_bound():
+    p = np.array([0.0, 0.0, -0.002])
+    agent = _searching_agent(p)
+    c = agent.config
+    agent._goto("insert", _obs(0.0, p, np.eye(3)))
+    wrench = [0.0, 0.0, c.insert_force, 0.0, 0.0, 0.02]  # pressed on the chamfer, its yaw torque 0.02 N m
+    agent.act(_obs(0.0, p, np.eye(3), wrench=wrench))
+    yaws = []
+    for k in range(1, 1001):
+        agent.act(_obs(k * DT, p, np.eye(3), wrench=wrench))
+        yaws.append(float(se3.so3_log(agent.R_hold)[2]))
+    assert 0.0 < yaws[99] < yaws[199]  # turning with the torque
+    assert yaws[-1] == pytest.approx(np.deg2rad(c.insert_align_max_deg), rel=1e-6)  # and no further than its bound
+    np.testing.assert_allclose(se3.so3_log(agent.R_hold)[:2], 0.0, atol=1e-12)  # yaw only
+
+
+def test_an_approach_from_below_its_height_rises_before_it_moves_or_turns():
+    """A plug whose end is still in the port's mouth (its insert gave up) must not turn towards the search's
+    tilt or move sideways before it is clear of the surface."""
+    p = np.array([0.0, 0.0, 0.0])
+    agent = _searching_agent(p)
+    agent._goto("approach", _obs(0.0, p, np.eye(3)))
+    twist = agent.act(_obs(0.01, p, np.eye(3), fz=0.0)).twist
+    np.testing.assert_allclose(twist[[0, 1, 3, 4, 5]], 0.0)
+    assert twist[2] > 0.0

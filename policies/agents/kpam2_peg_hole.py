@@ -36,8 +36,10 @@ Strategy, each step a phase:
 7. ``insert``: push down under compliance in every other direction (translation and rotation, about
    the tip centre), no faster than ``insert_speed``, the lateral anchor circling by a tenth of a
    millimetre and following the peg (a chamfer carries it to the bore), with periodic feed-forward
-   pushes. A peg that stands on the rim (not 1 mm down in 3 s) is within a millimetre or two of the bore:
-   the same line is searched again once, from just outside where it stands, before the next line.
+   pushes; the held yaw turns on with the contact's yaw torque, which a spring alone only yields to part of
+   the way (a square peg's yaw must be within about clearance / side). A peg that stands on the rim
+   (not 1 mm down in 3 s) is within a millimetre or two of the bore: the same line is searched again
+   once, from just outside where it stands, before the next line.
 Every press (touch, measure, slide, sink, insert) holds the arm up when its support gives way: the arm's
 joint servo, its reference run ahead while pressed, would spring after it and land hard.
 """
@@ -60,6 +62,9 @@ class Kpam2Config:
     corner_direction_deg: float = 225.0  # d, in the nominal x-y plane
     approach_height: float = 0.02  # m above the believed hole top
     approach_tolerance: float = 0.0003  # m from its target where an approach ends
+    # 1/s: moves in free space above the fixture. At position_gain (4/s) a trial spent 6.8 s of its 26 s in
+    # approaches, most of it in the exponential tail of each.
+    approach_gain: float = 8.0
     touch_distance: float = 0.06  # m from the believed centre, on the +d side, where the search begins
     expected_error: float = 0.012  # m: how far past the believed centre a slide goes before it counts as a miss
     pass_spacing: float = 0.002  # m between parallel search lines
@@ -103,6 +108,7 @@ class Kpam2Config:
     center_reach: float = 0.0001  # m from a step's target where it counts as reached
     center_step_time: float = 1.0  # s: a step friction keeps short of its target is read where it stopped
     straighten_rate_deg: float = 4.0  # deg/s
+    straighten_max_descent: float = 0.001  # m/s, the most the push into the corner descends while straightening
     straighten_extra_time: float = 2.0  # s past upright that the rotation may take to settle before inserting
     catch_fraction: float = 0.3  # of the pressing force: a reading below it, with the filtered force above, is a lost support
     overrun_factor: float = 1.5  # the keypoint falling this many times faster than a press may descend is a lost support
@@ -110,8 +116,9 @@ class Kpam2Config:
     push_speed: float = 0.004  # m/s, the most the corner push moves: the peg meets the wall no faster (an
     # uncapped 5 N push ran at 20 mm/s and the wall read 100-170 N for a tick)
     insert_force: float = 6.0  # N
-    insert_speed: float = 0.004  # m/s: the most the insertion descends; faster, a peg a few tenths of a
-    # degree off the axis wedges before the contact torque has turned it
+    insert_speed: float = 0.003  # m/s: the most the insertion descends; faster, a peg a few tenths of a
+    # degree off the axis wedges before the contact torque has turned it (lego training trials, seed 3000:
+    # at 4 mm/s 8 of 40 read one-tick peaks of 33-60 N 8-13 mm deep; at 3 mm/s 6, none over 49 N)
     wall_backoff: float = 0.00002  # m the peg moves back from the hole's corner before it pushes in
     insert_lateral_admittance: float = 0.004  # m/s per N sideways while inserting
     # In the bore, the most the insertion moves sideways and turns: a one-tick wall impulse (42 N) once
@@ -121,6 +128,8 @@ class Kpam2Config:
     insert_max_rot_speed: float = 0.05  # rad/s
     insert_anchor_follow_time: float = 1.0  # s: the lateral anchor of the insertion follows the peg this slowly
     rot_compliance: float = 0.15  # rad per N m of contact torque, in contact with the hole
+    insert_align_rate: float = 0.5  # rad/s per N m: the insertion's held yaw turns with the contact's yaw torque
+    insert_align_max_deg: float = 1.0  # the most it turns from where the insertion began (perception: 0.3 deg)
     insert_dither: float = 0.0001  # m: radius of the small circle the lateral anchor runs while inserting
     insert_dither_hz: float = 2.0
     # A peg stuck on the rim stands within a millimetre or two of the bore: search that line again from
@@ -136,7 +145,7 @@ class Kpam2Config:
     measure_force: float = 5.0  # N pressed while measuring where the contact is
     switch_period: float = 0.5  # s: closed-loop, then feed-forward for feedforward_time
     feedforward_time: float = 0.1  # s
-    feedforward_speed: float = 0.004  # m/s down
+    feedforward_speed: float = 0.004  # m/s down: the push that frees a peg standing on the bore's edge
 
 
 def _clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
@@ -168,7 +177,9 @@ class Kpam2Agent:
         self.c_tip = np.zeros(3)  # centre of the peg's end relative to p_peg_end, in the keypoint frame
         self.R_search = self.R_tilt
         self.R_hold = np.eye(3)
-        self.z_contact = None
+        self.R_insert0 = np.eye(3)
+        self.z_contact = None  # keypoint height at the last touch tilted towards +d (the search's tilt)
+        self.z_contact_back = None  # the same, tilted towards -d (the second measure)
         self.pass_index = 0
         self.samples: list[np.ndarray] = []
         self.tilt = np.deg2rad(self.config.tilt_deg)
@@ -236,9 +247,9 @@ class Kpam2Agent:
     def _elapsed(self, obs) -> float:
         return obs.t - self.phase_start
 
-    def _servo(self, obs, p_target, R_target) -> np.ndarray:
+    def _servo(self, obs, p_target, R_target, gain: float | None = None) -> np.ndarray:
         c = self.config
-        v = c.position_gain * (p_target - obs["p_peg_end"].position)
+        v = (gain or c.position_gain) * (p_target - obs["p_peg_end"].position)
         w = c.rotation_gain * se3.so3_log(R_target @ obs["p_peg_end"].rotation.T)
         return np.concatenate([v, w])
 
@@ -263,12 +274,17 @@ class Kpam2Agent:
         and an uncapped admittance sent it down at 12 mm/s into a 100 N landing."""
         c = self.config
         max_descent = max_descent or c.touch_slow_speed
-        if self.fz_raw < c.catch_fraction * force < self.f_filtered[2] or self.vz < -c.overrun_factor * max_descent:
+        if self._support_lost(force, max_descent):
             # The support just went (a corner off the rim, a brick past its chamfer's foot): the arm's servo,
             # its reference run ahead while pressed, springs after it at 6-20 mm/s and lands with 100-700 N.
             # Hold it up instead, while it falls faster than it may descend.
             return c.touch_slow_speed
         return max(c.admittance * (self.f_filtered[2] - force), -max_descent)
+
+    def _support_lost(self, force: float, max_descent: float) -> bool:
+        """A press of ``force`` has just lost what held it up, or falls faster than it may descend."""
+        c = self.config
+        return self.fz_raw < c.catch_fraction * force < self.f_filtered[2] or self.vz < -c.overrun_factor * max_descent
 
     # --- phases -----------------------------------------------------------------------------------
     def _approach(self, obs):
@@ -278,10 +294,13 @@ class Kpam2Agent:
         else:
             target = self._line_start() - self.r_contact
         target = target + np.array([0.0, 0.0, c.approach_height if self.z_contact is None else self.z_contact + 0.003])
-        twist = self._servo(obs, target, self.R_search)
+        twist = self._servo(obs, target, self.R_search, c.approach_gain)
         if obs["p_peg_end"].position[2] < target[2] - 0.001:
-            twist[:2] = 0.0  # off the surface first: dragged sideways at speed, the lowest point struck edges
-        # Close (0.3 mm: the servo then moves at about 1 mm/s), or the touch starts with the approach's
+            # Off the surface first: dragged sideways at speed, the lowest point struck edges, and a plug
+            # turned towards the tilt while its end was still in the port's mouth levered on it (67 N).
+            twist[:2] = 0.0
+            twist[3:] = 0.0
+        # Close (0.3 mm: the servo then moves at about 2 mm/s), or the touch starts with the approach's
         # speed and lands at 10 mm/s whatever it commands.
         if np.linalg.norm(target - obs["p_peg_end"].position) < c.approach_tolerance and np.linalg.norm(twist[3:]) < c.rotation_gain * 0.01:
             self._goto("touch", obs)
@@ -290,10 +309,19 @@ class Kpam2Agent:
     def _touch(self, obs):
         c = self.config
         twist = self._servo(obs, obs["p_peg_end"].position, self.R_search)
-        slow_below = c.first_slow_height if self.z_contact is None else self.z_contact + c.slow_above
+        # The keypoint's height at touch-down depends on the tilt: tilted the other way, the lowest point is
+        # the opposite one, and the keypoint, off the end's centre by its perception error, lands up to
+        # 2 e sin(tilt) higher or lower (1.3 mm lower read as 60-76 N landings at the slide's first touch).
+        back = self.r_contact is not None and self.r_back is None
+        z_last = self.z_contact_back if back else self.z_contact
+        slow_below = (z_last + c.slow_above if z_last is not None
+                      else np.inf if back  # its first touch tilted back: slow all the way from the approach
+                      else c.first_slow_height)
         twist[2] = -(c.touch_slow_speed if obs["p_peg_end"].position[2] < slow_below else c.touch_speed)
         if self.f_filtered[2] > c.touch_force:
-            if not self.hopping:
+            if back:
+                self.z_contact_back = float(obs["p_peg_end"].position[2])
+            elif not self.hopping:
                 self.z_contact = float(obs["p_peg_end"].position[2])
             self.hopping = False
             self.supported_z = []
@@ -331,6 +359,10 @@ class Kpam2Agent:
         start = self._line_start()
         twist = self._servo(obs, obs["p_peg_end"].position, self.R_tilt)
         twist[:3] = -c.slide_speed * self.d + c.position_gain * float((start - low) @ self.n) * self.n
+        if self._support_lost(c.press_force, c.touch_slow_speed):
+            # The lowest point is over the opening: dragged on as it drops, it struck a narrow port's far
+            # wall at 10 mm/s (56-68 N).
+            twist[:2] = 0.0
         twist[2] = self._press_z(c.press_force)
         resisting = float(self.f_filtered[:3] @ self.d)
         z = float(obs["p_peg_end"].position[2])
@@ -475,8 +507,12 @@ class Kpam2Agent:
         self.tilt = max(0.0, np.deg2rad(c.tilt_deg) - np.deg2rad(c.straighten_rate_deg) * self._elapsed(obs))
         R_target = se3.so3_exp(self.u * self.tilt)
         twist = self._compliant_servo(obs, R_target)
-        # Rotate about the contact point, so the lowest point stays where it is.
-        twist[:3] = -se3.cross(twist[3:], self.r_contact) + self._corner_push(obs)
+        # Rotate about the contact point, so the lowest point stays where it is. The push into the corner
+        # descends slowly: pushed down at 4-5 mm/s while still tilted 3-5 degrees, a peg whose corner was
+        # already in the bore sank into it and wedged (over 25 N in 18 of 240 trials, up to 65 N).
+        push = self._corner_push(obs)
+        push[2] = max(push[2], -c.straighten_max_descent)
+        twist[:3] = -se3.cross(twist[3:], self.r_contact) + push
         if self._slid_off(obs):
             return twist
         upright = np.linalg.norm(se3.so3_log(obs["p_peg_end"].rotation)[:2]) < np.deg2rad(0.3)
@@ -486,6 +522,18 @@ class Kpam2Agent:
             self.insert_anchor = None
             self._goto("insert", obs)
         return twist
+
+    def _align_yaw(self, obs) -> None:
+        """Turn the held orientation's yaw on towards where the contact's yaw torque vanishes: a spring about a
+        fixed orientation only yields part of the way. A square brick 0.3 degrees off in yaw (its clearance
+        allows 0.18) stood on the bore's edge under a 7 N press for 17 s, the chamfer's 0.02 N m turning the
+        spring by a tenth of a degree. Only yaw: the weight's torque has none, and tilt torques are the press's
+        own on an edge, about the wrong point (integrated, they left lego 0.4-0.5 degrees tilted in the bore and
+        wedging as before)."""
+        c = self.config
+        yaw = c.insert_align_rate * float(self._tip_wrench(obs)[5]) / self.rate_hz
+        turned = se3.so3_log(se3.so3_exp(np.array([0.0, 0.0, yaw])) @ self.R_hold @ self.R_insert0.T)
+        self.R_hold = se3.so3_exp(_clip_norm(turned, np.deg2rad(c.insert_align_max_deg))) @ self.R_insert0
 
     def _insert(self, obs):
         c = self.config
@@ -503,6 +551,7 @@ class Kpam2Agent:
             # Off the walls by a hair: flush against them the peg catches on the edges at the rim.
             self.insert_anchor = obs["p_peg_end"].position[:2] - c.wall_backoff * self.d[:2]
             self.R_hold = obs["p_peg_end"].rotation.copy()
+            self.R_insert0 = self.R_hold.copy()
             self.insert_z0 = float(obs["p_peg_end"].position[2])
         else:
             # The anchor follows the peg (less its circle): a chamfer that pushes the peg towards the bore
@@ -516,6 +565,7 @@ class Kpam2Agent:
         twist[2] = self._press_z(c.insert_force, c.insert_speed)
         # Yield to the contact torque about the tip centre around the orientation the insertion began
         # with (straightened against the walls), not the perceived axis, off by the perception's error.
+        self._align_yaw(obs)
         twist[3:] = self._compliant_servo(obs, self.R_hold)[3:]
         twist[:2] = _clip_norm(twist[:2], c.insert_max_lateral_speed)
         twist[3:] = _clip_norm(twist[3:], c.insert_max_rot_speed)
