@@ -63,8 +63,7 @@ def capture(skeletons, T_world_camera: np.ndarray, config: DepthCameraConfig, rn
     detector = dart.collision.BulletCollisionDetector()
     group = detector.createCollisionGroup()
     for skeleton in skeletons:
-        for i in range(skeleton.getNumBodyNodes()):
-            group.addShapeFramesOf(skeleton.getBodyNode(i))
+        group.addShapeFramesOf(skeleton)
     origin = np.asarray(T_world_camera, dtype=float)[:3, 3]
     directions = pixel_rays(config) @ np.asarray(T_world_camera, dtype=float)[:3, :3].T
     option, result = dart.collision.RaycastOption(), dart.collision.RaycastResult()
