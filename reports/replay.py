@@ -37,10 +37,9 @@ from tqdm import tqdm
 
 from kpam2_data import se3
 from kpam2_data.mcap_format import TrialFileError, trial_stem
-from kpam2_data.tasks import TaskError
+from kpam2_data.tasks import LEGACY_TASK, TaskError, task_of
 from kpam2_data.trial_arrays import TrialArrays, load_trial
 from reports.robot_model import PandaModel, Primitive, frame_poses, load_panda
-from kpam2_data.tasks import LEGACY_TASK, task_of
 from reports.tasks import ReportTask, Solids, keypoint_frames, report_task
 
 TIMELINE = "sim_time"

@@ -14,11 +14,11 @@ from pathlib import Path
 import pandas as pd
 
 from kpam2_data.mcap_format import TrialInfo
+from kpam2_data.tasks import LEGACY_TASK
 from reports import plots, summary
 from reports.collect import Unreadable, find_trial_files, read_infos
 from reports.metrics import metrics_for
 from reports.render import Section, write_html, write_markdown
-from kpam2_data.tasks import LEGACY_TASK
 from reports.tasks import ReportTask, report_task_or_generic
 from reports.trials_table import trial_row, trials_frame, write_tables
 

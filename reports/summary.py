@@ -6,9 +6,8 @@ import math
 
 import pandas as pd
 
-from kpam2_data.tasks import TaskError, task_spec
+from kpam2_data.tasks import LEGACY_TASK, TaskError, task_spec
 from reports.columns import GROUP
-from kpam2_data.tasks import LEGACY_TASK
 from reports.tasks import report_task_or_generic
 
 

@@ -9,9 +9,9 @@ import pandas as pd
 from kpam2_data.fixture import hole_fixture_boxes, peg_solid
 from kpam2_data.mcap_format import TrialFileError
 from kpam2_data.trial_arrays import TrialArrays
-from kpam2_data.trial_metrics import SURFACE_BAND_M
+from kpam2_data.trial_metrics import CONTACT_FORCE_N, SURFACE_BAND_M
 from reports.columns import number, per_group, present, stat
-from reports.tasks import CONTACT_FORCE_N, CURVE_SAMPLE, Curve, ReportTask, Solids, contact_columns, register_report_task
+from reports.tasks import CURVE_SAMPLE, Curve, ReportTask, Solids, contact_columns, register_report_task
 
 PEG_COLOR = (50, 100, 230)
 FIXTURE_COLOR = (205, 75, 75)
