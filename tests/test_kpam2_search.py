@@ -174,3 +174,18 @@ def test_an_approach_from_below_its_height_rises_before_it_moves_or_turns():
     twist = agent.act(_obs(0.01, p, np.eye(3), fz=0.0)).twist
     np.testing.assert_allclose(twist[[0, 1, 3, 4, 5]], 0.0)
     assert twist[2] > 0.0
+
+
+def test_approaches_move_faster_than_any_phase_in_contact():
+    """Free space above the fixture: up to approach_max_speed; every phase that can touch: at most max_speed."""
+    p = np.array([0.05, 0.05, 0.03])
+    agent = _searching_agent(p)
+    c = agent.config
+    assert c.approach_max_speed > c.max_speed
+    agent._goto("approach", _obs(0.0, p, agent.R_tilt))  # its target, the line start, is 7 cm away
+    fast = agent.act(_obs(0.01, p, agent.R_tilt, fz=0.0))
+    assert np.linalg.norm(fast.twist[:3]) == pytest.approx(c.approach_max_speed)
+    agent._goto("hop", _obs(0.02, p, agent.R_tilt))
+    agent.hop_target = p + [0.05, 0.0, 0.0]
+    held = agent.act(_obs(0.03, p, agent.R_tilt, fz=0.0))
+    assert np.linalg.norm(held.twist[:3]) == pytest.approx(c.max_speed)

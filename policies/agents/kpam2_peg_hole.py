@@ -65,6 +65,9 @@ class Kpam2Config:
     # 1/s: moves in free space above the fixture. At position_gain (4/s) a trial spent 6.8 s of its 26 s in
     # approaches, most of it in the exponential tail of each.
     approach_gain: float = 8.0
+    # m/s, approaches only: they run in free space above the fixture, every other phase can touch and is held
+    # to max_speed. At max_speed a successful trial spent about 5.8 s in its three approaches; this saves 1.4 s.
+    approach_max_speed: float = 0.06
     touch_distance: float = 0.06  # m from the believed centre, on the +d side, where the search begins
     expected_error: float = 0.012  # m: how far past the believed centre a slide goes before it counts as a miss
     pass_spacing: float = 0.002  # m between parallel search lines
@@ -223,7 +226,7 @@ class Kpam2Agent:
         t1, z1 = self.z_history[-1]
         self.vz = (z1 - z0) / (t1 - t0) if t1 > t0 else 0.0
         twist = getattr(self, f"_{self.phase}")(obs)
-        twist[:3] = _clip_norm(twist[:3], c.max_speed)
+        twist[:3] = _clip_norm(twist[:3], c.approach_max_speed if self.phase == "approach" else c.max_speed)
         twist[3:] = _clip_norm(twist[3:], c.max_rot_speed)
         return AgentOutput(twist, self.phase)
 
