@@ -70,7 +70,13 @@ class Kpam2Config:
     approach_max_speed: float = 0.06
     touch_distance: float = 0.06  # m from the believed centre, on the +d side, where the search begins
     expected_error: float = 0.012  # m: how far past the believed centre a slide goes before it counts as a miss
-    pass_spacing: float = 0.002  # m between parallel search lines
+    # m between parallel search lines (each costs 6-7 s of the 40). A round end's dip fades a few mm off the
+    # hole's axis (round_12 lines 3-4 mm off it crossed with no dip), so only a line near the axis finds it,
+    # and with a believed centre 6-7 mm off (5 mm of perception error) five lines at 2 mm reached 4 mm out.
+    # At 3 mm five lines reach 6 mm and no point is more than 1.5 mm from a line. Training batches, printed:
+    # seed 3100 0/40 failed (2 mm: 3/40), seed 3000 5/40 (2 mm, before the faster approaches: 6/40); lego and
+    # usb, seed 3000: the same trials as at 2 mm.
+    pass_spacing: float = 0.003
     max_passes: int = 9
     touch_speed: float = 0.008  # m/s
     touch_slow_speed: float = 0.003  # m/s near the surface: at 8 mm/s a stiff arm's touch-down read 100-170 N
