@@ -43,3 +43,22 @@ def test_report_parts_follow_the_spec(task):
 def test_wiping_exports_twist_then_wrench():
     names = features(task_spec("wiping"))["action"]["names"]
     assert len(names) == 12 and names[0] == "twist.vx" and names[6] == "wrench_cmd.fx"
+
+
+def _peg_hole_end(depths: list[tuple[float, float]]) -> tuple[str, str]:
+    """The peg-hole judge's verdict at the end of a trial whose ticks left ``depths`` (time, depth)."""
+    from sim_dart.tasks import Evaluation, make_sim_task
+
+    task = make_sim_task("peg_hole")
+    task._depths = [(t, d) for t, d in depths if depths[-1][0] - t <= task.config.jammed_window]
+    return task.end(None, Evaluation(depths[-1][1]), False, 40.0)
+
+
+def test_a_peg_still_going_in_when_time_runs_out_is_no_jam():
+    """Seen in printed trials: 4 of 5 'jammed' failures were descending at 3 mm/s, 0.4-3 mm short."""
+    going = [(39.0 + 0.01 * i, 0.024 + 0.00003 * i) for i in range(101)]  # 3 mm/s to 27 mm
+    reason, detail = _peg_hole_end(going)
+    assert reason == "timeout" and "27.0 mm deep, 3.0 mm deeper" in detail
+    stuck = [(39.0 + 0.01 * i, 0.0243 + 0.000002 * i) for i in range(101)]  # 0.2 mm in its last second
+    assert _peg_hole_end(stuck) == ("jammed", "stuck 24.5 mm deep")
+    assert _peg_hole_end([(40.0, 0.001)])[0] == "timeout"  # not in the hole: a plain timeout

@@ -6,7 +6,8 @@ noisy detection of ``p_hole_top`` and, with the arm at home, of ``p_peg_end`` (a
 not perceived: its grasp is known). Judge, on the true geometry every agent tick: success when the true
 tip is ``success_depth_fraction`` of the hole depth inside the opening; ``missed_hole`` when it is below
 the top surface (deeper than a chamfer) outside the opening; at the end ``jammed`` (in, not deep
-enough) or ``timeout``.
+enough, and no deeper for ``jammed_window``) or ``timeout`` (a peg still going in when the time ran out is
+no jam: at 3 mm/s, 0.4-3 mm short of the success depth, 4 of 5 printed failures were called jammed).
 """
 
 from __future__ import annotations
@@ -31,6 +32,9 @@ SHAPES = {"square": ("side",), "round": ("diameter",), "rect": ("x", "y")}
 @dataclass(frozen=True)
 class PegHoleConfig:
     success_depth_fraction: float = 0.8  # success: the peg tip this fraction of the hole depth inside
+    # At the end, a peg in the hole that went less than jammed_progress deeper in the last jammed_window is jammed.
+    jammed_window: float = 1.0  # s
+    jammed_progress: float = 0.0005  # m
     start_height: float = 0.03  # m: pick-and-place target of the perceived peg above the perceived hole
     hole_x: tuple = (0.45, 0.60)
     hole_y: tuple = (-0.15, 0.15)
@@ -230,6 +234,7 @@ class PegHoleTask(SimTask):
 
     def build(self, setup: PegHoleSetup, q_arm: np.ndarray) -> Scene:
         c = self.config
+        self._depths: list[tuple[float, float]] = []  # (sim time, depth) over the last jammed_window
         detector = c.round_detector if setup.instance.geometry["shape"] == "round" else c.box_detector
         return build_world(setup.instance, setup.T_world_hole, setup.T_hand_peg, q_arm, detector)
 
@@ -237,6 +242,8 @@ class PegHoleTask(SimTask):
         g = setup.instance.geometry
         tip_in_hole = se3.T_inv(setup.T_world_hole) @ scene.tool_in_world()[:, 3]
         depth = float(-tip_in_hole[2])
+        self._depths = [(t, d) for t, d in self._depths if scene.time - t <= self.config.jammed_window]
+        self._depths.append((scene.time, depth))
         in_opening = inside_opening(g, tip_in_hole)
         # Below the top surface and outside the opening (deeper than a chamfer) means beside the fixture.
         below_top_limit = g.get("chamfer", 0.0) + 0.001
@@ -249,6 +256,18 @@ class PegHoleTask(SimTask):
 
     def end(self, setup, last, agent_done, time_limit) -> tuple[str, str]:
         depth = last.progress if last is not None else 0.0
-        if depth > JAMMED_DEPTH:
+        if depth <= JAMMED_DEPTH:
+            return "timeout", f"{time_limit:.0f} s passed"
+        gained = progress_over(self._depths, self.config.jammed_window)
+        if gained < self.config.jammed_progress:
             return "jammed", f"stuck {depth * 1000:.1f} mm deep"
-        return "timeout", f"{time_limit:.0f} s passed"
+        return "timeout", f"{time_limit:.0f} s passed {depth * 1000:.1f} mm deep, {gained * 1000:.1f} mm deeper in its last {self.config.jammed_window:g} s"
+
+
+def progress_over(depths: list[tuple[float, float]], window: float) -> float:
+    """How much deeper (m) the peg went over the last ``window`` of ``(time, depth)`` samples; a history
+    shorter than the window (a trial that ended early) counts from its first sample."""
+    if not depths:
+        return 0.0
+    t_end, d_end = depths[-1]
+    return d_end - next(d for t, d in depths if t_end - t <= window)
