@@ -75,7 +75,7 @@ class Kpam2Config:
     # and with a believed centre 6-7 mm off (5 mm of perception error) five lines at 2 mm reached 4 mm out.
     # At 3 mm five lines reach 6 mm and no point is more than 1.5 mm from a line. Training batches, printed:
     # seed 3100 0/40 failed (2 mm: 3/40), seed 3000 5/40 (2 mm, before the faster approaches: 6/40); lego and
-    # usb, seed 3000: the same trials as at 2 mm.
+    # usb, seed 3000: the same failures as at 2 mm (0 and 1; 5 of their 80 trials used a second line).
     pass_spacing: float = 0.003
     max_passes: int = 9
     touch_speed: float = 0.008  # m/s
