@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+from collections import deque
+
 import pytest
 
 from kpam2_data.lerobot_export import features
@@ -50,7 +52,9 @@ def _peg_hole_end(depths: list[tuple[float, float]]) -> tuple[str, str]:
     from sim_dart.tasks import Evaluation, make_sim_task
 
     task = make_sim_task("peg_hole")
-    task._depths = [(t, d) for t, d in depths if depths[-1][0] - t <= task.config.jammed_window]
+    task._depths = deque()
+    for t, d in depths:
+        task._note_depth(t, d)  # as evaluate does each tick
     return task.end(None, Evaluation(depths[-1][1]), False, 40.0)
 
 

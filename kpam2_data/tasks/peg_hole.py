@@ -7,8 +7,8 @@ PEG_HOLE = register_task_spec(TaskSpec(
     name="peg_hole",
     tool_keypoints=("p_peg_end",),
     target_keypoints=("p_hole_top",),
-    # jammed: inside the hole, stuck short of the success depth (no deeper over its last second); missed_hole: below the fixture's
-    # top surface outside the opening (beside the fixture).
+    # jammed: inside the hole, stuck short of the success depth (no deeper over its last second);
+    # missed_hole: below the fixture's top surface outside the opening (beside the fixture).
     reasons=("timeout", "jammed", "missed_hole", "safety_stop", "joint_limit", "sim_fault"),
     progress="insertion_depth",
     progress_label="insertion depth (mm)",

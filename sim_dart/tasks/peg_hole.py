@@ -12,6 +12,7 @@ no jam: at 3 mm/s, 0.4-3 mm short of the success depth, 4 of 5 printed failures 
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 
 import dartpy as dart
@@ -234,7 +235,7 @@ class PegHoleTask(SimTask):
 
     def build(self, setup: PegHoleSetup, q_arm: np.ndarray) -> Scene:
         c = self.config
-        self._depths: list[tuple[float, float]] = []  # (sim time, depth) over the last jammed_window
+        self._depths: deque[tuple[float, float]] = deque()  # (sim time, depth) over the last jammed_window
         detector = c.round_detector if setup.instance.geometry["shape"] == "round" else c.box_detector
         return build_world(setup.instance, setup.T_world_hole, setup.T_hand_peg, q_arm, detector)
 
@@ -242,8 +243,7 @@ class PegHoleTask(SimTask):
         g = setup.instance.geometry
         tip_in_hole = se3.T_inv(setup.T_world_hole) @ scene.tool_in_world()[:, 3]
         depth = float(-tip_in_hole[2])
-        self._depths = [(t, d) for t, d in self._depths if scene.time - t <= self.config.jammed_window]
-        self._depths.append((scene.time, depth))
+        self._note_depth(scene.time, depth)
         in_opening = inside_opening(g, tip_in_hole)
         # Below the top surface and outside the opening (deeper than a chamfer) means beside the fixture.
         below_top_limit = g.get("chamfer", 0.0) + 0.001
@@ -258,16 +258,13 @@ class PegHoleTask(SimTask):
         depth = last.progress if last is not None else 0.0
         if depth <= JAMMED_DEPTH:
             return "timeout", f"{time_limit:.0f} s passed"
-        gained = progress_over(self._depths, self.config.jammed_window)
+        gained = self._depths[-1][1] - self._depths[0][1] if self._depths else 0.0
         if gained < self.config.jammed_progress:
             return "jammed", f"stuck {depth * 1000:.1f} mm deep"
         return "timeout", f"{time_limit:.0f} s passed {depth * 1000:.1f} mm deep, {gained * 1000:.1f} mm deeper in its last {self.config.jammed_window:g} s"
 
-
-def progress_over(depths: list[tuple[float, float]], window: float) -> float:
-    """How much deeper (m) the peg went over the last ``window`` of ``(time, depth)`` samples; a history
-    shorter than the window (a trial that ended early) counts from its first sample."""
-    if not depths:
-        return 0.0
-    t_end, d_end = depths[-1]
-    return d_end - next(d for t, d in depths if t_end - t <= window)
+    def _note_depth(self, t: float, depth: float) -> None:
+        """Keep the depths of the last ``jammed_window`` (a shorter trial: all of them)."""
+        self._depths.append((t, depth))
+        while t - self._depths[0][0] > self.config.jammed_window:
+            self._depths.popleft()
