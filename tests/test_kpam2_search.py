@@ -122,6 +122,17 @@ def test_each_tilt_slows_its_touch_near_its_own_last_touch_height():
     assert agent.act(_obs(0.03, p, agent.R_tilt, fz=0.0)).twist[2] == pytest.approx(-c.touch_slow_speed)
 
 
+def test_the_first_touch_descends_slowly_all_the_way_from_its_approach():
+    """Its surface may lie anywhere up to twice the detection error plus the lowest point's drop above the
+    believed top: a brick_4x4 met it at 8 mm/s 10 mm above (61.8 N)."""
+    agent = make_agent("kpam2")
+    c = agent.config
+    p = np.array([0.04, 0.04, c.approach_height])
+    agent.reset(_obs(0.0, p, agent.R_tilt, fz=0.0))
+    agent._goto("touch", _obs(0.0, p, agent.R_tilt, fz=0.0))
+    assert agent.act(_obs(0.01, p, agent.R_tilt, fz=0.0)).twist[2] == pytest.approx(-c.touch_slow_speed)
+
+
 def test_a_slide_that_loses_its_support_stops_sideways_and_holds_up():
     """Dragged on while the lowest point drops into a narrow port, it struck the far wall at 10 mm/s."""
     p = np.array([0.01, 0.0, 0.0])

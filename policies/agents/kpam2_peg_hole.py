@@ -9,7 +9,8 @@ The same code runs for every category and instance; it never sees the peg's size
 Strategy, each step a phase:
 1. ``approach``: tilt the peg so its lowest point (a corner, or the rim of a round peg) points along
    ``d`` in the hole's plane, and go above a spot well outside the believed opening, on the +d side.
-2. ``touch``: guarded descent until the filtered contact force passes ``touch_force``.
+2. ``touch``: guarded descent until the filtered contact force passes ``touch_force``, slow near the
+   surface (the first touch all the way from its approach).
 3. ``measure``: press, free sideways, and read where the contact is from the wrench at the keypoint
    (tau = r x f): that is the lowest point relative to p_peg_end. It absorbs the peg's own
    perception error, since the keypoint is tracked with that same error. Then lift, tilt the other
@@ -60,8 +61,13 @@ class Kpam2Config:
     rate_hz: float = 100.0
     tilt_deg: float = 8.0
     corner_direction_deg: float = 225.0  # d, in the nominal x-y plane
-    approach_height: float = 0.02  # m above the believed hole top
+    # m above the believed hole top where the first approach ends. The first touch descends slowly all the way
+    # from here: the lowest point can meet the surface anywhere up to twice the detection error (5 mm each on
+    # peg and hole) plus its drop at the tilt (2-3 mm for a 30 mm peg) above the believed top. A 10 mm slow zone
+    # let a brick_4x4's corner meet the top at 8 mm/s (61.8 N).
+    approach_height: float = 0.014
     approach_tolerance: float = 0.0003  # m from its target where an approach ends
+    reapproach_height: float = 0.003  # m above the last touch where later approaches end
     # 1/s: moves in free space above the fixture. At position_gain (4/s) a trial spent 6.8 s of its 26 s in
     # approaches, most of it in the exponential tail of each.
     approach_gain: float = 8.0
@@ -81,7 +87,6 @@ class Kpam2Config:
     touch_speed: float = 0.008  # m/s
     touch_slow_speed: float = 0.003  # m/s near the surface: at 8 mm/s a stiff arm's touch-down read 100-170 N
     slow_above: float = 0.0015  # m above the height of the last touch where the slow descent begins
-    first_slow_height: float = 0.010  # m above the believed hole top where the first descent slows
     touch_force: float = 2.0  # N
     press_force: float = 3.0  # N, normal force while searching
     slide_speed: float = 0.01  # m/s
@@ -144,6 +149,9 @@ class Kpam2Config:
     # A peg stuck on the rim stands within a millimetre or two of the bore: search that line again from
     # retry_back outside where it stands, once, before the next line (a new line costs 10-13 s of the 40).
     retry_back: float = 0.003  # m
+    stuck_time: float = 3.0  # s: an insertion not stuck_descent further down by then stands on the rim
+    stuck_descent: float = 0.001  # m
+    lift_out: float = 0.004  # m above the last touch: the insertion has lost the hole, search the next line
     admittance: float = 0.004  # m/s per N of force error
     position_gain: float = 4.0  # 1/s
     rotation_gain: float = 3.0  # 1/s
@@ -302,7 +310,7 @@ class Kpam2Agent:
             target = c.touch_distance * self.d
         else:
             target = self._line_start() - self.r_contact
-        target = target + np.array([0.0, 0.0, c.approach_height if self.z_contact is None else self.z_contact + 0.003])
+        target = target + np.array([0.0, 0.0, c.approach_height if self.z_contact is None else self.z_contact + c.reapproach_height])
         twist = self._servo(obs, target, self.R_search, c.approach_gain)
         if obs["p_peg_end"].position[2] < target[2] - 0.001:
             # Off the surface first: dragged sideways at speed, the lowest point struck edges, and a plug
@@ -323,9 +331,8 @@ class Kpam2Agent:
         # 2 e sin(tilt) higher or lower (1.3 mm lower read as 60-76 N landings at the slide's first touch).
         back = self.r_contact is not None and self.r_back is None
         z_last = self.z_contact_back if back else self.z_contact
-        slow_below = (z_last + c.slow_above if z_last is not None
-                      else np.inf if back  # its first touch tilted back: slow all the way from the approach
-                      else c.first_slow_height)
+        # A first touch (either tilt) descends slowly all the way from its approach.
+        slow_below = z_last + c.slow_above if z_last is not None else np.inf
         twist[2] = -(c.touch_slow_speed if obs["p_peg_end"].position[2] < slow_below else c.touch_speed)
         if self.f_filtered[2] > c.touch_force:
             if back:
@@ -578,11 +585,11 @@ class Kpam2Agent:
         twist[3:] = self._compliant_servo(obs, self.R_hold)[3:]
         twist[:2] = _clip_norm(twist[:2], c.insert_max_lateral_speed)
         twist[3:] = _clip_norm(twist[3:], c.insert_max_rot_speed)
-        # Not 1 mm further down after 3 s: standing on the rim (or stuck at the entrance): search again.
-        stuck_on_top = self._elapsed(obs) > 3.0 and obs["p_peg_end"].position[2] > self.insert_z0 - 0.001
+        # Standing on the rim (or stuck at the entrance): search again.
+        stuck_on_top = self._elapsed(obs) > c.stuck_time and obs["p_peg_end"].position[2] > self.insert_z0 - c.stuck_descent
         if stuck_on_top and not self.retried:
             self._retry_line(obs)
-        elif obs["p_peg_end"].position[2] > self.z_contact + 0.004 or stuck_on_top:
+        elif obs["p_peg_end"].position[2] > self.z_contact + c.lift_out or stuck_on_top:
             self._next_pass(obs)
         return twist
 
