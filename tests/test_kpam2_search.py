@@ -200,3 +200,50 @@ def test_approaches_move_faster_than_any_phase_in_contact():
     agent.hop_target = p + [0.05, 0.0, 0.0]
     held = agent.act(_obs(0.03, p, agent.R_tilt, fz=0.0))
     assert np.linalg.norm(held.twist[:3]) == pytest.approx(c.max_speed)
+
+
+def _probe_in_bore(play: float | None, arm_stiffness: float = 1000.0):
+    """Insert until probe_depth is passed, then tick the probe in a bore along d: the keypoint follows the
+    servo's reference (which integrates the commanded twist) through the arm's lateral spring until a wall
+    at +-play/2 stops it, and the wall pushes back with the spring's force. ``play=None``: no walls."""
+    agent = _searching_agent(np.zeros(3))
+    c = agent.config
+    agent._goto("insert", _obs(0.0, np.zeros(3), np.eye(3), fz=0.0))
+    agent.act(_obs(0.0, np.zeros(3), np.eye(3), fz=0.0))
+    ref = x = 0.0  # along d
+    t, forces = DT, []
+    while agent.phase != "insert" or t < 2 * DT:
+        p = np.array([0.0, 0.0, -c.probe_depth - 0.001]) + x * agent.d
+        f = -arm_stiffness * (ref - x) if play is not None and ref != x else 0.0
+        forces.append(abs(f))
+        out = agent.act(_obs(t, p, np.eye(3), fz=0.0, wrench=[*(f * agent.d[:2]), 0.0, 0.0, 0.0, 0.0]))
+        ref += float(out.twist[:2] @ agent.d[:2]) * DT
+        x = ref if play is None else float(np.clip(ref, -play / 2, play / 2))
+        t += DT
+        assert t < 5.0, agent.phase
+    return agent, t, max(forces)
+
+
+@pytest.mark.parametrize("play, fast", [(0.0002, True), (0.00005, False), (None, False)])
+def test_the_insertion_goes_faster_only_in_a_bore_whose_play_it_has_measured_wide(play, fast):
+    """A printed bore (0.2 mm of play) is inserted on at insert_fast_speed, a lego one (0.05 mm) and one
+    with no wall within reach at insert_speed; the probe presses no harder than about its force."""
+    agent, t, peak = _probe_in_bore(play)
+    c = agent.config
+    assert agent.insert_speed_now == pytest.approx(c.insert_fast_speed if fast else c.insert_speed)
+    assert peak < 1.5 * c.probe_force
+    assert t < 2 * c.probe_max_time + 0.1
+    twist = agent.act(_obs(t, np.array([0.0, 0.0, -c.probe_depth - 0.001]), np.eye(3), fz=0.0)).twist
+    assert twist[2] == pytest.approx(-agent.insert_speed_now)
+
+
+def test_a_fast_insertion_that_reads_a_contact_goes_on_slowly_for_good():
+    """Caught between the rim and the far wall, a peg read 4-16 N before each 16-78 N wedge at 8 mm/s."""
+    agent, t, _ = _probe_in_bore(0.0002)
+    c = agent.config
+    p = np.array([0.0, 0.0, -c.probe_depth - 0.001])
+    assert agent.act(_obs(t, p, np.eye(3), fz=0.0)).twist[2] == pytest.approx(-c.insert_fast_speed)
+    agent.act(_obs(t + DT, p, np.eye(3), wrench=[0.0, 0.0, c.insert_fast_max_force + 0.5, 0.0, 0.0, 0.0]))
+    for k in range(2, 30):  # the contact is gone again: the insertion stays slow
+        twist = agent.act(_obs(t + k * DT, p, np.eye(3), fz=0.0)).twist
+    assert agent.insert_speed_now == c.insert_speed and twist[2] == pytest.approx(-c.insert_speed)

@@ -41,6 +41,8 @@ Strategy, each step a phase:
    the way (a square peg's yaw must be within about clearance / side). A peg that stands on the rim
    (not 1 mm down in 3 s) is within a millimetre or two of the bore: the same line is searched again
    once, from just outside where it stands, before the next line.
+   ``probe``: ``probe_depth`` into the bore, press the peg against the wall along +d, then along -d, and
+   read the play between them: a wide bore is inserted on faster (up to ``insert_fast_speed``).
 Every press (touch, measure, slide, sink, insert) holds the arm up when its support gives way: the arm's
 joint servo, its reference run ahead while pressed, would spring after it and land hard.
 """
@@ -133,6 +135,29 @@ class Kpam2Config:
     insert_speed: float = 0.003  # m/s: the most the insertion descends; faster, a peg a few tenths of a
     # degree off the axis wedges before the contact torque has turned it (lego training trials, seed 3000:
     # at 4 mm/s 8 of 40 read one-tick peaks of 33-60 N 8-13 mm deep; at 3 mm/s 6, none over 49 N)
+    # Once in the bore (probe_depth below where the insertion began, past any chamfer) the insertion measures
+    # its lateral play: sideways along +d until the wall pushes back with probe_force, then along -d. Where the
+    # play is wide it descends faster, up to insert_fast_speed at play_fast: a printed round_30 needs 28 mm,
+    # 9 s at insert_speed, and four of five printed failures timed out still descending. The contact force
+    # cannot tell a wide bore from a tight one (lego and printed bores both read 1-3.5 N sideways), the play can.
+    probe_depth: float = 0.005  # m
+    # The arm's joint servo is soft sideways (about 1 N per mm of reference lead): a probe at a fixed speed took
+    # 5-7 s to unload the insertion's 2.7 N against one wall and build 1.5 N against the other. Force control
+    # settles within a few tenths of a second on each wall.
+    probe_force: float = 1.5  # N against each wall
+    probe_admittance: float = 0.01  # m/s per N
+    probe_speed: float = 0.005  # m/s, the most it moves sideways
+    probe_force_tolerance: float = 0.3  # N: settled against a wall
+    probe_dwell: float = 0.1  # s settled while the wall's position is read
+    probe_max_travel: float = 0.0005  # m each way, or probe_max_time: no wall, no reading (insert at insert_speed)
+    probe_max_time: float = 1.5  # s each way
+    play_slow: float = 0.00008  # m: this much play or less, insert_speed
+    play_fast: float = 0.00015  # m: this much or more, insert_fast_speed; linear between
+    insert_fast_speed: float = 0.008  # m/s
+    # N: a reading over this while inserting fast drops the insertion back to insert_speed for good. A wide
+    # bore reads under 3.3 N at 8 mm/s; the peg caught between the rim and the far wall (0.65 degrees off at
+    # 17 mm) read 4-16 N 0.07-3 s before each of the 16-78 N wedges of a printed batch (7 of 40 trials).
+    insert_fast_max_force: float = 4.0
     wall_backoff: float = 0.00002  # m the peg moves back from the hole's corner before it pushes in
     insert_lateral_admittance: float = 0.004  # m/s per N sideways while inserting
     # In the bore, the most the insertion moves sideways and turns: a one-tick wall impulse (42 N) once
@@ -221,6 +246,10 @@ class Kpam2Agent:
         self.lock_still_since = obs.t
         self.insert_anchor = None
         self.insert_z0 = 0.0
+        self.insert_speed_now = None  # m/s, from the play once measured
+        self.probe_start = None
+        self.probe_walls: list[float] = []  # positions along d where the walls stopped the peg (+d, then -d)
+        self.probe_hit_t = None
 
     def config_dict(self) -> dict:
         return asdict(self.config)
@@ -535,7 +564,7 @@ class Kpam2Agent:
         # A peg the rim keeps from turning fully upright goes on to insert, which searches again if it is stuck.
         settled_time = c.tilt_deg / c.straighten_rate_deg + c.straighten_extra_time
         if self.tilt <= 0.0 and (upright or self._elapsed(obs) > settled_time):
-            self.insert_anchor = None
+            self.insert_anchor, self.insert_speed_now = None, None
             self._goto("insert", obs)
         return twist
 
@@ -554,9 +583,12 @@ class Kpam2Agent:
     def _insert(self, obs):
         c = self.config
         t = self._elapsed(obs) % c.switch_period
+        if self.insert_speed_now is not None and np.linalg.norm(obs.wrench[:3]) > c.insert_fast_max_force:
+            self.insert_speed_now = c.insert_speed
+        speed = self.insert_speed_now or c.insert_speed
         if t > c.switch_period - c.feedforward_time:
             # Feed-forward ("indirect") segment: a plain push, no feedback.
-            return np.array([0.0, 0.0, -c.feedforward_speed, 0.0, 0.0, 0.0])
+            return np.array([0.0, 0.0, -max(c.feedforward_speed, speed), 0.0, 0.0, 0.0])
         twist = np.zeros(6)
         # A peg whose end rests on the edge where chamfer meets bore, a few hundredths of a millimetre
         # too far out, feels only a vertical force: no compliance moves it. The anchor circles the
@@ -578,13 +610,16 @@ class Kpam2Agent:
         anchor = self.insert_anchor + dither
         lateral = c.position_gain * (anchor - obs["p_peg_end"].position[:2])
         twist[:2] = lateral + c.insert_lateral_admittance * self.f_filtered[:2]
-        twist[2] = self._press_z(c.insert_force, c.insert_speed)
+        twist[2] = self._press_z(c.insert_force, speed)
         # Yield to the contact torque about the tip centre around the orientation the insertion began
         # with (straightened against the walls), not the perceived axis, off by the perception's error.
         self._align_yaw(obs)
         twist[3:] = self._compliant_servo(obs, self.R_hold)[3:]
         twist[:2] = _clip_norm(twist[:2], c.insert_max_lateral_speed)
         twist[3:] = _clip_norm(twist[3:], c.insert_max_rot_speed)
+        if self.insert_speed_now is None and obs["p_peg_end"].position[2] < self.insert_z0 - c.probe_depth:
+            self.probe_start, self.probe_walls, self.probe_hit_t = obs["p_peg_end"].position[:2].copy(), [], None
+            self._goto("probe", obs)
         # Standing on the rim (or stuck at the entrance): search again.
         stuck_on_top = self._elapsed(obs) > c.stuck_time and obs["p_peg_end"].position[2] > self.insert_z0 - c.stuck_descent
         if stuck_on_top and not self.retried:
@@ -592,6 +627,37 @@ class Kpam2Agent:
         elif obs["p_peg_end"].position[2] > self.z_contact + c.lift_out or stuck_on_top:
             self._next_pass(obs)
         return twist
+
+    def _probe(self, obs):
+        """The bore's lateral play: pressed with probe_force against the wall along +d, then along -d, each
+        wall's position read once the force has settled; then insert on at the speed the play allows."""
+        c = self.config
+        sign = 1.0 if not self.probe_walls else -1.0
+        f_wall = -sign * c.probe_force * self.d[:2]  # what the wall pushes back with, settled
+        f_error = self.f_filtered[:2] - f_wall
+        twist = np.zeros(6)
+        twist[:2] = _clip_norm(c.probe_admittance * f_error, c.probe_speed)
+        twist[3:] = _clip_norm(self._compliant_servo(obs, self.R_hold)[3:], c.insert_max_rot_speed)
+        along = float(obs["p_peg_end"].position[:2] @ self.d[:2])
+        if np.linalg.norm(f_error) < c.probe_force_tolerance:
+            self.probe_hit_t = obs.t if self.probe_hit_t is None else self.probe_hit_t
+            self.samples.append(along)
+        else:
+            self.probe_hit_t, self.samples = None, []
+        if self.probe_hit_t is not None and obs.t - self.probe_hit_t >= c.probe_dwell:
+            self.probe_walls.append(float(np.mean(self.samples)))
+            self.samples, self.probe_hit_t, self.phase_start = [], None, obs.t
+            if len(self.probe_walls) == 2:
+                self._end_probe(obs, self.probe_walls[0] - self.probe_walls[1])
+        elif sign * (along - float(self.probe_start @ self.d[:2])) > c.probe_max_travel or self._elapsed(obs) > c.probe_max_time:
+            self._end_probe(obs, None)  # no wall where a bore has one
+        return twist
+
+    def _end_probe(self, obs, play: float | None) -> None:
+        c = self.config
+        self.insert_speed_now = (c.insert_speed if play is None else
+                                 float(np.interp(play, [c.play_slow, c.play_fast], [c.insert_speed, c.insert_fast_speed])))
+        self._goto("insert", obs)
 
 
 @register_agent("kpam2", Kpam2Config, tasks=("peg_hole",))
