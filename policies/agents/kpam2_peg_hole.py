@@ -156,7 +156,8 @@ class Kpam2Config:
     insert_fast_speed: float = 0.008  # m/s
     # N: a reading over this while inserting fast drops the insertion back to insert_speed for good. A wide
     # bore reads under 3.3 N at 8 mm/s; the peg caught between the rim and the far wall (0.65 degrees off at
-    # 17 mm) read 4-16 N 0.07-3 s before each of the 16-78 N wedges of a printed batch (7 of 40 trials).
+    # 17 mm) read 4-16 N 0.07-3 s before each of the 16-78 N wedges of a printed batch (7 of 40 trials). Not
+    # every wedge warns: in a 280-trial printed sweep (seed 2000) 5 wedged at 64-85 N in one tick from at most 3.3 N.
     insert_fast_max_force: float = 4.0
     wall_backoff: float = 0.00002  # m the peg moves back from the hole's corner before it pushes in
     insert_lateral_admittance: float = 0.004  # m/s per N sideways while inserting
