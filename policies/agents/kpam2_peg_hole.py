@@ -581,6 +581,11 @@ class Kpam2Agent:
         turned = se3.so3_log(se3.so3_exp(np.array([0.0, 0.0, yaw])) @ self.R_hold @ self.R_insert0.T)
         self.R_hold = se3.so3_exp(_clip_norm(turned, np.deg2rad(c.insert_align_max_deg))) @ self.R_insert0
 
+    def _held_rotation(self, obs) -> np.ndarray:
+        """The angular twist in the bore (insert, probe): yield to the contact torque around ``R_hold``,
+        no faster than ``insert_max_rot_speed``."""
+        return _clip_norm(self._compliant_servo(obs, self.R_hold)[3:], self.config.insert_max_rot_speed)
+
     def _insert(self, obs):
         c = self.config
         t = self._elapsed(obs) % c.switch_period
@@ -615,9 +620,8 @@ class Kpam2Agent:
         # Yield to the contact torque about the tip centre around the orientation the insertion began
         # with (straightened against the walls), not the perceived axis, off by the perception's error.
         self._align_yaw(obs)
-        twist[3:] = self._compliant_servo(obs, self.R_hold)[3:]
+        twist[3:] = self._held_rotation(obs)
         twist[:2] = _clip_norm(twist[:2], c.insert_max_lateral_speed)
-        twist[3:] = _clip_norm(twist[3:], c.insert_max_rot_speed)
         if self.insert_speed_now is None and obs["p_peg_end"].position[2] < self.insert_z0 - c.probe_depth:
             self.probe_start, self.probe_walls, self.probe_hit_t = obs["p_peg_end"].position[:2].copy(), [], None
             self._goto("probe", obs)
@@ -638,7 +642,7 @@ class Kpam2Agent:
         f_error = self.f_filtered[:2] - f_wall
         twist = np.zeros(6)
         twist[:2] = _clip_norm(c.probe_admittance * f_error, c.probe_speed)
-        twist[3:] = _clip_norm(self._compliant_servo(obs, self.R_hold)[3:], c.insert_max_rot_speed)
+        twist[3:] = self._held_rotation(obs)
         along = float(obs["p_peg_end"].position[:2] @ self.d[:2])
         if np.linalg.norm(f_error) < c.probe_force_tolerance:
             self.probe_hit_t = obs.t if self.probe_hit_t is None else self.probe_hit_t
