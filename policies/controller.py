@@ -23,6 +23,12 @@ KEYPOINT_FRAME = "p_peg_end"
 class ControllerConfig:
     dls_damping: float = 0.02  # lambda of eq. (2), in the units of J (m, rad)
     max_joint_velocity: float = 1.0  # rad/s, per joint; commands are scaled down uniformly beyond it
+    # rad: a joint closer than this to a limit weighs 1 + limit_weight (1/distance - 1/limit_zone)^2 in eq. (2)'s
+    # norm (90 at 0.1 rad), so the arm's redundant dof takes over its motion (the weighted least norm of
+    # Chan and Dubey). A square peg's start pose with panda_joint7 0.11 rad from its limit reached it 0.8 s into
+    # the search's tilt.
+    limit_zone: float = 0.3
+    limit_weight: float = 2.0  # rad^2
 
 
 def load_arm_model() -> pin.Model:
@@ -77,14 +83,29 @@ class JointSpaceController:
         return pin.computeGeneralizedGravity(self.model, self.data, q)
 
     # --- eq. (2), (3), (1) ------------------------------------------------------------------------
-    def twist_to_joint_velocity(self, J: np.ndarray, twist_world: np.ndarray) -> np.ndarray:
-        """Eq. (2): argmin |J qd - v|^2 + lambda^2 |qd|^2, solved in closed form (damped least squares)."""
+    def twist_to_joint_velocity(self, J: np.ndarray, twist_world: np.ndarray, q: np.ndarray | None = None) -> np.ndarray:
+        """Eq. (2): argmin |J qd - v|^2 + lambda^2 |qd|_W^2, solved in closed form (damped least squares).
+        W is the identity unless ``q`` is given and a joint is within ``limit_zone`` of a limit."""
         lam2 = self.config.dls_damping**2
-        qd = J.T @ np.linalg.solve(J @ J.T + lam2 * np.eye(6), twist_world)
+        w_inv = None if q is None else self.limit_weights_inv(q)
+        if w_inv is None:
+            qd = J.T @ np.linalg.solve(J @ J.T + lam2 * np.eye(6), twist_world)
+        else:
+            JW = J * w_inv
+            qd = JW.T @ np.linalg.solve(JW @ J.T + lam2 * np.eye(6), twist_world)
         peak = np.max(np.abs(qd))
         if peak > self.config.max_joint_velocity:
             qd *= self.config.max_joint_velocity / peak
         return qd
+
+    def limit_weights_inv(self, q: np.ndarray) -> np.ndarray | None:
+        """1 / W's diagonal of eq. (2) at ``q``, or None where every joint is clear of its limits."""
+        distance = np.minimum(q - self.q_lower, self.q_upper - q)
+        near = distance < self.config.limit_zone
+        if not near.any():
+            return None
+        excess = 1.0 / np.maximum(distance, 1e-9) - 1.0 / self.config.limit_zone
+        return np.where(near, 1.0 / (1.0 + self.config.limit_weight * excess**2), 1.0)
 
     def wrench_to_torque(self, J: np.ndarray, wrench_world: np.ndarray, q: np.ndarray) -> np.ndarray:
         """Eq. (3): tau = J^T F + g."""

@@ -40,8 +40,9 @@ class VelocityActuation:
     def step(self, step: int) -> None:
         if step % self.every == 0:
             c = self.controller
-            c.update(self.sensors.joint_positions())
-            self.driver.command(c.twist_to_joint_velocity(c.keypoint_jacobian(), self.twist_world))
+            q = self.sensors.joint_positions()
+            c.update(q)
+            self.driver.command(c.twist_to_joint_velocity(c.keypoint_jacobian(), self.twist_world, q))
         self.driver.apply()
 
 

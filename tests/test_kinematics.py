@@ -208,3 +208,24 @@ def test_ik_reaches_a_pose_dart_agrees_with(setup):
     assert ok
     _set_dart(sim, q)
     np.testing.assert_allclose(sim.tool_in_world(), T_target, atol=1e-5)
+
+
+def test_eq2_near_a_limit_the_redundant_dof_takes_over_the_joints_motion(setup):
+    """With q given, a joint within limit_zone of its limit weighs more in eq. (2)'s norm: the twist is still
+    made, and the joint moves towards the limit only a fraction as fast (the start pose of a square peg put
+    panda_joint7 0.11 rad from its limit, which the search's tilt reached in 0.8 s)."""
+    _, controller, _ = setup
+    q = np.array([-0.124, 0.232, 0.25, -2.459, -0.137, 2.661, 2.788])  # that start pose
+    controller.update(q)
+    J = controller.keypoint_jacobian()
+    v = 0.3 * J[:, 6]  # what turning panda_joint7 alone towards its limit at 0.3 rad/s makes
+    plain = controller.twist_to_joint_velocity(J, v)
+    weighted = controller.twist_to_joint_velocity(J, v, q)
+    assert plain[6] > 0.1
+    assert 0.0 <= weighted[6] < 0.5 * plain[6]
+    np.testing.assert_allclose(J @ weighted, J @ plain, atol=0.02 * np.linalg.norm(v))
+    # Clear of every limit the weighting changes nothing, to the bit.
+    controller.update(np.array(Q_HOME))
+    J = controller.keypoint_jacobian()
+    assert controller.limit_weights_inv(np.array(Q_HOME)) is None
+    assert np.array_equal(controller.twist_to_joint_velocity(J, v, np.array(Q_HOME)), controller.twist_to_joint_velocity(J, v))
