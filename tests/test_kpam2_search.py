@@ -247,3 +247,24 @@ def test_a_fast_insertion_that_reads_a_contact_goes_on_slowly_for_good():
     for k in range(2, 30):  # the contact is gone again: the insertion stays slow
         twist = agent.act(_obs(t + k * DT, p, np.eye(3), fz=0.0)).twist
     assert agent.insert_speed_now == c.insert_speed and twist[2] == pytest.approx(-c.insert_speed)
+
+
+def test_a_fast_insertion_slows_where_a_peg_off_the_axis_would_reach_the_far_wall():
+    """Deeper than play / tan(insert_tilt_deg) a peg that far off the bore's axis touches the far wall at the
+    rim: at 8 mm/s, pegs 0.55-0.81 deg off wedged there in one tick (64-85 N)."""
+    agent, t, _ = _probe_in_bore(0.0002)
+    c = agent.config
+    assert agent.insert_speed_now == pytest.approx(c.insert_fast_speed)
+    reach = agent.insert_play / np.tan(np.deg2rad(c.insert_tilt_deg))
+    assert 0.0001 < agent.insert_play < 0.00021 and 0.008 < reach < 0.013
+    p = np.array([0.0, 0.0, -c.probe_depth - 0.001])
+    descent = []  # (depth below where the insertion began, commanded vertical speed), the peg free in the bore
+    while agent.insert_z0 - p[2] < reach + c.insert_deep_ramp + 0.002:
+        vz = agent.act(_obs(t, p, np.eye(3), fz=0.0)).twist[2]
+        descent.append((agent.insert_z0 - p[2], vz))
+        p[2] += vz * DT
+        t += DT
+    assert agent.phase == "insert"
+    assert all(vz == pytest.approx(-c.insert_fast_speed) for depth, vz in descent if depth < reach)
+    assert all(vz == pytest.approx(-c.insert_deep_speed) for depth, vz in descent if depth > reach + c.insert_deep_ramp)
+    assert all(-c.insert_fast_speed - 1e-9 <= vz <= -c.insert_deep_speed + 1e-9 for _, vz in descent)  # never held up

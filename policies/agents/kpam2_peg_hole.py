@@ -159,6 +159,15 @@ class Kpam2Config:
     # 17 mm) read 4-16 N 0.07-3 s before each of the 16-78 N wedges of a printed batch (7 of 40 trials). Not
     # every wedge warns: in a 280-trial printed sweep (seed 2000) 5 wedged at 64-85 N in one tick from at most 3.3 N.
     insert_fast_max_force: float = 4.0
+    # Deeper than play / tan(insert_tilt_deg) below where the insertion began, a peg standing that far off the
+    # bore's axis (0.3 deg each from the hole's and the grasp's detection, and the upright tolerance) reaches the
+    # far wall at the rim, its tip against the near one. There the insertion goes no faster than
+    # insert_deep_speed: at 8 mm/s such pegs (0.55-0.81 deg off, 14-21 mm deep, within 0.3 mm of c / tan(tilt))
+    # wedged in one tick from under 1 N to 64-85 N; at 5 mm/s none of them did.
+    insert_tilt_deg: float = 0.9
+    insert_deep_speed: float = 0.005  # m/s
+    # m over which it slows down to it: at once, the descent measured at 8 mm/s read as a lost support at 5.
+    insert_deep_ramp: float = 0.001
     wall_backoff: float = 0.00002  # m the peg moves back from the hole's corner before it pushes in
     insert_lateral_admittance: float = 0.004  # m/s per N sideways while inserting
     # In the bore, the most the insertion moves sideways and turns: a one-tick wall impulse (42 N) once
@@ -248,6 +257,7 @@ class Kpam2Agent:
         self.insert_anchor = None
         self.insert_z0 = 0.0
         self.insert_speed_now = None  # m/s, from the play once measured
+        self.insert_play = None  # m, the play the probe read
         self.probe_start = None
         self.probe_walls: list[float] = []  # positions along d where the walls stopped the peg (+d, then -d)
         self.probe_hit_t = None
@@ -565,7 +575,7 @@ class Kpam2Agent:
         # A peg the rim keeps from turning fully upright goes on to insert, which searches again if it is stuck.
         settled_time = c.tilt_deg / c.straighten_rate_deg + c.straighten_extra_time
         if self.tilt <= 0.0 and (upright or self._elapsed(obs) > settled_time):
-            self.insert_anchor, self.insert_speed_now = None, None
+            self.insert_anchor, self.insert_speed_now, self.insert_play = None, None, None
             self._goto("insert", obs)
         return twist
 
@@ -592,6 +602,9 @@ class Kpam2Agent:
         if self.insert_speed_now is not None and np.linalg.norm(obs.wrench[:3]) > c.insert_fast_max_force:
             self.insert_speed_now = c.insert_speed
         speed = self.insert_speed_now or c.insert_speed
+        if self.insert_play is not None:
+            past = self.insert_z0 - self.insert_play / np.tan(np.deg2rad(c.insert_tilt_deg)) - float(obs["p_peg_end"].position[2])
+            speed = float(np.interp(past, [0.0, c.insert_deep_ramp], [speed, min(speed, c.insert_deep_speed)]))
         if t > c.switch_period - c.feedforward_time:
             # Feed-forward ("indirect") segment: a plain push, no feedback.
             return np.array([0.0, 0.0, -max(c.feedforward_speed, speed), 0.0, 0.0, 0.0])
@@ -660,6 +673,7 @@ class Kpam2Agent:
 
     def _end_probe(self, obs, play: float | None) -> None:
         c = self.config
+        self.insert_play = play
         self.insert_speed_now = (c.insert_speed if play is None else
                                  float(np.interp(play, [c.play_slow, c.play_fast], [c.insert_speed, c.insert_fast_speed])))
         self._goto("insert", obs)
