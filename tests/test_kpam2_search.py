@@ -89,12 +89,17 @@ def test_a_deep_dip_locks_at_once():
     assert agent.phase == "lock" and "center" not in phases
 
 
-def test_a_peg_stuck_on_the_rim_searches_its_own_line_once_then_the_next():
+@pytest.mark.parametrize("on_chamfer", [True, False])
+def test_a_peg_stuck_on_the_rim_searches_its_own_line_once_then_the_next(on_chamfer):
+    """It waits stuck_time for the first millimetre behind a chamfer the lock felt (lego took up to 2.8 s
+    there), stuck_time_no_chamfer where it felt none (the bore found, that took at most 0.84 s)."""
     p = np.array([0.0015, -0.0005, 0.0])
     agent = _searching_agent(p)
+    agent.on_chamfer = on_chamfer
+    wait = agent.config.stuck_time if on_chamfer else agent.config.stuck_time_no_chamfer
     agent._goto("insert", _obs(0.0, p, agent.R_tilt))
     phases, p, t = _run(agent, p, lambda q: 0.0, 0.0, lambda a: a.phase == "approach")
-    assert t > 3.0 and agent.pass_index == 0
+    assert wait < t < wait + 0.05 and agent.pass_index == 0
     # The new line runs through where the lowest point stands, starting retry_back outside it along +d.
     np.testing.assert_allclose(agent._line_start(), (p + agent.r_contact) * [1, 1, 0] + agent.config.retry_back * agent.d,
                                atol=1e-12)
@@ -164,6 +169,7 @@ def test_the_insertion_turns_its_yaw_with_a_steady_yaw_torque_up_to_its_bound():
     p = np.array([0.0, 0.0, -0.002])
     agent = _searching_agent(p)
     c = agent.config
+    agent.on_chamfer = True  # felt in the lock: the insertion waits stuck_time on it
     agent._goto("insert", _obs(0.0, p, np.eye(3)))
     wrench = [0.0, 0.0, c.insert_force, 0.0, 0.0, 0.02]  # pressed on the chamfer, its yaw torque 0.02 N m
     agent.act(_obs(0.0, p, np.eye(3), wrench=wrench))

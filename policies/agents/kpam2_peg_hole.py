@@ -185,6 +185,10 @@ class Kpam2Config:
     # retry_back outside where it stands, once, before the next line (a new line costs 10-13 s of the 40).
     retry_back: float = 0.003  # m
     stuck_time: float = 3.0  # s: an insertion not stuck_descent further down by then stands on the rim
+    # s, the same where the lock felt no chamfer: with none to guide it, a peg that finds the bore goes 1 mm
+    # down within 0.84 s (the 75 such insertions of Table I's three training batches, seed 1100); behind one it took
+    # up to 2.8 s. Each insertion that stands on a rim costs what it waits here, of the 40 s.
+    stuck_time_no_chamfer: float = 1.5
     stuck_descent: float = 0.001  # m
     lift_out: float = 0.004  # m above the last touch: the insertion has lost the hole, search the next line
     admittance: float = 0.004  # m/s per N of force error
@@ -639,7 +643,8 @@ class Kpam2Agent:
             self.probe_start, self.probe_walls, self.probe_hit_t = obs["p_peg_end"].position[:2].copy(), [], None
             self._goto("probe", obs)
         # Standing on the rim (or stuck at the entrance): search again.
-        stuck_on_top = self._elapsed(obs) > c.stuck_time and obs["p_peg_end"].position[2] > self.insert_z0 - c.stuck_descent
+        stuck_time = c.stuck_time if self.on_chamfer else c.stuck_time_no_chamfer
+        stuck_on_top = self._elapsed(obs) > stuck_time and obs["p_peg_end"].position[2] > self.insert_z0 - c.stuck_descent
         if stuck_on_top and not self.retried:
             self._retry_line(obs)
         elif obs["p_peg_end"].position[2] > self.z_contact + c.lift_out or stuck_on_top:
