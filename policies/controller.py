@@ -88,11 +88,8 @@ class JointSpaceController:
         W is the identity unless ``q`` is given and a joint is within ``limit_zone`` of a limit."""
         lam2 = self.config.dls_damping**2
         w_inv = None if q is None else self.limit_weights_inv(q)
-        if w_inv is None:
-            qd = J.T @ np.linalg.solve(J @ J.T + lam2 * np.eye(6), twist_world)
-        else:
-            JW = J * w_inv
-            qd = JW.T @ np.linalg.solve(JW @ J.T + lam2 * np.eye(6), twist_world)
+        JW = J if w_inv is None else J * w_inv  # J W^-1
+        qd = JW.T @ np.linalg.solve(JW @ J.T + lam2 * np.eye(6), twist_world)
         peak = np.max(np.abs(qd))
         if peak > self.config.max_joint_velocity:
             qd *= self.config.max_joint_velocity / peak
