@@ -1,6 +1,6 @@
 """Parallel efficiency of kpam2-record: the same batch with 1 and 2 local workers and through Ray, in one process.
 
-    .venv/bin/python bench/scaling.py [--trials 8] [--seconds S] [--agent kpam2] [--cpus 2]
+    .venv/bin/python bench/scaling.py [--trials 8] [--seconds S] [--agent kpam2] [--cpus 2] [--rounds 3]
 
 Each run is ``recorders.cli.main`` (the command itself) into a fresh folder, timed from the call to
 its return: pool and Ray worker start-up and imports included. Ray's local instance (``--cpus`` CPUs)
@@ -9,6 +9,11 @@ times (and the local runs' CPU time: on a busy machine the wall times say little
 speedup over 1 worker, the Ray run's speed relative to 2 local workers, and whether the three runs
 wrote the same bytes. The default is the task's own time limit: with ``--seconds 5`` a trial takes about
 1 s and the batch measures the workers' start-up (0.3 s each) more than the trials.
+
+The three runs are repeated ``--rounds`` times, interleaved (1 worker, 2 workers, Ray, then again), and the
+ratios are given per round and as their median: one 8-trial batch on 2 shared cores moved by 10-20% between
+runs of the same commit (1.72-2.06), more than the margin of the 1.8x target. This process imports the
+recorder before the first round, so that round's 1-worker run does not pay the imports the later ones skip.
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ import argparse
 import logging
 import os
 import resource
+import statistics
 import tempfile
 import time
 import warnings
@@ -42,6 +48,29 @@ def timed_batch(batch: list[str], out: Path, *extra: str) -> tuple[float, float,
     return time.perf_counter() - start, _cpu_s() - cpu, _files(out)
 
 
+def one_round(batch: list[str], tmp: Path, cpus: int) -> dict:
+    """The three runs of one round: wall seconds (and the local runs' CPU seconds) and their files."""
+    import ray
+
+    one, cpu_one, files_one = timed_batch(batch, tmp / "w1", "--workers", "1")
+    many, cpu_many, files_many = timed_batch(batch, tmp / "w2", "--workers", str(cpus))
+    start = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
+        ray.init(address="local", num_cpus=cpus, include_dashboard=False, log_to_driver=False,
+                 logging_level=logging.ERROR)
+    ray_start = time.perf_counter() - start
+    try:
+        on_ray, _, files_ray = timed_batch(batch, tmp / "ray", "--backend", "ray")
+    finally:
+        ray.shutdown()
+    differ = {run: [name for name in files_one if files.get(name) != files_one[name]]
+              for run, files in (("2 workers", files_many), ("ray", files_ray))}
+    return {"one": one, "cpu_one": cpu_one, "many": many, "cpu_many": cpu_many, "ray": on_ray,
+            "ray_start": ray_start, "complete": len(files_one) == int(batch[batch.index("--trials") + 1]),
+            "differ": {k: v for k, v in differ.items() if v}}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--trials", type=int, default=8)
@@ -50,39 +79,34 @@ def main() -> None:
     ap.add_argument("--agent", default="kpam2")
     ap.add_argument("--category", default="printed")
     ap.add_argument("--cpus", type=int, default=2, help="workers of the parallel runs and CPUs of the Ray instance")
+    ap.add_argument("--rounds", type=int, default=3, help="times the three runs are repeated, interleaved")
     args = ap.parse_args()
-
-    import ray
 
     batch = ["--task", "peg_hole", "--category", args.category, "--agent", args.agent, "--trials", str(args.trials),
              "--seed", "0", "--quiet", "--no-table"]
     if args.seconds is not None:
         batch += ["--time-limit", str(args.seconds)]
-    with tempfile.TemporaryDirectory() as tmp:
-        one, cpu_one, files_one = timed_batch(batch, Path(tmp) / "w1", "--workers", "1")
-        many, cpu_many, files_many = timed_batch(batch, Path(tmp) / "w2", "--workers", str(args.cpus))
-        start = time.perf_counter()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", FutureWarning)
-            ray.init(address="local", num_cpus=args.cpus, include_dashboard=False, log_to_driver=False,
-                     logging_level=logging.ERROR)
-        ray_start = time.perf_counter() - start
-        try:
-            on_ray, _, files_ray = timed_batch(batch, Path(tmp) / "ray", "--backend", "ray")
-        finally:
-            ray.shutdown()
+    import recorders.episode  # noqa: F401 - the driver's imports, paid before any run is timed
+
+    rounds = []
+    for _ in range(args.rounds):
+        with tempfile.TemporaryDirectory() as tmp:
+            rounds.append(one_round(batch, Path(tmp), args.cpus))
     print(f"{args.trials} trials of {args.agent} on {args.category}, "
           f"{'the default' if args.seconds is None else f'{args.seconds:g} s'} time limit, "
           f"{os.cpu_count()} cores here (load average {os.getloadavg()[0]:.1f} at the end)")
-    print(f"local, 1 worker  : {one:6.1f} s  ({one / args.trials:.2f} s per trial; CPU {cpu_one:.1f} s)")
-    print(f"local, {args.cpus} workers : {many:6.1f} s  (CPU {cpu_many:.1f} s, workers' start-up included)")
-    print(f"ray, {args.cpus} CPUs     : {on_ray:6.1f} s  (+ {ray_start:.1f} s to start the local instance)")
-    print(f"speedup {args.cpus} workers / 1 worker: {one / many:.2f}")
-    print(f"ray / local {args.cpus} workers (speed): {many / on_ray:.2f}")
-    differ = {run: [name for name in files_one if files.get(name) != files_one[name]]
-              for run, files in (("2 workers", files_many), ("ray", files_ray))}
-    same = len(files_one) == args.trials and not any(differ.values())
-    print(f"same files from the three runs: {same}" + ("" if same else f" (differ from 1 worker's: {differ})"))
+    print(f"| round | 1 worker (s) | {args.cpus} workers (s) | ray, {args.cpus} CPUs (s) | {args.cpus} workers / 1 "
+          f"| ray / 1 | ray / {args.cpus} workers (speed) |")
+    print("|---|---|---|---|---|---|---|")
+    for k, r in enumerate(rounds, 1):
+        print(f"| {k} | {r['one']:.1f} (CPU {r['cpu_one']:.1f}) | {r['many']:.1f} (CPU {r['cpu_many']:.1f}) "
+              f"| {r['ray']:.1f} (+ {r['ray_start']:.1f} start) | {r['one'] / r['many']:.2f} "
+              f"| {r['one'] / r['ray']:.2f} | {r['many'] / r['ray']:.2f} |")
+    med = {key: statistics.median(r["one"] / r[key] for r in rounds) for key in ("many", "ray")}
+    print(f"median speedup {args.cpus} workers / 1 worker: {med['many']:.2f}")
+    print(f"median speedup ray on {args.cpus} CPUs / 1 worker: {med['ray']:.2f}")
+    same = all(r["complete"] and not r["differ"] for r in rounds)
+    print(f"same files from every run: {same}" + ("" if same else f" ({[r['differ'] for r in rounds]})"))
 
 
 if __name__ == "__main__":
