@@ -12,6 +12,22 @@ import numpy as np
 from kpam2_data import se3
 
 ROUND_SEGMENTS = 24  # a round hole is a polygon of this many wall boxes
+FIXTURE_REACH = 0.06  # m: the plate reaches this far past the rim (the search starts on it)
+
+
+def peg_hole_geometry(shape: str, x: float, y: float, length: float, depth: float, clearance: float,
+                      chamfer: float) -> dict:
+    """The derived geometry dict of a peg and its hole (``sim_dart.objects.Instance.geometry``, the trial
+    metadata's ``instance``): a round peg of diameter ``x`` (``y`` ignored) or a box peg ``x`` by ``y``, its hole
+    ``clearance`` wider (the total play), ``length``, hole ``depth`` and ``chamfer`` in metres, unchecked."""
+    if shape == "round":
+        geometry, span = {"peg_d": x, "hole_d": x + clearance}, x
+    else:
+        geometry = {"peg_x": x, "peg_y": y, "hole_x": x + clearance, "hole_y": y + clearance}
+        span = max(x, y)
+    geometry.update(shape=shape, peg_length=length, depth=depth, clearance=clearance, chamfer=chamfer,
+                    fixture_size=span + 2 * chamfer + 2 * FIXTURE_REACH)
+    return geometry
 
 
 def _chamfer_plate(e_out: np.ndarray, inner: float, chamfer: float, width: float) -> tuple[np.ndarray, np.ndarray]:

@@ -112,6 +112,7 @@ JOINT_STATE = "sensor_msgs/msg/JointState"
 WRENCH_STAMPED = "geometry_msgs/msg/WrenchStamped"
 TWIST_STAMPED = "geometry_msgs/msg/TwistStamped"
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
+POINT_CLOUD = "sensor_msgs/msg/PointCloud2"
 KEYPOINT_STATE = "kpam2_msgs/msg/KeypointState"
 PHASE = "kpam2_msgs/msg/Phase"
 TRIAL_OUTCOME = "kpam2_msgs/msg/TrialOutcome"
@@ -224,6 +225,12 @@ TASK_TOPICS: dict[str, tuple[str, str, str]] = {
         KEYPOINT_STATE,
         "",
         "the ground truth the task's judge used at each agent tick (names[i] labels values[i], SI units)",
+    ),
+    "/camera/points": (
+        POINT_CLOUD,
+        "world",
+        "the depth camera's one capture at t = 0 (trials of agents that fit templates to it): an unordered "
+        "cloud, fields x, y, z as float32 (m) in frame world",
     ),
 }
 
@@ -537,6 +544,19 @@ class TrialWriter:
         if len(names) != len(vals):
             raise ValueError(f"{len(names)} names for {len(vals)} values")
         msg = self._KeypointState(header=self._header(ns, ""), names=names, values=vals)
+        self._write(topic, ns, msg)
+
+    def point_cloud(self, t: float, points, topic: str = "/camera/points") -> None:
+        """A PointCloud2 topic: ``points`` (N, 3) in metres, in the topic's frame, as float32 x, y, z."""
+        self._check_topic(topic, POINT_CLOUD)
+        xyz = np.ascontiguousarray(np.asarray(points, dtype="<f4").reshape(-1, 3))
+        ns = _ns(t)
+        PointField = self._types["sensor_msgs/msg/PointField"]
+        fields = [PointField(name=n, offset=4 * k, datatype=PointField.FLOAT32, count=1) for k, n in enumerate("xyz")]
+        msg = self._types[POINT_CLOUD](
+            header=self._header(ns, self.topics[topic][1]), height=1, width=len(xyz), fields=fields,
+            is_bigendian=False, point_step=12, row_step=12 * len(xyz), data=xyz.view(np.uint8).reshape(-1),
+            is_dense=True)
         self._write(topic, ns, msg)
 
     def phase(self, t: float, phase: str, detail: str = "") -> None:

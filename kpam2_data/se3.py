@@ -146,6 +146,11 @@ def transform_point(T: np.ndarray, p: np.ndarray) -> np.ndarray:
     return T[:3, :3] @ p + T[:3, 3]
 
 
+def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(N, 3) points, each mapped by ``T``."""
+    return np.asarray(points) @ T[:3, :3].T + T[:3, 3]
+
+
 def se3_log(T: np.ndarray) -> np.ndarray:
     """Pose error as [translation; rotation vector] (not the screw log: the two parts are decoupled)."""
     return np.concatenate([T[:3, 3], so3_log(T[:3, :3])])

@@ -45,6 +45,9 @@ class KeypointObservation:
     t: float  # s since the closed-loop phase began
     keypoints: dict[str, OrientedKeypoint]  # the task's keypoints, nominal frame, in its spec's order
     wrench: np.ndarray  # (6,) virtual sensor at the agent keypoint, nominal axes
+    # (N, 3) points (m, nominal frame) of the depth camera's one capture: on the first observation only, for
+    # agents that fit templates to it (``needs_cloud``; the 6-DoF-pose baseline). Not part of the state vector.
+    cloud: np.ndarray | None = None
 
     def __getitem__(self, name: str) -> OrientedKeypoint:
         return self.keypoints[name]

@@ -46,6 +46,7 @@ class TrialArrays:
     truth: np.ndarray | None = None  # (N, len(truth_names)) the judge's ground truth (tasks that record it)
     static_frames: dict[tuple[str, str], np.ndarray] = field(default_factory=dict)  # (parent, child) -> T
     phases: list[tuple[float, str, str]] = field(default_factory=list)  # (t, phase, detail) at each change
+    cloud: np.ndarray | None = None  # (M, 3) m, world: the depth camera's capture (/camera/points), if any
 
     def __len__(self) -> int:
         return len(self.t)
@@ -104,6 +105,7 @@ def load_trial(path: str | os.PathLike) -> TrialArrays:
     phases: list[tuple[float, str, str]] = []
     joint_names: list[str] = []
     state_names: list[str] = []
+    cloud = None
     for topic, t, msg in read_messages(path):
         if topic == "/tf_static":
             for tf in msg.transforms:
@@ -111,6 +113,9 @@ def load_trial(path: str | os.PathLike) -> TrialArrays:
             continue
         if topic == "/agent/phase":
             phases.append((t, msg.phase, msg.detail))
+            continue
+        if topic == "/camera/points":
+            cloud = point_cloud_xyz(msg)
             continue
         if topic not in rows:
             continue
@@ -158,7 +163,19 @@ def load_trial(path: str | os.PathLike) -> TrialArrays:
         twist=arrays["/action/keypoint_twist"], state_names=state_names, state=arrays["/agent/state"],
         T_world_hand=arrays["/tf"], static_frames=static, phases=phases,
         wrench_cmd=arrays.get("/action/keypoint_wrench"), truth_names=truth_names, truth=arrays.get("/task/truth"),
+        cloud=cloud,
     )
+
+
+def point_cloud_xyz(msg) -> np.ndarray:
+    """(M, 3) float64 points of a PointCloud2 as ``TrialWriter.point_cloud`` writes it (x, y, z float32)."""
+    names = [f.name for f in msg.fields]
+    if names[:3] != ["x", "y", "z"] or msg.point_step != 12 or msg.is_bigendian:
+        raise TrialFileError(f"/camera/points: expected little-endian float32 x, y, z fields, got {names}")
+    data = np.asarray(msg.data, dtype=np.uint8)
+    if len(data) != 12 * msg.width * msg.height:
+        raise TrialFileError(f"/camera/points: {len(data)} bytes for {msg.width * msg.height} points")
+    return data.view("<f4").reshape(-1, 3).astype(float)
 
 
 #: fixed-layout topics whose values are the payload's trailing float64s: 6 for a twist or wrench, the

@@ -1,8 +1,8 @@
 """The 6-DoF-pose baseline's fit (paper Sec. V-C, Table II): "first initialize the alignment with detected
 keypoints, then perform ICP fitting between the observed point cloud and geometric template".
 
-``template_points`` samples the surface of a primitive template (a peg category's box or cylinder) and
-``fit_pose`` registers the observed cloud to it with small_gicp, starting from the keypoint detection.
+``template_points`` samples the surface of a primitive template (a peg category's box or cylinder),
+``fixture_template_points`` that of a hole fixture around its opening, and ``fit_pose`` registers the observed cloud to it with small_gicp, starting from the keypoint detection.
 
 Object frame of a template, the peg's own (``kpam2_data.fixture.peg_solid``, ``sim_dart.tasks.peg_hole``):
 the origin is ``p_peg_end``, the centre of the peg's end face; z runs along the axis into the peg, so the
@@ -23,6 +23,7 @@ import numpy as np
 import small_gicp
 
 from kpam2_data import se3
+from kpam2_data.fixture import hole_fixture_boxes
 
 REGISTRATION_TYPES = ("ICP", "PLANE_ICP", "GICP")
 
@@ -120,6 +121,22 @@ def template_points(shape: dict, spacing: float) -> np.ndarray:
     return _box_surface(np.array([x, y, length]), spacing) + [0.0, 0.0, length / 2.0]
 
 
+def fixture_template_points(geometry: dict, spacing: float, reach: float) -> np.ndarray:
+    """Points (N, 3) on the surfaces of a hole fixture (``kpam2_data.fixture.hole_fixture_boxes`` of a
+    derived peg-hole ``geometry``) in its frame ``p_hole_top``, within ``reach`` of the hole's axis: the
+    top face around the opening, the chamfer and the walls. The faces on the table are left out (never
+    seen); faces between two of the fixture's boxes stay (inside the solid: nothing observed comes near them)."""
+    if not np.isfinite(reach) or reach <= 0:
+        raise ValueError(f"template: reach must be a positive number of metres, got {reach!r}")
+    points = []
+    for size, T_fixture_box in hole_fixture_boxes(geometry):
+        box = _box_surface(np.asarray(size, dtype=float), spacing)
+        points.append(se3.transform_points(T_fixture_box, box))
+    points = np.concatenate(points)
+    keep = (np.hypot(points[:, 0], points[:, 1]) <= reach) & (points[:, 2] > -geometry["depth"] + spacing / 2.0)
+    return points[keep]
+
+
 def _checked_points(points, what: str) -> np.ndarray:
     points = np.asarray(points, dtype=float)
     if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0:
@@ -156,7 +173,7 @@ def fit_pose(observed, template, T_init, config: PoseFitConfig = PoseFitConfig()
                               max_iterations=c.max_iterations, rotation_epsilon=c.rotation_epsilon,
                               translation_epsilon=c.translation_epsilon, num_threads=1)
     T_object_world = np.asarray(result.T_target_source)
-    seen = source.points()[:, :3] @ T_object_world[:3, :3].T + T_object_world[:3, 3]
+    seen = se3.transform_points(T_object_world, source.points()[:, :3])
     sq_dists = np.asarray(target_tree.batch_nearest_neighbor_search(seen)[1])
     inliers = sq_dists[sq_dists <= c.max_correspondence_distance ** 2]
     return PoseFit(T=se3.T_inv(T_object_world), converged=bool(result.converged),

@@ -98,7 +98,7 @@ def build_config(args):
         raise UsageError(f"unknown category '{args.category}' for task '{args.task}' (known: {', '.join(categories) or 'none'})")
     options = dict(_parse_option(o) for o in args.agent_option)
     try:
-        make_agent(args.agent, options, args.task)
+        make_agent(args.agent, options, args.task, args.category)
     except (AgentError, TypeError) as err:
         raise UsageError(str(err)) from None
     for name, value, lo in (("--trials", args.trials, 1), ("--workers", args.workers, 1)):

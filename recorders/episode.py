@@ -10,12 +10,13 @@ Timeline of a trial (sim clock, seconds):
   the current keypoint action to the arm (eq. 2); every ``1/agent.rate_hz`` the sensors are read, the
   tracked keypoints and the virtual-sensor wrench go to the agent in the nominal frame, its action
   comes back, the task judges the true geometry, the generic guards are checked and everything is
-  recorded.
+  recorded. An agent that fits templates to a point cloud (``needs_cloud``) gets the task's depth-camera
+  capture of t = 0 with its first observation; the capture draws its noise from the trial's generator.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -73,6 +74,12 @@ class Recorder:
         (parent, child, T_parent_child)."""
 
     def agent_tick(self, tick: dict) -> None: ...
+
+    def point_cloud(self, t: float, points_world: np.ndarray) -> None:
+        """The depth camera's capture (N, 3, world frame), for agents that asked for one."""
+
+    def static_frames(self, t: float, frames: list[tuple[str, str, np.ndarray]]) -> None:
+        """More frames that never move, known only at ``t`` (an agent's fitted keypoints)."""
 
     def finish(self, outcome: dict) -> None: ...
 
@@ -139,12 +146,25 @@ class Episode:
         w_nominal = nominal.vector6_to_nominal(se3.rotate_6(T_world_kp[:3, :3], w_kp))
         return KeypointObservation(t, {**tools, **self.targets_nominal}, w_nominal)
 
+    def fitted_in_world(self, fitted: dict[str, np.ndarray]) -> list[tuple[str, str, np.ndarray]]:
+        """An agent's own estimates of the keypoints (nominal frame) as ``<keypoint>_fitted`` static frames:
+        a tool keypoint in the hand (where the hand is now), a target in the world."""
+        T_world_hand = self.controller.hand_in_world()
+        frames = []
+        for name, T in fitted.items():
+            T_world = self.nominal.T_world_nominal @ T
+            if name in self.task.spec.tool_keypoints:
+                frames.append(("panda_hand", f"{name}_fitted", se3.T_inv(T_world_hand) @ T_world))
+            else:
+                frames.append(("world", f"{name}_fitted", T_world))
+        return frames
+
 
 def set_up(config: TrialConfig, instances: list[Instance], rng: np.random.Generator) -> Episode:
     """Everything before t = 0, from the trial's generator: the task's draws, then the sensors' biases."""
     task = make_sim_task(config.task, config.task_config, config.perception)
     setup = task.sample(rng, instances, config.split, hand_at_home(), config.category)
-    agent = make_agent(config.agent, config.agent_options, config.task)
+    agent = make_agent(config.agent, config.agent_options, config.task, config.category)
     # The controller knows the perceived keypoint in the hand and the tool's mass (a configured payload).
     controller = JointSpaceController(setup.tool_perceived[task.spec.agent_keypoint], payload_mass=setup.payload_mass,
                                       T_hand_payload_com=setup.T_hand_payload_com)
@@ -183,6 +203,20 @@ def guard(config: TrialConfig, reading, tare: np.ndarray, q_lo: np.ndarray, q_hi
     return None
 
 
+def start_agent(ep: Episode, obs: KeypointObservation, recorder: Recorder, rng: np.random.Generator) -> KeypointObservation:
+    """Reset the agent with its first observation and return that observation. An agent that fits templates
+    gets the depth camera's capture with it (recorded), and the keypoints it fitted are recorded."""
+    if getattr(ep.agent, "needs_cloud", False):
+        cloud = ep.task.capture_cloud(ep.scene, ep.setup, rng)
+        recorder.point_cloud(obs.t, cloud)
+        obs = replace(obs, cloud=se3.transform_points(ep.nominal.T_nominal_world, cloud))
+    ep.agent.reset(obs)
+    fitted = getattr(ep.agent, "fitted_frames", None)
+    if fitted is not None:
+        recorder.static_frames(obs.t, ep.fitted_in_world(fitted()))
+    return obs
+
+
 def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: int,
               recorder: Recorder | None = None) -> dict:
     recorder = recorder or Recorder()
@@ -193,6 +227,8 @@ def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: 
     trial_meta = {"task": config.task, "category": config.category, "seed": int(seed), "index": int(index),
                   "agent": config.agent, "agent_config": ep.agent.config_dict(), "config": config.as_metadata(),
                   **ep.setup.metadata(), "q_start": ep.setup.q_start.tolist()}
+    if getattr(ep.agent, "needs_cloud", False):
+        trial_meta["point_cloud"] = True
     recorder.start(trial_meta, [("world", "nominal", ep.nominal.T_world_nominal), *ep.setup.static_frames()])
 
     tare = settle_and_tare(ep, config.settle_steps)
@@ -210,7 +246,7 @@ def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: 
             controller.update(reading.q)
             obs = ep.observe(scene.time - t0, reading, tare)
             if step == 0:
-                ep.agent.reset(obs)
+                obs = start_agent(ep, obs, recorder, rng)
             out = ep.agent.act(obs)
             if not np.all(np.isfinite(out.action_vector())):
                 outcome = ("sim_fault", "agent returned a non-finite action")

@@ -4,7 +4,9 @@ Every agent tick writes: joint states, external joint torques, the raw wrist wre
 wrench the agent saw and the eq. (1) estimate, the commanded keypoint twist, the keypoint-frame state
 vector, /tf (the hand, the only frame that moves) and the phase when it changes; a wrench-action task
 also its commanded wrench, and a task with ground-truth names the judge's truth (``/task/truth``). The
-frames fixed to the world or to the hand (targets, nominal, true and perceived grasp) go to /tf_static once.
+frames fixed to the world or to the hand (targets, nominal, true and perceived grasp) go to /tf_static once;
+the depth camera's capture, for an agent that asked for one, to /camera/points once at t = 0, and that
+agent's fitted keypoints (``<keypoint>_fitted``) to a second /tf_static message.
 """
 
 from __future__ import annotations
@@ -65,7 +67,8 @@ class McapRecorder(Recorder):
     def start(self, trial_meta: dict, static_frames) -> None:
         self.meta = trial_meta
         self.spec = task_spec(trial_meta["task"])
-        self.writer = TrialWriter(self.path, {**trial_meta, **self.extra}, self.spec.extra_topics, self.spec.progress)
+        topics = (*self.spec.extra_topics, *(("/camera/points",) if trial_meta.get("point_cloud") else ()))
+        self.writer = TrialWriter(self.path, {**trial_meta, **self.extra}, topics, self.spec.progress)
         self.writer.tf(0.0, static_frames, topic="/tf_static")
         self.ticks = _Ticks(static_frames)
 
@@ -86,6 +89,13 @@ class McapRecorder(Recorder):
         if self.spec.truth_names:
             w.keypoint_state(t, self.spec.truth_names, [tick["truth"][n] for n in self.spec.truth_names], topic="/task/truth")
         self.ticks.add(tick, self.spec.truth_names)
+
+    def point_cloud(self, t: float, points_world: np.ndarray) -> None:
+        self.writer.point_cloud(t, points_world)
+
+    def static_frames(self, t: float, frames) -> None:
+        if frames:
+            self.writer.tf(t, frames, topic="/tf_static")
 
     def finish(self, outcome: dict) -> None:
         # The last phase goes into the outcome metadata too: the report's "where failures end" reads it

@@ -40,13 +40,16 @@ from kpam2_data.mcap_format import TrialFileError, trial_stem
 from kpam2_data.tasks import LEGACY_TASK, TaskError, task_of
 from kpam2_data.trial_arrays import TrialArrays, load_trial
 from reports.robot_model import PandaModel, Primitive, frame_poses, load_panda
-from reports.tasks import ReportTask, Solids, keypoint_frames, report_task
+from reports.tasks import ReportTask, Solids, fitted_frames, keypoint_frames, report_task
 
 TIMELINE = "sim_time"
 FORCE_ARROW_M_PER_N = 0.005  # 10 N draws as 5 cm
 AXIS_LENGTH = 0.04  # m
 ROBOT_COLOR = (170, 170, 180)
 FORCE_COLOR = (240, 200, 0)
+CLOUD_PATH = "world/camera_points"  # the depth camera's capture, in trials that have one
+CLOUD_COLOR = (90, 200, 120)
+CLOUD_RADIUS = 0.0006  # m, half the pixel footprint at the camera's distance
 GENERIC_ENTITIES = ("world/keypoint_force", "plots/force", "plots/torque", "phase", "trial")
 
 
@@ -127,8 +130,13 @@ def _log_static_scene(rec: rr.RecordingStream, trial: TrialArrays, panda: PandaM
     for path, (parent, child) in keypoint_frames(parts.spec).items():
         rec.log(path, _transform(trial.static(parent, child)), rr.TransformAxes3D(AXIS_LENGTH, show_frame=True),
                 static=True)
+    for path, (parent, child) in fitted_frames(parts.spec, trial.static_frames).items():
+        rec.log(path, _transform(trial.static(parent, child)), rr.TransformAxes3D(AXIS_LENGTH, show_frame=True),
+                static=True)
     for path, solids in parts.scene(trial).items():
         rec.log(path, _solids(solids), static=True)
+    if trial.cloud is not None:
+        rec.log(CLOUD_PATH, rr.Points3D(trial.cloud, colors=CLOUD_COLOR, radii=CLOUD_RADIUS), static=True)
     rec.log("trial", rr.TextDocument(_summary_markdown(trial, parts), media_type=rr.MediaType.MARKDOWN), static=True)
 
 

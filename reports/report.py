@@ -85,8 +85,10 @@ def report_sections(df: pd.DataFrame, infos: list[TrialInfo], unreadable: list[U
     two = summary.table_two(df)
     sections.append(Section(
         "Table II: safety stops and kinematic failures",
-        "Per agent that hit the force guard (safety_stop) or a joint limit (kinematic failure)." if len(two)
-        else "No agent hit a safety stop or a joint limit.", tables=[("", two)] if len(two) else []))
+        "Every agent of each task and category where one hit the force guard (safety_stop) or failed "
+        "kinematically (kinematic_failure: its planned motion ended short of the goal; or a joint limit), beside "
+        "all its failures." if len(two) else "No agent hit a safety stop or failed kinematically.",
+        tables=[("", two)] if len(two) else []))
     split = summary.per_split(df)
     sections.append(Section(
         "Per instance", "Failure rate per object instance (metadata instance.instance_id) of each category.",

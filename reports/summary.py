@@ -77,18 +77,23 @@ def _reasons_of(tasks: set[str]) -> tuple[str, ...]:
     return tuple(reasons)
 
 
+#: reasons Table II counts as kinematic failures: a planned motion that ended short of its goal, a joint limit.
+KINEMATIC_REASONS = ("kinematic_failure", "joint_limit")
+
+
 def table_two(df: pd.DataFrame) -> pd.DataFrame:
-    """Table II of the paper: safety stops and kinematic (joint-limit) failures out of the trials, for
-    every agent that had either."""
+    """Table II of the paper: safety stops and kinematic failures out of the trials, per task, category and
+    agent, for every task and category where some agent had either: the 6-DoF-pose baseline beside kpam2."""
     done = finished(df)
-    hit = done.loc[done["reason"].isin(["safety_stop", "joint_limit"]), "agent"].unique()
+    hit = done.loc[done["reason"].isin(["safety_stop", *KINEMATIC_REASONS]), ["task", "category"]].drop_duplicates()
     rows = []
-    for key, group in done[done["agent"].isin(hit)].groupby(GROUP, sort=True):
+    for key, group in done.merge(hit, on=["task", "category"]).groupby(GROUP, sort=True):
         n = len(group)
         rows.append({**dict(zip(GROUP, key)),
                      "#safety stop/#trial": ratio_text(int((group["reason"] == "safety_stop").sum()), n),
-                     "#kinematic failure/#trial": ratio_text(int((group["reason"] == "joint_limit").sum()), n)})
-    return pd.DataFrame(rows, columns=[*GROUP, "#safety stop/#trial", "#kinematic failure/#trial"])
+                     "#kinematic failure/#trial": ratio_text(int(group["reason"].isin(KINEMATIC_REASONS).sum()), n),
+                     "#failure/#trial": ratio_text(int((group["success"] != True).sum()), n)})  # noqa: E712
+    return pd.DataFrame(rows, columns=[*GROUP, "#safety stop/#trial", "#kinematic failure/#trial", "#failure/#trial"])
 
 
 def _display(rates: pd.DataFrame, by: list[str]) -> pd.DataFrame:

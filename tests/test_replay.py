@@ -4,11 +4,6 @@ recorded joint positions stands where the recorded /tf puts the hand."""
 
 from __future__ import annotations
 
-import os
-import re
-import subprocess
-import sys
-from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -18,9 +13,8 @@ from kpam2_data import se3
 from kpam2_data.trial_arrays import load_trial
 from reports.replay import ENTITIES, display_frames, main, replay_trial
 from reports.robot_model import frame_poses, load_panda
+from rrd_helpers import rrd_chunks, verify
 
-RERUN = str(Path(sys.executable).with_name("rerun"))
-RERUN_ENV = {**os.environ, "CI": "1"}  # the rerun CLI sends no usage analytics on CI
 
 
 @pytest.fixture(scope="module")
@@ -30,21 +24,6 @@ def trials(tmp_path_factory, record_first) -> dict[str, Path]:
     return {"success": record_first(out, "success", ["--category", "printed", "--agent", "kpam2", "--split", "train",
                                                      "--time-limit", "40"]),
             "failed": record_first(out, "failed", ["--category", "printed", "--agent", "open_loop", "--time-limit", "10"])}
-
-
-def rrd_chunks(path: Path) -> Counter:
-    """Entity path -> rows logged, from ``rerun rrd print``."""
-    run = subprocess.run([RERUN, "rrd", "print", str(path)], capture_output=True, text=True, env=RERUN_ENV, timeout=120)
-    assert run.returncode == 0, run.stderr
-    rows: Counter = Counter()
-    for n, entity in re.findall(r"with (\d+) rows .* - (/\S+) - ", run.stdout):
-        rows[entity] += int(n)
-    return rows
-
-
-def verify(path: Path) -> None:
-    run = subprocess.run([RERUN, "rrd", "verify", str(path)], capture_output=True, text=True, env=RERUN_ENV, timeout=120)
-    assert run.returncode == 0 and "verified without error" in run.stdout + run.stderr, run.stdout + run.stderr
 
 
 @pytest.mark.slow

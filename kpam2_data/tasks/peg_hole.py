@@ -8,8 +8,9 @@ PEG_HOLE = register_task_spec(TaskSpec(
     tool_keypoints=("p_peg_end",),
     target_keypoints=("p_hole_top",),
     # jammed: inside the hole, stuck short of the success depth (no deeper over its last second);
-    # missed_hole: below the fixture's top surface outside the opening (beside the fixture).
-    reasons=("timeout", "jammed", "missed_hole", "safety_stop", "joint_limit", "sim_fault"),
+    # missed_hole: below the fixture's top surface outside the opening (beside the fixture);
+    # kinematic_failure: an agent that plans its motion (the 6-DoF-pose baseline) ended it, not inserted.
+    reasons=("timeout", "jammed", "missed_hole", "kinematic_failure", "safety_stop", "joint_limit", "sim_fault"),
     progress="insertion_depth",
     progress_label="insertion depth (mm)",
     progress_scale=1000.0,

@@ -5,6 +5,11 @@ the recorder and the reports never care which one runs. Agents are registered by
 they serve (``kpam2_data.tasks``) and built by ``make_agent(name, overrides, task)``: ``kpam2`` and
 ``open_loop`` have one implementation per task; ``lerobot:PATH`` serves any task its checkpoint was
 trained on.
+
+Optional, for agents with prior knowledge or perception of their own (the 6-DoF-pose baseline ``pose_icp``):
+``for_category(category)`` (called by ``make_agent``: pick the category's template), ``needs_cloud = True``
+(the first observation carries the depth camera's cloud) and ``fitted_frames()`` (the keypoints it estimated
+itself, recorded after ``reset``).
 """
 
 from __future__ import annotations
@@ -55,9 +60,9 @@ def agent_tasks(name: str) -> list[str]:
     return sorted(_REGISTRY.get(name, {}))
 
 
-def make_agent(spec: str, overrides: dict | None = None, task: str = "peg_hole") -> Agent:
+def make_agent(spec: str, overrides: dict | None = None, task: str = "peg_hole", category: str = "") -> Agent:
     """Build the agent registered as ``spec``'s name for ``task``; ``overrides`` set fields of its config
-    dataclass."""
+    dataclass. An agent with prior knowledge per object category (a template) is told the ``category``."""
     from policies import agents  # noqa: F401  (registers the built-in agents)
 
     name = spec.split(":", 1)[0]
@@ -76,6 +81,9 @@ def make_agent(spec: str, overrides: dict | None = None, task: str = "peg_hole")
     check = getattr(agent, "check_task", None)
     if check is not None:  # an agent serving any task may still have been made for one (a checkpoint)
         check(task)
+    bind = getattr(agent, "for_category", None)
+    if bind is not None and category:
+        bind(category)
     return agent
 
 

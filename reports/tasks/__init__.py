@@ -62,6 +62,17 @@ def keypoint_frames(spec: TaskSpec) -> dict[str, tuple[str, str]]:
     return frames
 
 
+def fitted_frames(spec: TaskSpec, static: dict[tuple[str, str], np.ndarray]) -> dict[str, tuple[str, str]]:
+    """Entity path -> ``/tf_static`` (parent, child) of the keypoints an agent fitted itself
+    (``<keypoint>_fitted``: the 6-DoF-pose baseline's template), those the file has."""
+    frames = {}
+    for kp in spec.target_keypoints:
+        frames[f"world/{kp}_fitted"] = ("world", f"{kp}_fitted")
+    for kp in spec.tool_keypoints:
+        frames[f"world/robot/panda_hand/{kp}_fitted"] = ("panda_hand", f"{kp}_fitted")
+    return {path: key for path, key in frames.items() if key in static}
+
+
 class ReportTask:
     name: str = ""
     scene_paths: tuple[str, ...] = ()  # entity paths of ``scene`` and ``scene_updates``

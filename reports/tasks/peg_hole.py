@@ -11,12 +11,15 @@ from kpam2_data.mcap_format import TrialFileError
 from kpam2_data.trial_arrays import TrialArrays
 from kpam2_data.trial_metrics import CONTACT_FORCE_N, SURFACE_BAND_M
 from reports.columns import number, per_group, present, stat
-from reports.tasks import CURVE_SAMPLE, Curve, ReportTask, Solids, contact_columns, register_report_task
+from reports.tasks import CURVE_SAMPLE, Curve, ReportTask, Solids, contact_columns, fitted_frames, register_report_task
 
 PEG_COLOR = (50, 100, 230)
 FIXTURE_COLOR = (205, 75, 75)
 PEG_PATH = "world/robot/panda_hand/p_peg_end/peg"
 FIXTURE_PATH = "world/p_hole_top/fixture"
+TEMPLATE_COLOR = (150, 150, 150)  # the 6-DoF-pose baseline's template, where its fit put it
+FITTED_PEG_PATH = "world/robot/panda_hand/p_peg_end_fitted/template"
+FITTED_FIXTURE_PATH = "world/p_hole_top_fitted/template"
 
 
 def _boxes(boxes: list[tuple[np.ndarray, np.ndarray]], color) -> Solids:
@@ -24,9 +27,9 @@ def _boxes(boxes: list[tuple[np.ndarray, np.ndarray]], color) -> Solids:
                   np.array([color] * len(boxes)))
 
 
-def _peg(geometry: dict) -> Solids:
+def _peg(geometry: dict, color=PEG_COLOR) -> Solids:
     kind, size, T = peg_solid(geometry)
-    return Solids(kind, size[None], T[None], np.array([PEG_COLOR]))
+    return Solids(kind, size[None], T[None], np.array([color]))
 
 
 @register_report_task("peg_hole")
@@ -40,11 +43,19 @@ class PegHoleReport(ReportTask):
                   "insertion_depth")
 
     def scene(self, trial: TrialArrays) -> dict[str, Solids]:
+        """The instance as built; for an agent that fitted a template (pose_icp), the template where it fitted it."""
         geometry = trial.info.trial.get("instance", {})
+        template = (trial.info.trial.get("agent_config") or {}).get("template_geometry")
+        fitted = fitted_frames(self.spec, trial.static_frames)
         try:
-            return {FIXTURE_PATH: _boxes(hole_fixture_boxes(geometry), FIXTURE_COLOR), PEG_PATH: _peg(geometry)}
+            solids = {FIXTURE_PATH: _boxes(hole_fixture_boxes(geometry), FIXTURE_COLOR), PEG_PATH: _peg(geometry)}
+            if template and FITTED_FIXTURE_PATH.rsplit("/", 1)[0] in fitted:
+                solids[FITTED_FIXTURE_PATH] = _boxes(hole_fixture_boxes(template), TEMPLATE_COLOR)
+            if template and FITTED_PEG_PATH.rsplit("/", 1)[0] in fitted:
+                solids[FITTED_PEG_PATH] = _peg(template, TEMPLATE_COLOR)
+            return solids
         except (KeyError, TypeError) as err:
-            raise TrialFileError(f"{trial.info.path}: trial metadata 'instance' lacks the geometry key {err}") from None
+            raise TrialFileError(f"{trial.info.path}: trial metadata lacks the geometry key {err}") from None
 
     def series(self, trial: TrialArrays) -> dict[str, tuple[np.ndarray, list[str]]]:
         return {"plots/insertion_depth": (trial.insertion_depth()[:, None], ["insertion depth (m)"])}

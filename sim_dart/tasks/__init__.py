@@ -10,7 +10,9 @@ A simulated task owns everything about its world that the generic episode loop
 - ``build(setup, q_arm)``: the DART scene (``sim_dart.scene``) with the tool in the hand;
 - ``evaluate(scene, setup)``: per agent tick, the judge against the true geometry: the progress metric,
   an outcome when the trial is decided (success or a task failure), and the ground truth it used;
-- ``end(setup, last, agent_done, time_limit)``: the outcome when the loop ends undecided.
+- ``end(setup, last, agent_done, time_limit)``: the outcome when the loop ends undecided;
+- ``capture_cloud(scene, setup, rng)``: the depth camera's one capture at t = 0 (world frame), for agents
+  that fit templates to a point cloud (tasks without a camera refuse).
 
 The task's spec (keypoints, reasons, progress metric, action kind) is ``kpam2_data.tasks``. A simulated
 task never imports ``policies``: the hand's pose at home comes from the caller.
@@ -75,6 +77,9 @@ class SimTask:
 
     def end(self, setup: Setup, last: Evaluation | None, agent_done: bool, time_limit: float) -> tuple[str, str]:
         raise NotImplementedError
+
+    def capture_cloud(self, scene, setup: Setup, rng: np.random.Generator) -> np.ndarray:
+        raise TaskError(f"task '{self.name}' has no depth camera (agents that need a point cloud cannot run it)")
 
 
 _REGISTRY: dict[str, type] = {}

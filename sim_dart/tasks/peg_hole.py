@@ -19,9 +19,10 @@ import dartpy as dart
 import numpy as np
 
 from kpam2_data import se3
-from kpam2_data.fixture import hole_fixture_boxes, inside_opening, peg_solid
+from kpam2_data.fixture import hole_fixture_boxes, inside_opening, peg_hole_geometry, peg_solid
 from kpam2_data.keypoints import OrientedKeypoint
 from kpam2_data.robot import FINGER_REACH, FINGER_SPHERE_OFFSET, TCP_OFFSET
+from sim_dart.camera import DepthCameraConfig, capture, look_at
 from sim_dart.objects import Instance, ObjectsError, instance_entries, positive, register_category_parser
 from sim_dart.perception import detect
 from sim_dart.scene import DETECTORS, Scene, add_shape, build_scene, static_skeleton
@@ -55,11 +56,23 @@ class PegHoleConfig:
     # contact-fidelity tests.
     box_detector: str = "ode"
     round_detector: str = "ode"
+    # The depth camera of the 6-DoF-pose baseline: one capture at t = 0 from this offset (world axes) to
+    # the perceived hole, looking at it, as the paper's wrist camera looks from about 80 cm. 1.2 mm per
+    # pixel there: a 12 mm peg is 10 pixels across.
+    camera_offset: tuple = (0.55, 0.0, 0.50)  # m
+    camera_width: int = 320
+    camera_height: int = 240
+    camera_fov_deg: float = 30.0
+    camera_depth_std: float = 0.001  # m
 
     def __post_init__(self):
         for name in ("box_detector", "round_detector"):
             if getattr(self, name) not in DETECTORS:
                 raise ValueError(f"{name} must be one of {', '.join(DETECTORS)}, got {getattr(self, name)!r}")
+        self.camera()  # its own checks
+
+    def camera(self) -> DepthCameraConfig:
+        return DepthCameraConfig(self.camera_width, self.camera_height, self.camera_fov_deg, self.camera_depth_std)
 
 
 JAMMED_DEPTH = 0.002  # m: a peg stopped deeper than this is jammed, not timed out
@@ -157,19 +170,12 @@ def _derive(where: str, shape: str, entry: dict, clearance: float, chamfer: floa
     if depth >= length - 0.01:
         raise ObjectsError(f"{where}: the peg (length {length}) must stick out at least 10 mm beyond the hole depth {depth}")
     if shape == "round":
-        d = positive(where, "diameter", entry.get("diameter"))
-        geometry = {"peg_d": d, "hole_d": d + clearance}
-        span = d
+        x = y = positive(where, "diameter", entry.get("diameter"))
+    elif shape == "square":
+        x = y = positive(where, "side", entry.get("side"))
     else:
-        if shape == "square":
-            x = y = positive(where, "side", entry.get("side"))
-        else:
-            x, y = positive(where, "x", entry.get("x")), positive(where, "y", entry.get("y"))
-        geometry = {"peg_x": x, "peg_y": y, "hole_x": x + clearance, "hole_y": y + clearance}
-        span = max(x, y)
-    geometry.update(shape=shape, peg_length=length, depth=depth, clearance=clearance, chamfer=chamfer,
-                    fixture_size=span + 2 * chamfer + 0.12)  # a plate that reaches 6 cm past the rim: the search starts on it
-    return geometry
+        x, y = positive(where, "x", entry.get("x")), positive(where, "y", entry.get("y"))
+    return peg_hole_geometry(shape, x, y, length, depth, clearance, chamfer)
 
 
 @register_category_parser("peg_hole")
@@ -256,12 +262,21 @@ class PegHoleTask(SimTask):
 
     def end(self, setup, last, agent_done, time_limit) -> tuple[str, str]:
         depth = last.progress if last is not None else 0.0
+        if agent_done:  # an agent that plans its motion ends it; not inserted there, its plan was wrong
+            return "kinematic_failure", f"the planned motion ended {depth * 1000:.1f} mm deep, short of {setup.success_depth * 1000:.1f} mm"
         if depth <= JAMMED_DEPTH:
             return "timeout", f"{time_limit:.0f} s passed"
         gained = self._depths[-1][1] - self._depths[0][1] if self._depths else 0.0
         if gained < self.config.jammed_progress:
             return "jammed", f"stuck {depth * 1000:.1f} mm deep"
         return "timeout", f"{time_limit:.0f} s passed {depth * 1000:.1f} mm deep, {gained * 1000:.1f} mm deeper in its last {self.config.jammed_window:g} s"
+
+    def capture_cloud(self, scene, setup: PegHoleSetup, rng) -> np.ndarray:
+        """Every surface the camera sees (arm, peg, fixture, table), the camera aimed at the perceived hole."""
+        target = setup.hole_perceived.position
+        T_world_camera = look_at(target + np.asarray(self.config.camera_offset, dtype=float), target)
+        skeletons = [scene.world.getSkeleton(i) for i in range(scene.world.getNumSkeletons())]
+        return capture(skeletons, T_world_camera, self.config.camera(), rng)
 
     def _note_depth(self, t: float, depth: float) -> None:
         """Keep the depths of the last ``jammed_window`` (a shorter trial: all of them)."""
