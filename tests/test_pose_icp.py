@@ -85,7 +85,7 @@ def test_a_plan_for_a_shallower_template_ends_short_of_the_hole_a_kinematic_fail
         o = info.outcome
         # The plan puts the template's end 0.9 x 12 mm deep; the success depth is 0.8 x 30 mm.
         assert o["reason"] == "kinematic_failure", o
-        assert o["phase"] == "hold" and "the planned motion ended" in o["detail"]
+        assert o["phase"] == "hold" and "ended its planned motion with the peg tip" in o["detail"] and "deep" in o["detail"]
         assert 0.005 < o["insertion_depth"] < 0.02, o  # in the hole, well short of 24 mm
         assert info.trial["agent_config"]["template"] == "printed"
 

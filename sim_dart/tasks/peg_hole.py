@@ -263,7 +263,9 @@ class PegHoleTask(SimTask):
     def end(self, setup, last, agent_done, time_limit) -> tuple[str, str]:
         depth = last.progress if last is not None else 0.0
         if agent_done:  # an agent that plans its motion ends it; not inserted there, its plan was wrong
-            return "kinematic_failure", f"the planned motion ended {depth * 1000:.1f} mm deep, short of {setup.success_depth * 1000:.1f} mm"
+            where = (f"{depth * 1000:.1f} mm deep, short of {setup.success_depth * 1000:.1f} mm" if depth >= 0
+                     else f"{-depth * 1000:.1f} mm above the hole top")
+            return "kinematic_failure", f"the agent ended its planned motion with the peg tip {where}"
         if depth <= JAMMED_DEPTH:
             return "timeout", f"{time_limit:.0f} s passed"
         gained = self._depths[-1][1] - self._depths[0][1] if self._depths else 0.0
