@@ -14,6 +14,9 @@ The three runs are repeated ``--rounds`` times, interleaved (1 worker, 2 workers
 ratios are given per round and as their median: one 8-trial batch on 2 shared cores moved by 10-20% between
 runs of the same commit (1.72-2.06), more than the margin of the 1.8x target. This process imports the
 recorder before the first round, so that round's 1-worker run does not pay the imports the later ones skip.
+Each round first measures the machine's own ceiling: the same pure-Python loop in 1 and in 2 processes at
+once. On this 2-vCPU KVM guest it gave 1.05-1.89x minutes apart: when the host is busy, two processes
+do not get two cores' worth, whatever the batch does.
 """
 
 from __future__ import annotations
@@ -27,6 +30,8 @@ import tempfile
 import time
 import warnings
 from pathlib import Path
+
+SPIN_STEPS = 30_000_000  # the ceiling's loop: about 2 s of one core here
 
 
 def _files(out: Path) -> dict[str, bytes]:
@@ -48,10 +53,42 @@ def timed_batch(batch: list[str], out: Path, *extra: str) -> tuple[float, float,
     return time.perf_counter() - start, _cpu_s() - cpu, _files(out)
 
 
+def _spin(go, n: int) -> None:
+    go.wait()
+    total = 0
+    for i in range(n):
+        total += i * i
+
+
+def machine_ceiling(cpus: int, n: int = SPIN_STEPS) -> float:
+    """How many times one process's throughput ``cpus`` processes get here now: the same pure-Python loop
+    in 1, then in ``cpus`` processes at once, timed from a common start once they are up. No batch can
+    scale past it."""
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("spawn")
+
+    def run(k: int) -> float:
+        go = ctx.Event()
+        procs = [ctx.Process(target=_spin, args=(go, n)) for _ in range(k)]
+        for proc in procs:
+            proc.start()
+        time.sleep(1.0)  # let them start up and wait
+        start = time.perf_counter()
+        go.set()
+        for proc in procs:
+            proc.join()
+        return time.perf_counter() - start
+
+    return cpus * run(1) / run(cpus)
+
+
 def one_round(batch: list[str], tmp: Path, cpus: int) -> dict:
-    """The three runs of one round: wall seconds (and the local runs' CPU seconds) and their files."""
+    """The three runs of one round: wall seconds (and the local runs' CPU seconds) and their files, and
+    the machine's own ceiling measured just before them."""
     import ray
 
+    ceiling = machine_ceiling(cpus)
     one, cpu_one, files_one = timed_batch(batch, tmp / "w1", "--workers", "1")
     many, cpu_many, files_many = timed_batch(batch, tmp / "w2", "--workers", str(cpus))
     start = time.perf_counter()
@@ -66,7 +103,7 @@ def one_round(batch: list[str], tmp: Path, cpus: int) -> dict:
         ray.shutdown()
     differ = {run: [name for name in files_one if files.get(name) != files_one[name]]
               for run, files in (("2 workers", files_many), ("ray", files_ray))}
-    return {"one": one, "cpu_one": cpu_one, "many": many, "cpu_many": cpu_many, "ray": on_ray,
+    return {"ceiling": ceiling, "one": one, "cpu_one": cpu_one, "many": many, "cpu_many": cpu_many, "ray": on_ray,
             "ray_start": ray_start, "complete": len(files_one) == int(batch[batch.index("--trials") + 1]),
             "differ": {k: v for k, v in differ.items() if v}}
 
@@ -95,16 +132,18 @@ def main() -> None:
     print(f"{args.trials} trials of {args.agent} on {args.category}, "
           f"{'the default' if args.seconds is None else f'{args.seconds:g} s'} time limit, "
           f"{os.cpu_count()} cores here (load average {os.getloadavg()[0]:.1f} at the end)")
-    print(f"| round | 1 worker (s) | {args.cpus} workers (s) | ray, {args.cpus} CPUs (s) | {args.cpus} workers / 1 "
-          f"| ray / 1 | ray / {args.cpus} workers (speed) |")
-    print("|---|---|---|---|---|---|---|")
+    print(f"| round | machine: {args.cpus} procs / 1 | 1 worker (s) | {args.cpus} workers (s) | ray, {args.cpus} CPUs (s) "
+          f"| {args.cpus} workers / 1 | ray / 1 | ray / {args.cpus} workers (speed) |")
+    print("|---|---|---|---|---|---|---|---|")
     for k, r in enumerate(rounds, 1):
-        print(f"| {k} | {r['one']:.1f} (CPU {r['cpu_one']:.1f}) | {r['many']:.1f} (CPU {r['cpu_many']:.1f}) "
+        print(f"| {k} | {r['ceiling']:.2f} | {r['one']:.1f} (CPU {r['cpu_one']:.1f}) | {r['many']:.1f} (CPU {r['cpu_many']:.1f}) "
               f"| {r['ray']:.1f} (+ {r['ray_start']:.1f} start) | {r['one'] / r['many']:.2f} "
               f"| {r['one'] / r['ray']:.2f} | {r['many'] / r['ray']:.2f} |")
     med = {key: statistics.median(r["one"] / r[key] for r in rounds) for key in ("many", "ray")}
     print(f"median speedup {args.cpus} workers / 1 worker: {med['many']:.2f}")
     print(f"median speedup ray on {args.cpus} CPUs / 1 worker: {med['ray']:.2f}")
+    print(f"median machine ceiling ({args.cpus} processes of a pure-Python loop / 1): "
+          f"{statistics.median(r['ceiling'] for r in rounds):.2f}")
     same = all(r["complete"] and not r["differ"] for r in rounds)
     print(f"same files from every run: {same}" + ("" if same else f" ({[r['differ'] for r in rounds]})"))
 
