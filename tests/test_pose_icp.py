@@ -61,6 +61,8 @@ def test_the_fits_find_the_templates_own_instance_closer_than_the_detections(ind
     hole_fit, hole_seen = (_lateral_mm(T, T_hole) for T in (agent.T_fitted["p_hole_top"], obs["p_hole_top"].T))
     peg_fit, peg_seen = (_lateral_mm(T, T_end) for T in (agent.T_fitted["p_peg_end"], obs["p_peg_end"].T))
     assert hole_fit < 1.0 and hole_fit < hole_seen / 2, (hole_fit, hole_seen)
+    # and in height: the fixture's top face is in the hole's cloud (a segmentation that cut it off: 6-12 mm)
+    assert abs((se3.T_inv(T_hole) @ agent.T_fitted["p_hole_top"])[2, 3]) < 0.001
     assert peg_fit < 1.0 and peg_fit < peg_seen / 2, (peg_fit, peg_seen)
 
 
