@@ -18,8 +18,6 @@ FIXTURE_COLOR = (205, 75, 75)
 PEG_PATH = "world/robot/panda_hand/p_peg_end/peg"
 FIXTURE_PATH = "world/p_hole_top/fixture"
 TEMPLATE_COLOR = (150, 150, 150)  # the 6-DoF-pose baseline's template, where its fit put it
-FITTED_PEG_PATH = "world/robot/panda_hand/p_peg_end_fitted/template"
-FITTED_FIXTURE_PATH = "world/p_hole_top_fitted/template"
 
 
 def _boxes(boxes: list[tuple[np.ndarray, np.ndarray]], color) -> Solids:
@@ -30,6 +28,11 @@ def _boxes(boxes: list[tuple[np.ndarray, np.ndarray]], color) -> Solids:
 def _peg(geometry: dict, color=PEG_COLOR) -> Solids:
     kind, size, T = peg_solid(geometry)
     return Solids(kind, size[None], T[None], np.array([color]))
+
+
+#: fitted keypoint frame (``reports.tasks.fitted_frames``) -> the template's solids drawn in it
+TEMPLATE_SOLIDS = {"world/p_hole_top_fitted": lambda g: _boxes(hole_fixture_boxes(g), TEMPLATE_COLOR),
+                   "world/robot/panda_hand/p_peg_end_fitted": lambda g: _peg(g, TEMPLATE_COLOR)}
 
 
 @register_report_task("peg_hole")
@@ -49,10 +52,8 @@ class PegHoleReport(ReportTask):
         fitted = fitted_frames(self.spec, trial.static_frames)
         try:
             solids = {FIXTURE_PATH: _boxes(hole_fixture_boxes(geometry), FIXTURE_COLOR), PEG_PATH: _peg(geometry)}
-            if template and FITTED_FIXTURE_PATH.rsplit("/", 1)[0] in fitted:
-                solids[FITTED_FIXTURE_PATH] = _boxes(hole_fixture_boxes(template), TEMPLATE_COLOR)
-            if template and FITTED_PEG_PATH.rsplit("/", 1)[0] in fitted:
-                solids[FITTED_PEG_PATH] = _peg(template, TEMPLATE_COLOR)
+            for frame in fitted if template else ():
+                solids[f"{frame}/template"] = TEMPLATE_SOLIDS[frame](template)
             return solids
         except (KeyError, TypeError) as err:
             raise TrialFileError(f"{trial.info.path}: trial metadata lacks the geometry key {err}") from None
