@@ -138,7 +138,8 @@ def make_world(name: str = "kpam2_peg_hole", detector: str = "ode") -> dart.simu
     return world
 
 
-def _robot_at(q_arm: np.ndarray) -> tuple[dart.dynamics.Skeleton, np.ndarray]:
+def _robot_at(q_arm: np.ndarray, finger_opening=FINGER_OPENING) -> tuple[dart.dynamics.Skeleton, np.ndarray]:
+    """The Panda at ``q_arm``, its fingers at ``finger_opening`` (m per finger, or one per finger)."""
     robot = load_panda()
     names = [robot.getDof(i).getName() for i in range(robot.getNumDofs())]
     arm_dofs = np.array([names.index(j) for j in ARM_JOINTS])
@@ -147,13 +148,12 @@ def _robot_at(q_arm: np.ndarray) -> tuple[dart.dynamics.Skeleton, np.ndarray]:
         if name in ARM_JOINTS:
             joint.setLimitEnforcement(True)
         else:
-            # The fingers hold the tool: locked at the grasp opening.
+            # The fingers hold the tool: locked at the grasp opening (a pick's gripper servoes them instead).
             joint.setActuatorType(dart.dynamics.ActuatorType.LOCKED)
     q = robot.getPositions()
     q[arm_dofs] = q_arm
-    for i, name in enumerate(names):
-        if name not in ARM_JOINTS:
-            q[i] = FINGER_OPENING
+    fingers = [i for i, name in enumerate(names) if name not in ARM_JOINTS]
+    q[fingers] = np.broadcast_to(np.asarray(finger_opening, dtype=float), len(fingers))
     robot.setPositions(q)
     robot.setVelocities(np.zeros(robot.getNumDofs()))
     return robot, arm_dofs
@@ -164,25 +164,49 @@ StaticBuilder = Callable[[], tuple[dart.dynamics.Skeleton, dart.dynamics.BodyNod
 
 def build_scene(q_arm: np.ndarray, T_hand_tool: np.ndarray, tool_name: str,
                 make_tool: Callable[[dart.dynamics.BodyNode], object],
-                statics: dict[str, StaticBuilder], world_name: str = "kpam2_peg_hole", detector: str = "ode") -> Scene:
-    """Table, Panda at ``q_arm``, the tool body ``tool_name`` welded at ``T_hand_tool`` and given its
-    shapes by ``make_tool(body)``, and the task's static skeletons (each builder returns the skeleton and
-    its body), in that order. The static bodies never collide with the table they stand on."""
-    world = make_world(world_name, detector)
-
-    table, table_body = static_skeleton("table", se3.make_T(None, [TABLE_CENTER_XY[0], TABLE_CENTER_XY[1], -TABLE_SIZE[2] / 2]))
-    add_shape(table_body, dart.dynamics.BoxShape(np.array(TABLE_SIZE)), np.eye(4), 0.5, [0.6, 0.5, 0.4])
-
-    robot, arm_dofs = _robot_at(q_arm)
+                statics: dict[str, StaticBuilder], world_name: str = "kpam2_peg_hole", detector: str = "ode",
+                finger_opening=FINGER_OPENING,
+                dress_robot: Callable[[dart.dynamics.Skeleton], None] | None = None) -> Scene:
+    """Table, Panda at ``q_arm`` (fingers locked at ``finger_opening``, then ``dress_robot`` applied, as a
+    pick's finger pads), the tool body ``tool_name`` welded at ``T_hand_tool`` and given its shapes by
+    ``make_tool(body)``, and the task's static skeletons (each builder returns the skeleton and its
+    body), in that order. The static bodies never collide with the table they stand on."""
+    robot, arm_dofs = _robot_at(q_arm, finger_opening)
+    if dress_robot is not None:
+        dress_robot(robot)
     hand = robot.getBodyNode(HAND_FRAME)
     weld, tool = hand.createWeldJointAndBodyNodePair()
     weld.setName(f"hand_to_{tool_name}")
     weld.setTransformFromParentBodyNode(iso(T_hand_tool))
     tool.setName(tool_name)
     make_tool(tool)
+    world, table_body, bodies = _assemble(world_name, detector, robot, statics)
+    return Scene(world, robot, hand, tool, arm_dofs, np.asarray(T_hand_tool), table_body, bodies)
 
+
+def build_free_object_scene(q_arm: np.ndarray, object_name: str, make_object: Callable[[dart.dynamics.BodyNode], object],
+                            T_world_object: np.ndarray, statics: dict[str, StaticBuilder], world_name: str,
+                            detector: str, dress_robot: Callable[[dart.dynamics.Skeleton], None]) -> Scene:
+    """The world of a pick: the object a free body at ``T_world_object`` (``Scene.tool`` is that body, with
+    ``T_hand_tool`` unknown: the identity), the fingers open, and the robot as ``dress_robot`` leaves it."""
+    robot, arm_dofs = _robot_at(q_arm, 0.04)
+    dress_robot(robot)
+    skel = dart.dynamics.Skeleton(object_name)
+    joint, body = skel.createFreeJointAndBodyNodePair()
+    body.setName(object_name)
+    make_object(body)
+    joint.setPositions(dart.dynamics.FreeJoint.convertToPositions(iso(T_world_object)))
+    world, table_body, bodies = _assemble(world_name, detector, robot, statics, (skel,))
+    return Scene(world, robot, robot.getBodyNode(HAND_FRAME), body, arm_dofs, np.eye(4), table_body, bodies)
+
+
+def _assemble(world_name: str, detector: str, robot: dart.dynamics.Skeleton, statics: dict[str, StaticBuilder],
+              free: tuple = ()) -> tuple[dart.simulation.World, dart.dynamics.BodyNode, dict[str, dart.dynamics.BodyNode]]:
+    world = make_world(world_name, detector)
+    table, table_body = static_skeleton("table", se3.make_T(None, [TABLE_CENTER_XY[0], TABLE_CENTER_XY[1], -TABLE_SIZE[2] / 2]))
+    add_shape(table_body, dart.dynamics.BoxShape(np.array(TABLE_SIZE)), np.eye(4), 0.5, [0.6, 0.5, 0.4])
     built = {name: build() for name, build in statics.items()}
-    for skel in (table, robot, *(skel for skel, _ in built.values())):
+    for skel in (table, robot, *(skel for skel, _ in built.values()), *free):
         world.addSkeleton(skel)
     # The robot base stands on the table; those two never need contact.
     collision_filter = world.getConstraintSolver().getCollisionOption().collisionFilter
@@ -190,8 +214,7 @@ def build_scene(q_arm: np.ndarray, T_hand_tool: np.ndarray, tool_name: str,
         collision_filter.addBodyNodePairToBlackList(robot.getBodyNode(base_link), table_body)
     for _, body in built.values():
         collision_filter.addBodyNodePairToBlackList(body, table_body)
-    return Scene(world, robot, hand, tool, arm_dofs, np.asarray(T_hand_tool), table_body,
-                 {name: body for name, (_, body) in built.items()})
+    return world, table_body, {name: body for name, (_, body) in built.items()}
 
 
 def _disable_sleeping(world: dart.simulation.World) -> None:

@@ -1,0 +1,109 @@
+"""The Franka Hand as the simulator runs it, for tasks that pick their object up from the table.
+
+- **Fingers.** Both finger joints are SERVO actuators: DART solves each commanded velocity inside the
+  contact LCP, up to the joint's force limit, which is the grasp force. ``close()`` drives them
+  together at ``speed`` until they stall on the object and press it with ``force`` each, as the hand's
+  ``grasp(width, speed, force)`` does; ``open()`` drives them apart to the joint limit. The real hand
+  moves both fingers with one rack; here a servo on the two positions' difference (``coupling``)
+  keeps them symmetric, so an off-centre object is pushed to the middle. The URDF makes the second
+  finger a mimic joint, but DART's mimic constraint did not follow a servoed first finger (the first
+  closed alone and pushed the peg away).
+- **Pads.** ``panda_collision.urdf`` models each finger as a capsule: its line contact let a grasped
+  box pivot up to 17 degrees in the hand on the lift. The real fingertips are flat pads; each finger
+  gets one box (``pad_size``) just inside the capsule's inner face. With them no peg of the built-in
+  categories tilted more than 2.3 degrees.
+- **Contact.** ``finger_forces`` is the truth a judge uses: the contact force of each finger on a body.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import dartpy as dart
+import numpy as np
+
+from kpam2_data import se3
+from kpam2_data.robot import FINGER_JOINTS
+from sim_dart.scene import add_shape
+
+FINGER_BODIES = ("panda_leftfinger", "panda_rightfinger")
+FINGER_OPEN = 0.04  # m per finger: the joints' upper limit
+# The finger frame's z of the capsule's lower sphere centre, at the TCP (panda_collision.urdf).
+FINGER_TCP_Z = 0.045
+
+
+@dataclass(frozen=True)
+class GripperConfig:
+    force: float = 20.0  # N per finger: the grasp force (the Franka Hand holds 70 N continuously, both together)
+    speed: float = 0.05  # m/s per finger while closing or opening
+    # 1/s: the servo on the fingers' difference that stands in for the rack; closing at speed, they end at most
+    # speed / coupling off centre (0.25 mm)
+    coupling: float = 200.0
+    pad_size: tuple = (0.018, 0.004, 0.020)  # m: across the finger, thickness, along the finger
+    pad_protrusion: float = 0.0005  # m: how far a pad stands out of the capsule's inner face
+    pad_friction: float = 1.0  # rubber; DART takes the lower of the two bodies' coefficients
+
+    def __post_init__(self):
+        if self.force <= 0 or self.speed <= 0 or self.coupling < 0:
+            raise ValueError("gripper: force and speed must be positive and coupling not negative")
+        if len(self.pad_size) != 3 or min(self.pad_size) <= 0:
+            raise ValueError("gripper: pad_size must be three positive lengths")
+
+
+def add_finger_pads(robot: dart.dynamics.Skeleton, config: GripperConfig) -> None:
+    """One flat pad per finger, its face ``pad_protrusion`` inside the gap, its bottom at the TCP's height."""
+    x, thick, length = config.pad_size
+    for name, side in zip(FINGER_BODIES, (1.0, -1.0)):
+        # The capsule's inner face is the finger frame's y = 0 (the left finger's capsule is at +15 mm).
+        centre = [0.0, side * (thick / 2 - config.pad_protrusion), FINGER_TCP_Z - length / 2]
+        add_shape(robot.getBodyNode(name), dart.dynamics.BoxShape(np.array([x, thick, length])),
+                  se3.make_T(None, centre), config.pad_friction)
+
+
+class Gripper:
+    """Both fingers under the servo; call ``apply()`` before every physics step."""
+
+    def __init__(self, robot: dart.dynamics.Skeleton, config: GripperConfig = GripperConfig()):
+        self.config = config
+        self.joints = [robot.getJoint(name) for name in FINGER_JOINTS]
+        self.bodies = [robot.getBodyNode(name) for name in FINGER_BODIES]
+        for joint in self.joints:
+            joint.setActuatorType(dart.dynamics.ActuatorType.SERVO)
+            joint.setForceLowerLimit(0, -config.force)
+            joint.setForceUpperLimit(0, config.force)
+            joint.setLimitEnforcement(True)
+        self.direction = 0.0  # -1 closing, +1 opening, 0 holding
+
+    def close(self) -> None:
+        self.direction = -1.0
+
+    def open(self) -> None:
+        self.direction = 1.0
+
+    def positions(self) -> np.ndarray:
+        return np.array([joint.getPosition(0) for joint in self.joints])
+
+    def width(self) -> float:
+        """m between the pads, as the hand's encoder reports it."""
+        return float(self.positions().sum() - 2 * self.config.pad_protrusion)
+
+    def apply(self) -> None:
+        q = self.positions()
+        v = self.direction * self.config.speed - self.config.coupling * (q - q[::-1]) / 2
+        if self.direction == 0.0:
+            v = np.zeros(2)
+        for joint, vi in zip(self.joints, v.tolist()):
+            joint.setCommand(0, vi)
+
+
+def finger_forces(world: dart.simulation.World, fingers: list[dart.dynamics.BodyNode],
+                  body: dart.dynamics.BodyNode) -> np.ndarray:
+    """N: the magnitude of each finger's summed contact force on ``body`` in the last step."""
+    totals = [np.zeros(3) for _ in fingers]
+    for contact in world.getLastCollisionResult().getContacts():
+        a = contact.collisionObject1.getShapeFrame().getBodyNodePtr()
+        b = contact.collisionObject2.getShapeFrame().getBodyNodePtr()
+        for i, finger in enumerate(fingers):
+            if {a.getName(), b.getName()} == {finger.getName(), body.getName()}:
+                totals[i] += np.asarray(contact.force)
+    return np.array([np.linalg.norm(t) for t in totals])
