@@ -42,6 +42,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="set a field of the agent's config, e.g. tilt_deg=6 (repeatable)")
     p.add_argument("--task-option", action="append", default=[], metavar="KEY=VALUE",
                    help="set a field of the simulated task's config, e.g. board_tilt_deg=5 or board_x=[0.5,0.6] (repeatable)")
+    p.add_argument("--pick", action="store_true",
+                   help="peg_hole: the peg stands on the table and is picked up first (pick-then-insert; --task-option pick=true)")
     p.add_argument("--trials", type=int, default=10, help="number of trials in the batch")
     p.add_argument("--seed", type=int, default=0, help="batch seed")
     p.add_argument("--out", required=True, help="output folder for the .mcap files")
@@ -135,6 +137,10 @@ def task_config(args):
     cls = sim_task_class(args.task).config_cls
     options = dict(_parse_option(o, "--task-option") for o in args.task_option)
     known = {f.name: f for f in dataclasses.fields(cls)}
+    if getattr(args, "pick", False):
+        if "pick" not in known:
+            raise UsageError(f"--pick: task '{args.task}' does not pick its object up (peg_hole does)")
+        options["pick"] = True
     unknown = sorted(set(options) - set(known))
     if unknown:
         raise UsageError(f"task '{args.task}' has no option(s) {', '.join(unknown)} (known: {', '.join(sorted(known))})")
@@ -196,7 +202,8 @@ def _prepare_out(out: str) -> Path:
 def trial_path(out: Path, config, seed: int, index: int) -> Path:
     # The split is part of the name: the same seed on train and held-out instances is a different trial.
     split = f"_{config.split}" if config.split else ""
-    return out / f"{config.task}_{config.category}{split}_{_slug(config.agent)}_s{seed}_{index:04d}.mcap"
+    pick = "_pick" if getattr(config.task_config, "pick", False) else ""
+    return out / f"{config.task}_{config.category}{pick}{split}_{_slug(config.agent)}_s{seed}_{index:04d}.mcap"
 
 
 def _exit_with_parent(parent_pid: int, poll_s: float = 0.5) -> None:

@@ -29,7 +29,9 @@ from kpam2_data.tasks import task_names
 from kpam2_data.wrench import estimate_wrench_from_joint_torques, wrench_at_keypoint
 from policies.agents import make_agent
 from policies.controller import JointSpaceController
+from policies.planning import top_grasp
 from recorders.actuation import make_actuation
+from recorders.pick import PickConfig, carry, run_pick
 from sim_dart.objects import Instance
 from sim_dart.perception import PerceptionConfig
 from sim_dart.sensors import SensorNoise, Sensors
@@ -92,20 +94,28 @@ def hand_at_home() -> np.ndarray:
 
 
 def check_reachable(config: TrialConfig, instances: list[Instance], draws: int = 8, seed: int = 0) -> None:
-    """Refuse a task config whose start poses the arm cannot reach: ``draws`` setups from the task's own
-    sampler (a generator of their own, not a trial's), each solved by the pick-and-place's IK. Raises
-    ``ValueError`` with one line naming the first unreachable start."""
+    """Refuse a task config whose start poses (and grasps, for a pick) the arm cannot reach: ``draws`` setups
+    from the task's own sampler (a generator of their own, not a trial's), each solved by the pick-and-place's
+    IK. Raises ``ValueError`` with one line naming the first unreachable pose."""
     task = make_sim_task(config.task, config.task_config, config.perception)
     rng = np.random.default_rng(seed)
     home = hand_at_home()
     for _ in range(draws):
         setup = task.sample(rng, instances, config.split, home, config.category)
-        try:
-            pick_and_place(JointSpaceController(setup.tool_perceived[task.spec.agent_keypoint]), setup.T_world_start)
-        except ValueError:
-            p = setup.T_world_start[:3, 3]
-            raise ValueError(f"task '{config.task}': the start pose at ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) m cannot be "
-                             "reached by the arm (check the task options' placement ranges)")
+        if setup.picks:  # the grasp as planned, and the object held there
+            T_grasp = top_grasp(setup.grasp_keypoint().T, home[:3, :3], PickConfig().plan)
+            _reach(JointSpaceController(np.eye(4)), T_grasp, config.task, "grasp")
+            setup.grasped(np.eye(4), T_grasp, np.zeros(2))
+        _reach(JointSpaceController(setup.tool_perceived[task.spec.agent_keypoint]), setup.T_world_start, config.task, "start")
+
+
+def _reach(controller: JointSpaceController, T_world_target: np.ndarray, task: str, what: str) -> None:
+    try:
+        pick_and_place(controller, T_world_target)
+    except ValueError:
+        p = T_world_target[:3, 3]
+        raise ValueError(f"task '{task}': the {what} pose at ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) m cannot be "
+                         "reached by the arm (check the task options' placement ranges)") from None
 
 
 def pick_and_place(controller: JointSpaceController, T_world_target: np.ndarray):
@@ -130,6 +140,7 @@ class Episode:
     sensors: Sensors
     nominal: NominalFrame
     targets_nominal: dict[str, OrientedKeypoint]
+    failure: tuple[str, str] | None = None  # the pick or the carry failed: no closed loop runs
 
     def observe(self, t: float, reading, tare: np.ndarray) -> KeypointObservation:
         """Tool keypoints tracked through the kinematics, targets as perceived, and the virtual sensor
@@ -161,18 +172,31 @@ class Episode:
 
 
 def set_up(config: TrialConfig, instances: list[Instance], rng: np.random.Generator) -> Episode:
-    """Everything before t = 0, from the trial's generator: the task's draws, then the sensors' biases."""
+    """Everything before t = 0, from the trial's generator: the task's draws, the pick if the object starts
+    on the table (``recorders.pick``), the kinematic place to the start pose, then the sensors' biases.
+    A pick or carry that fails leaves the episode's ``failure`` set and no sensors."""
     task = make_sim_task(config.task, config.task_config, config.perception)
     setup = task.sample(rng, instances, config.split, hand_at_home(), config.category)
     agent = make_agent(config.agent, config.agent_options, config.task, config.category)
+    if setup.picks:
+        picked = run_pick(task, setup, config.relinearize_every)
+        if picked.outcome is not None:
+            return Episode(task, setup, agent, None, None, None, None, None, {}, failure=picked.outcome)
+        setup.grasped(picked.T_hand_object, picked.T_world_hand_grasp, picked.finger_positions)
     # The controller knows the perceived keypoint in the hand and the tool's mass (a configured payload).
     controller = JointSpaceController(setup.tool_perceived[task.spec.agent_keypoint], payload_mass=setup.payload_mass,
                                       T_hand_payload_com=setup.T_hand_payload_com)
-    q_start = pick_and_place(controller, setup.T_world_start)
-    setup.q_start = q_start
-    scene = task.build(setup, q_start)
+    if setup.picks:
+        scene = task.build(setup, picked.q_arm)
+        failure = carry(scene, controller, setup.T_world_start, config.relinearize_every)
+        setup.q_start = scene.arm_positions()
+        if failure is not None:
+            return Episode(task, setup, agent, controller, scene, None, None, None, {}, failure=failure)
+    else:
+        setup.q_start = pick_and_place(controller, setup.T_world_start)
+        scene = task.build(setup, setup.q_start)
     sensors = Sensors(scene, config.sensor_noise, rng)
-    actuation = make_actuation(task.spec, scene, controller, sensors, config.relinearize_every, q_start)
+    actuation = make_actuation(task.spec, scene, controller, sensors, config.relinearize_every, setup.q_start)
     nominal = NominalFrame.for_task(setup.targets_perceived[task.spec.target_keypoints[0]], task.spec.nominal)
     targets = {n: nominal.keypoint_to_nominal(kp) for n, kp in setup.targets_perceived.items()}
     return Episode(task, setup, agent, controller, scene, actuation, sensors, nominal, targets)
@@ -226,7 +250,9 @@ def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: 
 
     trial_meta = {"task": config.task, "category": config.category, "seed": int(seed), "index": int(index),
                   "agent": config.agent, "agent_config": ep.agent.config_dict(), "config": config.as_metadata(),
-                  **ep.setup.metadata(), "q_start": ep.setup.q_start.tolist()}
+                  **ep.setup.metadata(), "q_start": None if ep.setup.q_start is None else ep.setup.q_start.tolist()}
+    if ep.failure is not None:
+        return _end_before_start(ep, trial_meta, recorder)
     if getattr(ep.agent, "needs_cloud", False):
         trial_meta["point_cloud"] = True
     recorder.start(trial_meta, [("world", "nominal", ep.nominal.T_world_nominal), *ep.setup.static_frames()])
@@ -276,5 +302,16 @@ def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: 
     result = {"success": reason == "success", "reason": "" if reason == "success" else reason,
               spec.progress: last.progress if last is not None else 0.0, "duration": duration, "detail": detail,
               "phase": phase, "instance_id": ep.setup.instance.instance_id}
+    recorder.finish(result)
+    return result
+
+
+def _end_before_start(ep: Episode, trial_meta: dict, recorder: Recorder) -> dict:
+    """A trial whose pick or carry failed: its file holds the setup and the outcome, and no tick."""
+    reason, detail = ep.failure
+    nominal = NominalFrame.for_task(ep.setup.targets_perceived[ep.task.spec.target_keypoints[0]], ep.task.spec.nominal)
+    recorder.start(trial_meta, [("world", "nominal", nominal.T_world_nominal), *ep.setup.static_frames()])
+    result = {"success": False, "reason": reason, ep.task.spec.progress: 0.0, "duration": 0.0, "detail": detail,
+              "phase": "pick", "instance_id": ep.setup.instance.instance_id}
     recorder.finish(result)
     return result

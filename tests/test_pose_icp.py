@@ -16,7 +16,8 @@ from kpam2_data.keypoints import OrientedKeypoint
 from kpam2_data.mcap_format import read_messages, read_trial_info
 from kpam2_data.state import KeypointObservation
 from policies.agents import make_agent
-from policies.agents.pose_icp import Plan, aligned_rotation
+from policies.agents.pose_icp import Plan
+from policies.planning import aligned_rotation
 from recorders.cli import main as record_main
 from recorders.episode import Recorder, TrialConfig, set_up, settle_and_tare, start_agent
 from reports.replay import replay_trial

@@ -9,8 +9,10 @@ PEG_HOLE = register_task_spec(TaskSpec(
     target_keypoints=("p_hole_top",),
     # jammed: inside the hole, stuck short of the success depth (no deeper over its last second);
     # missed_hole: below the fixture's top surface outside the opening (beside the fixture);
-    # kinematic_failure: an agent that plans its motion (the 6-DoF-pose baseline) ended it, not inserted.
-    reasons=("timeout", "jammed", "missed_hole", "kinematic_failure", "safety_stop", "joint_limit", "sim_fault"),
+    # kinematic_failure: an agent that plans its motion (the 6-DoF-pose baseline) ended it, not inserted;
+    # grasp_failed: pick-then-insert only, the pick missed or lost the peg (paper Fig. 5a): no agent ran.
+    reasons=("timeout", "jammed", "missed_hole", "kinematic_failure", "grasp_failed", "safety_stop", "joint_limit",
+             "sim_fault"),
     progress="insertion_depth",
     progress_label="insertion depth (mm)",
     progress_scale=1000.0,

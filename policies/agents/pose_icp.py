@@ -30,6 +30,7 @@ from kpam2_data import se3
 from kpam2_data.fixture import peg_hole_geometry
 from kpam2_data.state import AgentOutput, KeypointObservation
 from policies.agents.base import AgentError, register_agent
+from policies.planning import aligned_rotation
 from policies.pose_fit import PoseFitConfig, fit_pose, fixture_template_points, template_points
 
 TEMPLATES = Path(__file__).with_name("pose_templates.yaml")
@@ -108,20 +109,6 @@ def load_template(name: str, path: str = "", config: PoseIcpConfig | None = None
     peg_points = template_points({k: entry[k] for k in ("shape", "length", *SIDES[shape])}, c.spacing)
     hole_points = fixture_template_points(geometry, c.spacing, max(x, y) / 2 + geometry["chamfer"] + c.hole_reach)
     return Template(name, geometry, bool(entry.get("fit_peg", True)), peg_points, hole_points)
-
-
-def aligned_rotation(R_end: np.ndarray, R_hole: np.ndarray, symmetry: int) -> np.ndarray:
-    """The end's goal rotation in the hole: the hole's own turned by whichever of the template's symmetric
-    quarter (half) turns is nearest ``R_end``; a round template's axis onto the hole's, its turn kept."""
-    if symmetry == 0:
-        z_end, z_hole = R_end[:, 2], R_hole[:, 2]
-        axis = se3.cross(z_end, z_hole)
-        angle = np.arctan2(np.linalg.norm(axis), float(z_end @ z_hole))
-        if np.linalg.norm(axis) < 1e-12:
-            return R_end.copy()
-        return se3.so3_exp(axis / np.linalg.norm(axis) * angle) @ R_end
-    turns = [R_hole @ se3.rot_z(2 * np.pi * k / symmetry) for k in range(symmetry)]
-    return min(turns, key=lambda R: np.linalg.norm(se3.so3_log(R @ R_end.T)))
 
 
 class Plan:

@@ -12,7 +12,11 @@ A simulated task owns everything about its world that the generic episode loop
   an outcome when the trial is decided (success or a task failure), and the ground truth it used;
 - ``end(setup, last, agent_done, time_limit)``: the outcome when the loop ends undecided;
 - ``capture_cloud(scene, setup, rng)``: the depth camera's one capture at t = 0 (world frame), for agents
-  that fit templates to a point cloud (tasks without a camera refuse).
+  that fit templates to a point cloud (tasks without a camera refuse);
+- for tasks that pick their object up first (``recorders.pick``): ``build_pick(setup, q_arm)``, the world
+  with the object free on the table and the gripper servoed (``sim_dart.gripper``), and
+  ``judge_grasp(scene, T_hand_object_closed)``, the grasp's outcome after the lift; the setup gives the
+  keypoint the grasp is planned from (``Setup.grasp_keypoint``) and takes the grasp (``Setup.grasped``).
 
 The task's spec (keypoints, reasons, progress metric, action kind) is ``kpam2_data.tasks``. A simulated
 task never imports ``policies``: the hand's pose at home comes from the caller.
@@ -44,6 +48,17 @@ class Setup:
 
     def metadata(self) -> dict:
         return {}
+
+    @property
+    def picks(self) -> bool:
+        """Whether the object starts on the table and is picked before t = 0."""
+        return False
+
+    def grasp_keypoint(self) -> OrientedKeypoint:
+        raise TaskError("this task's object starts in the hand: there is no grasp to plan")
+
+    def grasped(self, T_hand_tool: np.ndarray, T_world_hand_grasp: np.ndarray, finger_positions: np.ndarray) -> None:
+        raise TaskError("this task's object starts in the hand")
 
     def static_frames(self) -> list[tuple[str, str, np.ndarray]]:
         return []
@@ -80,6 +95,12 @@ class SimTask:
 
     def capture_cloud(self, scene, setup: Setup, rng: np.random.Generator) -> np.ndarray:
         raise TaskError(f"task '{self.name}' has no depth camera (agents that need a point cloud cannot run it)")
+
+    def build_pick(self, setup: Setup, q_arm: np.ndarray):
+        raise TaskError(f"task '{self.name}' does not pick its object up")
+
+    def judge_grasp(self, scene, T_hand_object_closed: np.ndarray) -> tuple[str, str] | None:
+        raise TaskError(f"task '{self.name}' does not pick its object up")
 
 
 _REGISTRY: dict[str, type] = {}

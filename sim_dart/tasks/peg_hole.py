@@ -25,7 +25,8 @@ from kpam2_data.robot import FINGER_REACH, FINGER_SPHERE_OFFSET, TCP_OFFSET
 from sim_dart.camera import DepthCameraConfig, capture, look_at
 from sim_dart.objects import Instance, ObjectsError, instance_entries, positive, register_category_parser
 from sim_dart.perception import detect
-from sim_dart.scene import DETECTORS, Scene, add_shape, build_scene, static_skeleton
+from sim_dart.gripper import FINGER_BODIES, GripperConfig, add_finger_pads, finger_forces
+from sim_dart.scene import DETECTORS, Scene, add_shape, build_free_object_scene, build_scene, static_skeleton
 from sim_dart.tasks import Evaluation, Setup, SimTask, pick, register_sim_task
 
 SHAPES = {"square": ("side",), "round": ("diameter",), "rect": ("x", "y")}
@@ -64,6 +65,17 @@ class PegHoleConfig:
     camera_height: int = 240
     camera_fov_deg: float = 30.0
     camera_depth_std: float = 0.001  # m
+    # Pick-then-insert: the peg stands tip down on the table, beside the fixture's reach, and the arm picks
+    # it up (sim_dart.gripper) before the kinematic place. The judge of the grasp, after the lift: both
+    # fingers press the peg with grasp_min_force, its tip is grasp_min_lift above the table, and it moved
+    # less than grasp_max_slip in the hand since the fingers closed.
+    pick: bool = False
+    pick_x: tuple = (0.35, 0.45)
+    pick_y: tuple = (-0.42, -0.32)
+    pick_yaw_deg: tuple = (-45.0, 45.0)
+    grasp_min_force: float = 2.0  # N
+    grasp_min_lift: float = 0.05  # m
+    grasp_max_slip: float = 0.005  # m
 
     def __post_init__(self):
         for name in ("box_detector", "round_detector"):
@@ -84,6 +96,28 @@ class PegHoleSetup(Setup):
     hole_perceived: OrientedKeypoint = None
     peg_detected: OrientedKeypoint | None = None
     success_depth: float = 0.0  # m
+    # Pick-then-insert only: where the peg stands (true p_peg_end), its two detections there, and the pick.
+    T_world_peg_table: np.ndarray | None = None
+    peg_end_table_perceived: OrientedKeypoint | None = None
+    peg_top_perceived: OrientedKeypoint | None = None
+    pick: dict | None = None
+
+    @property
+    def picks(self) -> bool:
+        return self.T_world_peg_table is not None
+
+    def grasp_keypoint(self) -> OrientedKeypoint:
+        return self.peg_top_perceived
+
+    def grasped(self, T_hand_peg: np.ndarray, T_world_hand_grasp: np.ndarray, finger_positions: np.ndarray) -> None:
+        """The pick's result: the true grasp, and the perceived one (the detection on the table carried into
+        the hand by the kinematics at the moment the fingers closed), as the paper tracks it."""
+        g = self.instance.geometry
+        self.T_hand_tool = T_hand_peg
+        T_hand_peg_perceived = se3.T_inv(T_world_hand_grasp) @ self.peg_end_table_perceived.T
+        self.tool_perceived = {"p_peg_end": T_hand_peg_perceived}
+        self.T_hand_payload_com = T_hand_peg_perceived @ se3.make_T(None, [0.0, 0.0, g["peg_length"] / 2])
+        self.pick = {"finger_positions": [float(f) for f in finger_positions]}
 
     @property
     def T_hand_peg(self) -> np.ndarray:
@@ -98,24 +132,30 @@ class PegHoleSetup(Setup):
             p, q = se3.T_to_pos_quat(T)
             return {"position": p.tolist(), "quaternion_xyzw": q.tolist()}
 
-        hole_err = self.hole_perceived.position - self.T_world_hole[:3, 3]
-        grasp_err = self.T_hand_peg_perceived[:3, 3] - self.T_hand_peg[:3, 3]
-        return {
-            "success_depth_m": self.success_depth,
-            "instance": self.instance.as_metadata(),
-            "hole_pose": pose(self.T_world_hole),
-            "hole_pose_perceived": pose(self.hole_perceived.T),
-            "grasp_pose": pose(self.T_hand_peg),
-            "grasp_pose_perceived": pose(self.T_hand_peg_perceived),
-            "hole_detection_error_m": float(np.linalg.norm(hole_err)),
-            "peg_detection_error_m": float(np.linalg.norm(grasp_err)),
-        }
+        held = bool(self.tool_perceived)  # a failed pick holds nothing
+        meta = {"success_depth_m": self.success_depth, "instance": self.instance.as_metadata(),
+                "hole_pose": pose(self.T_world_hole), "hole_pose_perceived": pose(self.hole_perceived.T)}
+        if held:
+            meta.update(grasp_pose=pose(self.T_hand_peg), grasp_pose_perceived=pose(self.T_hand_peg_perceived))
+        meta["hole_detection_error_m"] = float(np.linalg.norm(self.hole_perceived.position - self.T_world_hole[:3, 3]))
+        if held:
+            meta["peg_detection_error_m"] = float(np.linalg.norm(self.T_hand_peg_perceived[:3, 3] - self.T_hand_peg[:3, 3]))
+        if self.T_world_peg_table is not None:
+            meta["pick"] = {**(self.pick or {}), "peg_pose_table": pose(self.T_world_peg_table),
+                            "peg_end_table_perceived": pose(self.peg_end_table_perceived.T),
+                            "peg_top_perceived": pose(self.peg_top_perceived.T)}
+        return meta
 
     def static_frames(self) -> list[tuple[str, str, np.ndarray]]:
-        return [("world", "p_hole_top", self.T_world_hole),
-                ("world", "p_hole_top_perceived", self.hole_perceived.T),
-                ("panda_hand", "p_peg_end", self.T_hand_peg),
-                ("panda_hand", "p_peg_end_perceived", self.T_hand_peg_perceived)]
+        frames = [("world", "p_hole_top", self.T_world_hole),
+                  ("world", "p_hole_top_perceived", self.hole_perceived.T)]
+        if self.tool_perceived:  # a failed pick holds nothing
+            frames += [("panda_hand", "p_peg_end", self.T_hand_peg),
+                       ("panda_hand", "p_peg_end_perceived", self.T_hand_peg_perceived)]
+        if self.T_world_peg_table is not None:
+            frames += [("world", "p_peg_end_table", self.T_world_peg_table),
+                       ("world", "p_peg_top_table_perceived", self.peg_top_perceived.T)]
+        return frames
 
 
 def make_peg_body(peg: dart.dynamics.BodyNode, instance: Instance) -> dart.dynamics.ShapeNode:
@@ -212,6 +252,8 @@ class PegHoleTask(SimTask):
         hole_xy = [rng.uniform(*c.hole_x), rng.uniform(*c.hole_y)]
         hole_yaw = np.deg2rad(rng.uniform(*c.hole_yaw_deg))
         T_world_hole = se3.make_T(se3.rot_z(hole_yaw), [hole_xy[0], hole_xy[1], g["depth"]])
+        if c.pick:
+            return self._sample_standing(rng, instance, T_world_hole)
 
         # Grasp: the peg axis (its z, pointing from the tip into the peg) against the hand's approach axis.
         room = np.deg2rad(c.grasp_tilt_room_deg)
@@ -239,11 +281,60 @@ class PegHoleTask(SimTask):
             T_world_hole=T_world_hole, hole_perceived=hole_perceived, peg_detected=peg_detected,
             success_depth=c.success_depth_fraction * g["depth"])
 
-    def build(self, setup: PegHoleSetup, q_arm: np.ndarray) -> Scene:
+    def _sample_standing(self, rng, instance: Instance, T_world_hole: np.ndarray) -> PegHoleSetup:
+        """Pick-then-insert: the peg stands on the table; its tip and its top are each detected once there.
+        The grasp is the pick's (``PegHoleSetup.grasped``); until then the hand holds nothing."""
+        c, g = self.config, instance.geometry
+        if not instance.perceive_peg:
+            raise ValueError(f"category '{instance.category}' has its pegs pre-fixed in the hand ({instance.instance_id}): they cannot be picked")
+        yaw = np.deg2rad(rng.uniform(*c.pick_yaw_deg))
+        T_world_peg = se3.make_T(se3.rot_z(yaw), [rng.uniform(*c.pick_x), rng.uniform(*c.pick_y), 0.0])
+        T_world_top = T_world_peg @ se3.make_T(None, [0.0, 0.0, g["peg_length"]])
+        hole_perceived = detect(OrientedKeypoint.from_T("p_hole_top", T_world_hole), self.perception, rng)
+        end_perceived = detect(OrientedKeypoint.from_T("p_peg_end", T_world_peg), self.perception, rng)
+        top_perceived = detect(OrientedKeypoint.from_T("p_peg_top", T_world_top), self.perception, rng)
+        return PegHoleSetup(
+            instance, np.eye(4), {}, {"p_hole_top": hole_perceived}, peg_mass(instance), np.eye(4),
+            hole_perceived.T @ se3.make_T(None, [0.0, 0.0, c.start_height]),
+            T_world_hole=T_world_hole, hole_perceived=hole_perceived, peg_detected=end_perceived,
+            success_depth=c.success_depth_fraction * g["depth"], T_world_peg_table=T_world_peg,
+            peg_end_table_perceived=end_perceived, peg_top_perceived=top_perceived)
+
+    def _detector(self, setup: PegHoleSetup) -> str:
         c = self.config
+        return c.round_detector if setup.instance.geometry["shape"] == "round" else c.box_detector
+
+    def build(self, setup: PegHoleSetup, q_arm: np.ndarray) -> Scene:
         self._depths: deque[tuple[float, float]] = deque()  # (sim time, depth) over the last jammed_window
-        detector = c.round_detector if setup.instance.geometry["shape"] == "round" else c.box_detector
-        return build_world(setup.instance, setup.T_world_hole, setup.T_hand_peg, q_arm, detector)
+        if not setup.picks:
+            return build_world(setup.instance, setup.T_world_hole, setup.T_hand_peg, q_arm, self._detector(setup))
+        # After a pick the fingers stay where they closed, with their pads, and the peg is welded where it was.
+        return build_scene(q_arm, setup.T_hand_peg, "peg", lambda body: make_peg_body(body, setup.instance),
+                           {"fixture": lambda: build_fixture(setup.instance, setup.T_world_hole)},
+                           detector=self._detector(setup), finger_opening=setup.pick["finger_positions"],
+                           dress_robot=lambda robot: add_finger_pads(robot, GripperConfig()))
+
+    def build_pick(self, setup: PegHoleSetup, q_arm: np.ndarray) -> Scene:
+        """The pick's world: the peg a free body standing on the table, the fixture in its place, the
+        fingers open with their pads (``sim_dart.gripper``)."""
+        return build_free_object_scene(q_arm, "peg", lambda body: make_peg_body(body, setup.instance),
+                                       setup.T_world_peg_table, {"fixture": lambda: build_fixture(setup.instance, setup.T_world_hole)},
+                                       "kpam2_pick", self._detector(setup), lambda robot: add_finger_pads(robot, GripperConfig()))
+
+    def judge_grasp(self, scene: Scene, T_hand_peg_closed: np.ndarray) -> tuple[str, str] | None:
+        """After the lift, on the true state: ``grasp_failed`` with what went wrong, or None (held)."""
+        c = self.config
+        T_hand_peg = se3.T_inv(scene.hand_in_world()) @ scene.tool_in_world()
+        forces = finger_forces(scene.world, [scene.robot.getBodyNode(n) for n in FINGER_BODIES], scene.tool)
+        tip_height = float(scene.tool_in_world()[2, 3])
+        slip = float(np.linalg.norm(T_hand_peg[:3, 3] - T_hand_peg_closed[:3, 3]))
+        if forces.min() < c.grasp_min_force:
+            return "grasp_failed", f"the fingers press the peg with {forces[0]:.1f} and {forces[1]:.1f} N after the lift"
+        if tip_height < c.grasp_min_lift:
+            return "grasp_failed", f"the peg tip is {tip_height * 1000:.0f} mm above the table after the lift"
+        if slip > c.grasp_max_slip:
+            return "grasp_failed", f"the peg slipped {slip * 1000:.1f} mm in the fingers on the lift"
+        return None
 
     def evaluate(self, scene, setup: PegHoleSetup) -> Evaluation:
         g = setup.instance.geometry

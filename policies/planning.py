@@ -1,0 +1,81 @@
+"""Kinematic planning from oriented keypoints (kPAM, paper Sec. IV): the grasp of an object standing on the
+table, planned from its perceived top keypoint, and the hand's pose servo that executes such plans on the
+joint-velocity interface (eq. 2). No simulator imports: these run on the real arm as they are."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from kpam2_data import se3
+from kpam2_data.robot import TCP_OFFSET
+
+# The hand's approach axis (its z) points down the object's axis; its y, the fingers' axis, across the object.
+R_TOP_HAND = np.diag([1.0, -1.0, -1.0])
+
+
+def aligned_rotation(R_end: np.ndarray, R_goal: np.ndarray, symmetry: int) -> np.ndarray:
+    """The goal rotation nearest ``R_end`` among ``R_goal`` turned about its z by the object's symmetric
+    quarter (half) turns; with symmetry 0 (round), ``R_end`` turned so its z is the goal's, its turn kept."""
+    if symmetry == 0:
+        z_end, z_goal = R_end[:, 2], R_goal[:, 2]
+        axis = se3.cross(z_end, z_goal)
+        angle = np.arctan2(np.linalg.norm(axis), float(z_end @ z_goal))
+        if np.linalg.norm(axis) < 1e-12:
+            return R_end.copy()
+        return se3.so3_exp(axis / np.linalg.norm(axis) * angle) @ R_end
+    turns = [R_goal @ se3.rot_z(2 * np.pi * k / symmetry) for k in range(symmetry)]
+    return min(turns, key=lambda R: np.linalg.norm(se3.so3_log(R @ R_end.T)))
+
+
+@dataclass(frozen=True)
+class GraspPlanConfig:
+    held: float = 0.014  # m of the object between the pads, below its perceived top (the pads are 20 mm long)
+    symmetry: int = 4  # quarter turns of the object about its axis that give the same grasp (any prism fits 80 mm)
+    approach: float = 0.08  # m: the pre-grasp, straight above the grasp
+    lift: float = 0.10  # m straight up after closing
+    transit_height: float = 0.10  # m: a carried object moves at least this far above its target
+    free_speed: float = 0.25  # m/s of the hand in free space
+    approach_speed: float = 0.05  # m/s for the last approach and the lift
+    gain: float = 4.0  # 1/s: the pose servo's proportional gain
+    max_angular_speed: float = 1.0  # rad/s
+    position_tolerance: float = 0.0005  # m: a waypoint is reached within this
+    angle_tolerance: float = 0.002  # rad
+
+    def __post_init__(self):
+        if self.held <= 0 or self.approach <= 0 or self.lift <= 0 or self.symmetry < 0:
+            raise ValueError("grasp plan: held, approach and lift must be positive, symmetry not negative")
+
+
+def top_grasp(T_world_top: np.ndarray, R_world_hand_home: np.ndarray, config: GraspPlanConfig) -> np.ndarray:
+    """T_world_hand of a grasp from above: the TCP ``held`` below the perceived top keypoint on its axis, the
+    fingers across a face, turned (by the object's symmetry) as near the hand's home orientation as it goes."""
+    R = aligned_rotation(R_world_hand_home, T_world_top[:3, :3] @ R_TOP_HAND, config.symmetry)
+    p_tcp = T_world_top[:3, 3] - config.held * T_world_top[:3, 2]
+    return se3.make_T(R, p_tcp - TCP_OFFSET * R[:, 2])
+
+
+def raised(T: np.ndarray, height: float) -> np.ndarray:
+    """``T`` moved ``height`` up the world's z."""
+    return se3.make_T(None, [0.0, 0.0, height]) @ T
+
+
+def pose_error(T_current: np.ndarray, T_target: np.ndarray) -> np.ndarray:
+    """[dp; dtheta] in world axes, the rotation as the axis-angle from current to target."""
+    return np.concatenate([T_target[:3, 3] - T_current[:3, 3], se3.so3_log(T_target[:3, :3] @ T_current[:3, :3].T)])
+
+
+def servo_twist(T_current: np.ndarray, T_target: np.ndarray, speed: float, config: GraspPlanConfig) -> np.ndarray:
+    """The world twist [v; w] that moves a frame towards ``T_target``: proportional, at most ``speed`` m/s."""
+    twist = config.gain * pose_error(T_current, T_target)
+    for part, limit in ((slice(0, 3), speed), (slice(3, 6), config.max_angular_speed)):
+        norm = np.linalg.norm(twist[part])
+        if norm > limit:
+            twist[part] *= limit / norm
+    return twist
+
+
+def reached(T_current: np.ndarray, T_target: np.ndarray, config: GraspPlanConfig) -> bool:
+    e = pose_error(T_current, T_target)
+    return bool(np.linalg.norm(e[:3]) < config.position_tolerance and np.linalg.norm(e[3:]) < config.angle_tolerance)

@@ -1,0 +1,137 @@
+"""Pick-then-insert before t = 0: the arm picks the object up from the table, then carries it to the start.
+
+- **Pick** (in the task's pick world, ``SimTask.build_pick``: the object a free body, the gripper's fingers
+  servoed, ``sim_dart.gripper``): from home to straight above the grasp that ``policies.planning.top_grasp``
+  plans from the perceived top keypoint, down to it, close until the fingers stall on the object, lift. The
+  task judges the grasp on the true state (``judge_grasp``). The hand's pose when the fingers closed, from
+  the controller's kinematics, carries the object's detection on the table into the hand: that is the
+  perceived grasp, and the true one is where the object really is in the hand after the lift.
+- **The weld.** DART's Python binding cannot re-parent a free body onto the hand at run time, so once the
+  grasp holds the trial's world is built anew (``SimTask.build``) at the arm's configuration after the lift,
+  the object welded in the hand at its true grasp and the fingers where they closed. Nothing moves between
+  the two worlds: the arm is still, the object rests in the fingers.
+- **Carry** (kPAM's place, paper Sec. IV, now a motion): ``T_action`` moves the perceived tool keypoint up to
+  the transit height, over its start pose and down onto it, by the hand's pose servo through eq. (2).
+
+Both motions run on the arm's joint-velocity servo (``sim_dart.driver``) at the physics rate, the pose servo
+re-solved every ``relinearize_every`` steps, as the trial loop does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from kpam2_data import se3
+from kpam2_data.robot import Q_HOME
+from policies.controller import JointSpaceController
+from policies.planning import GraspPlanConfig, raised, reached, servo_twist, top_grasp
+from sim_dart.driver import JointVelocityDriver
+from sim_dart.gripper import Gripper
+
+
+@dataclass(frozen=True)
+class PickConfig:
+    plan: GraspPlanConfig = GraspPlanConfig()
+    segment_time: float = 6.0  # s: a waypoint not reached by then means the motion is blocked
+    close_time: float = 3.0  # s at most for the fingers to close and stall
+    stall_speed: float = 0.001  # m/s: both fingers slower than this for stall_time are stalled on the object
+    stall_time: float = 1.0  # s: 0.1 and 0.3 s let wide bricks (24-32 mm across, wider than the pads) pivot out on the lift
+    settle_time: float = 0.3  # s held still after the lift before the grasp is judged
+
+
+@dataclass
+class PickResult:
+    outcome: tuple[str, str] | None  # (reason, detail) when the pick failed
+    q_arm: np.ndarray  # the arm after the lift
+    T_world_hand_grasp: np.ndarray  # the hand when the fingers closed, as the controller's kinematics put it
+    T_hand_object: np.ndarray  # the true grasp after the lift
+    finger_positions: np.ndarray  # m per finger, where they stalled
+    duration: float  # s of sim time
+
+
+class HandMotion:
+    """A frame on the hand (the controller's keypoint) servoed to waypoints on the joint-velocity servo."""
+
+    def __init__(self, scene, controller: JointSpaceController, every: int, gripper: Gripper | None = None):
+        self.scene, self.controller, self.every, self.gripper = scene, controller, every, gripper
+        self.driver = JointVelocityDriver(scene)
+
+    def step(self) -> None:
+        if self.gripper is not None:
+            self.gripper.apply()
+        self.driver.apply()
+        self.scene.step()
+
+    def frame(self) -> np.ndarray:
+        self.controller.update(self.scene.arm_positions())
+        return self.controller.keypoint_in_world()
+
+    def move_to(self, T_target: np.ndarray, speed: float, config: PickConfig) -> bool:
+        """Servo the frame onto ``T_target`` at ``speed``; False if it is not there within ``segment_time``."""
+        plan, c = config.plan, self.controller
+        for step in range(int(round(config.segment_time / self.scene.world.getTimeStep()))):
+            if step % self.every == 0:
+                T = self.frame()
+                if reached(T, T_target, plan):
+                    self.driver.command(np.zeros(len(self.scene.arm_dofs)))
+                    return True
+                q = self.scene.arm_positions()
+                self.driver.command(c.twist_to_joint_velocity(c.keypoint_jacobian(), servo_twist(T, T_target, speed, plan), q))
+            self.step()
+        self.driver.command(np.zeros(len(self.scene.arm_dofs)))
+        return False
+
+    def hold(self, seconds: float) -> None:
+        for _ in range(int(round(seconds / self.scene.world.getTimeStep()))):
+            self.step()
+
+
+def run_pick(task, setup, every: int, config: PickConfig = PickConfig()) -> PickResult:
+    """The pick from home; ``setup`` holds the object's detections on the table."""
+    scene = task.build_pick(setup, np.array(Q_HOME))
+    gripper = Gripper(scene.robot)
+    motion = HandMotion(scene, JointSpaceController(np.eye(4)), every, gripper)
+    plan = config.plan
+    T_grasp = top_grasp(setup.grasp_keypoint().T, motion.frame()[:3, :3], plan)
+
+    def result(outcome, T_world_hand_grasp=np.eye(4), T_hand_object=np.eye(4)):
+        return PickResult(outcome, scene.arm_positions(), T_world_hand_grasp, T_hand_object, gripper.positions(), scene.time)
+
+    for T, speed, where in ((raised(T_grasp, plan.approach), plan.free_speed, "above the grasp"),
+                            (T_grasp, plan.approach_speed, "to the grasp")):
+        if not motion.move_to(T, speed, config):
+            return result(("grasp_failed", f"the hand could not move {where} (blocked or out of reach)"))
+    gripper.close()
+    dt = scene.world.getTimeStep()
+    still = 0
+    for _ in range(int(round(config.close_time / dt))):
+        motion.step()
+        still = 0 if max(abs(j.getVelocity(0)) for j in gripper.joints) >= config.stall_speed else still + 1
+        if still * dt >= config.stall_time:
+            break
+    T_world_hand_grasp = motion.frame()
+    T_hand_object_closed = se3.T_inv(scene.hand_in_world()) @ scene.tool_in_world()
+    if not motion.move_to(raised(T_grasp, plan.lift), plan.approach_speed, config):
+        return result(("grasp_failed", "the hand could not lift the object"), T_world_hand_grasp)
+    motion.hold(config.settle_time)
+    outcome = task.judge_grasp(scene, T_hand_object_closed)
+    return result(outcome, T_world_hand_grasp, se3.T_inv(scene.hand_in_world()) @ scene.tool_in_world())
+
+
+def carry(scene, controller: JointSpaceController, T_world_start: np.ndarray, every: int,
+          config: PickConfig = PickConfig()) -> tuple[str, str] | None:
+    """Move the controller's (perceived) tool keypoint up to the transit height, over ``T_world_start`` and
+    down onto it; (reason, detail) if a leg is blocked."""
+    motion = HandMotion(scene, controller, every)
+    plan = config.plan
+    height = max(motion.frame()[2, 3], T_world_start[2, 3] + plan.transit_height)
+    T_here = motion.frame()
+    legs = (se3.make_T(T_here[:3, :3], [*T_here[:2, 3], height]),
+            se3.make_T(T_world_start[:3, :3], [*T_world_start[:2, 3], height]), T_world_start)
+    for T, speed in zip(legs, (plan.approach_speed, plan.free_speed, plan.approach_speed)):
+        if not motion.move_to(T, speed, config):
+            p = motion.frame()[:3, 3]
+            return "kinematic_failure", f"the carry to the start pose stopped at ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m"
+    return None

@@ -1,0 +1,103 @@
+"""Pick-then-insert: the Panda's servoed fingers pick a peg up from the table in real DART contact, the
+grasp is judged on the true state, and the trial file carries the pick (or its failure)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from kpam2_data import se3
+from kpam2_data.keypoints import OrientedKeypoint
+from kpam2_data.mcap_format import read_trial_info
+from kpam2_data.robot import TCP_OFFSET
+from policies.planning import GraspPlanConfig, top_grasp
+from recorders.cli import main as record_main
+from recorders.episode import hand_at_home
+from recorders.pick import run_pick
+from sim_dart.gripper import GripperConfig
+from sim_dart.objects import load_categories
+from sim_dart.perception import PerceptionConfig
+from sim_dart.tasks.peg_hole import PegHoleConfig, PegHoleTask
+
+EXACT = PerceptionConfig(error=0.0, rotation_error_deg=0.0)
+
+
+def _setup(category: str, instance_id: str, perception=EXACT, seed=0):
+    task = PegHoleTask(PegHoleConfig(pick=True), perception)
+    instances = [i for i in load_categories()[category] if i.instance_id == instance_id]
+    return task, task.sample(np.random.default_rng(seed), instances, None, hand_at_home(), category)
+
+
+@pytest.mark.parametrize("category, instance_id", [("printed", "square_28"), ("printed", "round_12"), ("lego", "brick_4x4")])
+def test_the_fingers_close_on_the_peg_and_lift_it_where_the_plan_put_them(category, instance_id):
+    task, setup = _setup(category, instance_id)
+    g = setup.instance.geometry
+    picked = run_pick(task, setup, every=10)
+    assert picked.outcome is None
+    # Both fingers stalled on the peg's faces (a round peg: its diameter), near the middle.
+    q1, q2 = picked.finger_positions
+    width = g["peg_d"] if g["shape"] == "round" else min(g["peg_x"], g["peg_y"])
+    assert abs(q1 + q2 - 2 * GripperConfig().pad_protrusion - width) < 0.0005
+    assert abs(q1 - q2) < 0.001
+    # Held upright and as planned: held mm of it between the pads, its axis along the hand's.
+    T = picked.T_hand_object
+    assert np.degrees(np.arccos(abs(T[2, 2]))) < 3.0
+    assert np.linalg.norm(T[:2, 3]) < 0.002
+    assert abs(T[2, 3] - (TCP_OFFSET + g["peg_length"] - GraspPlanConfig().held)) < 0.002
+
+
+def test_a_grasp_planned_beside_the_peg_fails_as_grasp_failed():
+    task, setup = _setup("printed", "square_20")
+    # The top perceived 45 mm off along the hand's x: the fingers close on air.
+    T_grasp = top_grasp(setup.peg_top_perceived.T, hand_at_home()[:3, :3], GraspPlanConfig())
+    shifted = setup.peg_top_perceived.T.copy()
+    shifted[:3, 3] += 0.045 * T_grasp[:3, 0]
+    setup.peg_top_perceived = OrientedKeypoint.from_T("p_peg_top", shifted)
+    picked = run_pick(task, setup, every=10)
+    assert picked.outcome is not None and picked.outcome[0] == "grasp_failed"
+    assert "press the peg with 0.0 and 0.0 N" in picked.outcome[1]
+
+
+def test_the_judge_sees_a_peg_left_on_the_table():
+    task, setup = _setup("printed", "square_20")
+    picked = run_pick(task, setup, every=10)
+    assert picked.outcome is None
+    # A pick world built anew with the arm where the lift ended: the peg still on the table, the fingers open.
+    scene = task.build_pick(setup, picked.q_arm)
+    scene.step()
+    reason, detail = task.judge_grasp(scene, picked.T_hand_object)
+    assert reason == "grasp_failed" and "0.0 and 0.0 N" in detail
+
+
+def test_pick_needs_a_task_that_picks_and_a_peg_that_is_not_prefixed(tmp_path):
+    assert record_main(["--task", "wiping", "--pick", "--out", str(tmp_path / "a"), "--quiet"]) == 2
+    assert record_main(["--task", "peg_hole", "--category", "usb", "--pick", "--out", str(tmp_path / "b"), "--quiet"]) == 2
+
+
+@pytest.mark.slow
+def test_a_pick_trial_file_holds_the_pick_and_a_failed_pick_is_a_trial_too(tmp_path):
+    out = tmp_path / "runs"
+    args = ["--task", "peg_hole", "--category", "printed", "--pick", "--time-limit", "2", "--quiet", "--no-table"]
+    assert record_main([*args, "--trials", "1", "--seed", "4", "--out", str(out)]) == 0
+    (path,) = out.glob("*.mcap")
+    assert path.name == "peg_hole_printed_pick_kpam2_s4_0000.mcap"
+    info = read_trial_info(path)
+    t = info.trial
+    assert t["config"]["pick"] is True
+    assert set(t["pick"]) == {"finger_positions", "peg_pose_table", "peg_end_table_perceived", "peg_top_perceived"}
+    # The perceived grasp is the table detection carried into the hand: its error is the detection's and the pick's.
+    assert 0.0 < t["peg_detection_error_m"] < 0.02
+    assert info.outcome["reason"] != "grasp_failed" and info.duration > 1.5
+    # A 60 mm detection error makes the pick fail; the file is complete and the report counts it.
+    failed = tmp_path / "failed"
+    assert record_main([*args, "--trials", "1", "--seed", "4", "--perception-error", "60", "--out", str(failed)]) == 0
+    (bad,) = failed.glob("*.mcap")
+    info = read_trial_info(bad)
+    assert info.outcome["reason"] == "grasp_failed" and info.outcome["phase"] == "pick"
+    assert "grasp_pose" not in info.trial and "pick" in info.trial
+    from reports.cli import main as report_main
+    assert report_main([str(out), str(failed), "--out", str(tmp_path / "report"), "--quiet"]) == 0
+    text = (tmp_path / "report" / "report.md").read_text()
+    assert "printed (pick)" in text and "grasp_failed" in text
