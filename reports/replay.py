@@ -197,7 +197,8 @@ def log_trial(rec: rr.RecordingStream, trial: TrialArrays, fps: float = 30.0, pr
     _log_phases(rec, trial)
 
     frames = display_frames(trial.t, fps)
-    links = frame_poses(panda, trial.q[frames], panda.links)
+    fingers = (trial.info.trial.get("pick") or {}).get("finger_positions")  # a pick's fingers stay where they closed
+    links = frame_poses(panda, trial.q[frames], panda.links, fingers)
     T_world_tip = trial.tool_in_world(parts.spec.agent_keypoint)[frames]
     R_world_nominal = trial.static("world", "nominal")[:3, :3]
     force_world = trial.wrench_keypoint[frames, :3] @ R_world_nominal.T

@@ -89,6 +89,12 @@ def report_sections(df: pd.DataFrame, infos: list[TrialInfo], unreadable: list[U
         "kinematically (kinematic_failure: its planned motion ended short of the goal; or a joint limit), beside "
         "all its failures." if len(two) else "No agent hit a safety stop or failed kinematically.",
         tables=[("", two)] if len(two) else []))
+    picks = summary.pick_then_insert(df)
+    if len(picks):
+        sections.append(Section(
+            "Pick-then-insert", "Trials that picked the peg up from the table first (--pick): the picks that failed "
+            "(grasp_failed, no closed loop ran), and the insertion's failures out of the picks that held.",
+            tables=[("", picks)]))
     split = summary.per_split(df)
     sections.append(Section(
         "Per instance", "Failure rate per object instance (metadata instance.instance_id) of each category.",

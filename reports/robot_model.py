@@ -65,14 +65,19 @@ def load_panda() -> PandaModel:
     return PandaModel(model, links, primitives, q, arm_q_index)
 
 
-def frame_poses(panda: PandaModel, q_arm: np.ndarray, frames: tuple[str, ...]) -> dict[str, np.ndarray]:
+def frame_poses(panda: PandaModel, q_arm: np.ndarray, frames: tuple[str, ...],
+                finger_positions=None) -> dict[str, np.ndarray]:
     """World poses ``(N, 4, 4)`` of the named frames for each row of ``q_arm`` ``(N, 7)``, in ARM_JOINTS
-    order (the order of ``/joint_states``)."""
+    order (the order of ``/joint_states``); the fingers at the grasp opening, or at ``finger_positions``
+    (m, one per finger in FINGER_JOINTS order: where a pick's fingers closed)."""
     model = panda.model
     data = model.createData()
     ids = [model.getFrameId(name) for name in frames]
     out = {name: np.empty((len(q_arm), 4, 4)) for name in frames}
     q = panda.q_neutral.copy()
+    if finger_positions is not None:
+        for name, value in zip(FINGER_JOINTS, finger_positions):
+            q[model.joints[model.getJointId(name)].idx_q] = float(value)
     for i, row in enumerate(np.asarray(q_arm, dtype=float)):
         q[panda.arm_q_index] = row
         pin.framesForwardKinematics(model, data, q)

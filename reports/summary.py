@@ -96,6 +96,24 @@ def table_two(df: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=[*GROUP, "#safety stop/#trial", "#kinematic failure/#trial", "#failure/#trial"])
 
 
+def pick_then_insert(df: pd.DataFrame) -> pd.DataFrame:
+    """Pick-then-insert trials per task, category and agent: grasp failures apart, then the insertion's
+    failures out of the trials whose pick held (the closed loop ran)."""
+    done = finished(df)
+    if "config.pick" not in done:
+        return pd.DataFrame()
+    picks = done[done["config.pick"] == True]  # noqa: E712 - True/False/None objects
+    rows = []
+    for key, group in picks.groupby(GROUP, sort=True):
+        held = group[group["reason"] != "grasp_failed"]
+        k = int((held["success"] != True).sum())  # noqa: E712
+        lo, hi = wilson_interval(k, len(held))
+        rows.append({**dict(zip(GROUP, key)), "#grasp failed/#trial": ratio_text(len(group) - len(held), len(group)),
+                     "#insertion failure/#picked (rate)": ratio_text(k, len(held)),
+                     "95% interval": f"{lo:.0%} - {hi:.0%}" if len(held) else "-"})
+    return pd.DataFrame(rows, columns=[*GROUP, "#grasp failed/#trial", "#insertion failure/#picked (rate)", "95% interval"])
+
+
 def _display(rates: pd.DataFrame, by: list[str]) -> pd.DataFrame:
     return rates[[*by, "#failure/#trial (rate)", "95% interval"]]
 

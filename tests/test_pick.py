@@ -90,6 +90,21 @@ def test_a_pick_trial_file_holds_the_pick_and_a_failed_pick_is_a_trial_too(tmp_p
     # The perceived grasp is the table detection carried into the hand: its error is the detection's and the pick's.
     assert 0.0 < t["peg_detection_error_m"] < 0.02
     assert info.outcome["reason"] != "grasp_failed" and info.duration > 1.5
+    # Same seed, same file, pick included.
+    again = tmp_path / "again"
+    assert record_main([*args, "--trials", "1", "--seed", "4", "--out", str(again)]) == 0
+    assert (again / path.name).read_bytes() == path.read_bytes()
+    # The replay draws the fingers where they closed.
+    from reports.replay import main as replay_main
+    from reports.robot_model import frame_poses, load_panda
+    from rrd_helpers import verify
+    assert replay_main([str(path), "--out", str(tmp_path / "pick.rrd"), "--quiet"]) == 0
+    verify(tmp_path / "pick.rrd")
+    q1, q2 = t["pick"]["finger_positions"]
+    poses = frame_poses(load_panda(), np.array([t["q_start"]]), ("panda_hand", "panda_leftfinger", "panda_rightfinger"), (q1, q2))
+    T_hand = poses["panda_hand"][0]
+    assert np.allclose((se3.T_inv(T_hand) @ poses["panda_leftfinger"][0])[1, 3], q1, atol=1e-9)
+    assert np.allclose((se3.T_inv(T_hand) @ poses["panda_rightfinger"][0])[1, 3], -q2, atol=1e-9)
     # A 60 mm detection error makes the pick fail; the file is complete and the report counts it.
     failed = tmp_path / "failed"
     assert record_main([*args, "--trials", "1", "--seed", "4", "--perception-error", "60", "--out", str(failed)]) == 0
@@ -97,6 +112,7 @@ def test_a_pick_trial_file_holds_the_pick_and_a_failed_pick_is_a_trial_too(tmp_p
     info = read_trial_info(bad)
     assert info.outcome["reason"] == "grasp_failed" and info.outcome["phase"] == "pick"
     assert "grasp_pose" not in info.trial and "pick" in info.trial
+    assert replay_main([str(bad), "--out", str(tmp_path / "bad.rrd"), "--quiet"]) == 2  # one line: no tick
     from reports.cli import main as report_main
     assert report_main([str(out), str(failed), "--out", str(tmp_path / "report"), "--quiet"]) == 0
     text = (tmp_path / "report" / "report.md").read_text()
