@@ -30,6 +30,7 @@ FINGER_BODIES = ("panda_leftfinger", "panda_rightfinger")
 FINGER_OPEN = 0.04  # m per finger: the joints' upper limit
 # The finger frame's z of the capsule's lower sphere centre, at the TCP (panda_collision.urdf).
 FINGER_TCP_Z = 0.045
+LIMIT_BACKOFF = 1e-6  # m: see Gripper.close
 
 
 @dataclass(frozen=True)
@@ -75,6 +76,13 @@ class Gripper:
         self.direction = 0.0  # -1 closing, +1 opening, 0 holding
 
     def close(self) -> None:
+        # A finger pushed onto its open limit (by the hand's motion: 1e-15 m over it was seen) did not move on
+        # any command, and its coupled twin waited for it: the servo and the limit's constraint deadlock. It is
+        # put back just inside the limit.
+        for joint in self.joints:
+            upper = joint.getPositionUpperLimit(0)
+            if joint.getPosition(0) >= upper:
+                joint.setPosition(0, upper - LIMIT_BACKOFF)
         self.direction = -1.0
 
     def open(self) -> None:
