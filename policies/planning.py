@@ -40,6 +40,10 @@ class GraspPlanConfig:
     approach_speed: float = 0.05  # m/s for the last approach and the lift
     gain: float = 4.0  # 1/s: the pose servo's proportional gain
     max_angular_speed: float = 1.0  # rad/s
+    # The servo's twist changes at most this fast: a 0.19 kg mug held 4 cm above its centre of mass slid 12 mm
+    # in the fingers when the carry started at full speed in one 10 ms step.
+    max_acceleration: float = 0.5  # m/s^2
+    max_angular_acceleration: float = 2.0  # rad/s^2
     position_tolerance: float = 0.0005  # m: a waypoint is reached within this
     angle_tolerance: float = 0.002  # rad
 
@@ -74,6 +78,17 @@ def servo_twist(T_current: np.ndarray, T_target: np.ndarray, speed: float, confi
         if norm > limit:
             twist[part] *= limit / norm
     return twist
+
+
+def ramp(twist: np.ndarray, previous: np.ndarray, dt: float, config: GraspPlanConfig) -> np.ndarray:
+    """``twist``, but changed from ``previous`` by at most the configured accelerations over ``dt``."""
+    out = twist.copy()
+    for part, limit in ((slice(0, 3), config.max_acceleration), (slice(3, 6), config.max_angular_acceleration)):
+        change = twist[part] - previous[part]
+        norm = np.linalg.norm(change)
+        if norm > limit * dt:
+            out[part] = previous[part] + change * (limit * dt / norm)
+    return out
 
 
 def reached(T_current: np.ndarray, T_target: np.ndarray, config: GraspPlanConfig) -> bool:

@@ -24,7 +24,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 EXIT_USAGE = 2
-DEFAULT_CATEGORY = {"peg_hole": "printed", "wiping": "erasers"}
+DEFAULT_CATEGORY = {"peg_hole": "printed", "wiping": "erasers", "place": "mugs"}
 
 
 class UsageError(Exception):

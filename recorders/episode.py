@@ -31,7 +31,7 @@ from policies.agents import make_agent
 from policies.controller import JointSpaceController
 from policies.planning import top_grasp
 from recorders.actuation import make_actuation
-from recorders.pick import PickConfig, carry, run_pick
+from recorders.pick import PickConfig, ReleaseAndRetreat, carry, run_pick
 from sim_dart.objects import Instance
 from sim_dart.perception import PerceptionConfig
 from sim_dart.sensors import SensorNoise, Sensors
@@ -141,6 +141,8 @@ class Episode:
     nominal: NominalFrame
     targets_nominal: dict[str, OrientedKeypoint]
     failure: tuple[str, str] | None = None  # the pick or the carry failed: no closed loop runs
+    failure_phase: str = "pick"
+    table_cloud: np.ndarray | None = None  # world: the camera's capture before the pick, for agents that fit poses
 
     def observe(self, t: float, reading, tare: np.ndarray) -> KeypointObservation:
         """Tool keypoints tracked through the kinematics, targets as perceived, and the virtual sensor
@@ -179,19 +181,27 @@ def set_up(config: TrialConfig, instances: list[Instance], rng: np.random.Genera
     setup = task.sample(rng, instances, config.split, hand_at_home(), config.category)
     agent = make_agent(config.agent, config.agent_options, config.task, config.category)
     if setup.picks:
-        picked = run_pick(task, setup, config.relinearize_every)
+        pick_scene, cloud = task.build_pick(setup, np.array(Q_HOME)), None
+        if getattr(agent, "needs_table_cloud", False):  # its own poses stand in for the detections
+            cloud = task.capture_cloud(pick_scene, setup, rng)
+            estimates = agent.perceive_table(cloud, setup.detections())
+            if not estimates:
+                return Episode(task, setup, agent, None, None, None, None, None, {}, table_cloud=cloud, failure_phase="fit",
+                               failure=("kinematic_failure", f"the pose fit failed: {agent.fit_error}"))
+            setup.use_estimates(estimates)
+        picked = run_pick(task, setup, config.relinearize_every, scene=pick_scene)
         if picked.outcome is not None:
-            return Episode(task, setup, agent, None, None, None, None, None, {}, failure=picked.outcome)
+            return Episode(task, setup, agent, None, None, None, None, None, {}, failure=picked.outcome, table_cloud=cloud)
         setup.grasped(picked.T_hand_object, picked.T_world_hand_grasp, picked.finger_positions)
     # The controller knows the perceived keypoint in the hand and the tool's mass (a configured payload).
     controller = JointSpaceController(setup.tool_perceived[task.spec.agent_keypoint], payload_mass=setup.payload_mass,
                                       T_hand_payload_com=setup.T_hand_payload_com)
     if setup.picks:
-        scene = task.build(setup, picked.q_arm)
+        scene = task.held_scene(picked.scene, setup)
         failure = carry(scene, controller, setup.T_world_start, config.relinearize_every)
         setup.q_start = scene.arm_positions()
         if failure is not None:
-            return Episode(task, setup, agent, controller, scene, None, None, None, {}, failure=failure)
+            return Episode(task, setup, agent, controller, scene, None, None, None, {}, failure=failure, table_cloud=cloud)
     else:
         setup.q_start = pick_and_place(controller, setup.T_world_start)
         scene = task.build(setup, setup.q_start)
@@ -199,7 +209,8 @@ def set_up(config: TrialConfig, instances: list[Instance], rng: np.random.Genera
     actuation = make_actuation(task.spec, scene, controller, sensors, config.relinearize_every, setup.q_start)
     nominal = NominalFrame.for_task(setup.targets_perceived[task.spec.target_keypoints[0]], task.spec.nominal)
     targets = {n: nominal.keypoint_to_nominal(kp) for n, kp in setup.targets_perceived.items()}
-    return Episode(task, setup, agent, controller, scene, actuation, sensors, nominal, targets)
+    return Episode(task, setup, agent, controller, scene, actuation, sensors, nominal, targets,
+                   table_cloud=cloud if setup.picks else None)
 
 
 def settle_and_tare(ep: Episode, steps: int) -> np.ndarray:
@@ -251,11 +262,13 @@ def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: 
     trial_meta = {"task": config.task, "category": config.category, "seed": int(seed), "index": int(index),
                   "agent": config.agent, "agent_config": ep.agent.config_dict(), "config": config.as_metadata(),
                   **ep.setup.metadata(), "q_start": None if ep.setup.q_start is None else ep.setup.q_start.tolist()}
+    if getattr(ep.agent, "needs_cloud", False) or ep.table_cloud is not None:
+        trial_meta["point_cloud"] = True
     if ep.failure is not None:
         return _end_before_start(ep, trial_meta, recorder)
-    if getattr(ep.agent, "needs_cloud", False):
-        trial_meta["point_cloud"] = True
     recorder.start(trial_meta, [("world", "nominal", ep.nominal.T_world_nominal), *ep.setup.static_frames()])
+    if ep.table_cloud is not None:
+        recorder.point_cloud(0.0, ep.table_cloud)
 
     tare = settle_and_tare(ep, config.settle_steps)
     t0 = scene.time
@@ -263,6 +276,7 @@ def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: 
     n_steps = int(round(config.time_limit / scene.world.getTimeStep()))
     outcome, last, phase, done = None, None, "", False
     q_lo, q_hi = controller.q_lower + config.joint_limit_margin, controller.q_upper - config.joint_limit_margin
+    actor = ep.agent
     for step in range(n_steps + 1):
         if step % every == 0:
             reading = sensors.read(actuation.tau_cmd)
@@ -273,7 +287,7 @@ def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: 
             obs = ep.observe(scene.time - t0, reading, tare)
             if step == 0:
                 obs = start_agent(ep, obs, recorder, rng)
-            out = ep.agent.act(obs)
+            out = actor.act(obs)
             if not np.all(np.isfinite(out.action_vector())):
                 outcome = ("sim_fault", "agent returned a non-finite action")
                 break
@@ -289,8 +303,12 @@ def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: 
             if outcome is not None:
                 break
             if out.done:
-                done = True
-                break
+                if ep.task.releases and actor is ep.agent:  # the runner lets go, retreats and waits
+                    ep.task.release(scene, ep.setup)
+                    actor = ReleaseAndRetreat(obs.t)
+                else:
+                    done = True
+                    break
         actuation.step(step)
         try:
             scene.step()
@@ -311,7 +329,9 @@ def _end_before_start(ep: Episode, trial_meta: dict, recorder: Recorder) -> dict
     reason, detail = ep.failure
     nominal = NominalFrame.for_task(ep.setup.targets_perceived[ep.task.spec.target_keypoints[0]], ep.task.spec.nominal)
     recorder.start(trial_meta, [("world", "nominal", nominal.T_world_nominal), *ep.setup.static_frames()])
+    if ep.table_cloud is not None:
+        recorder.point_cloud(0.0, ep.table_cloud)
     result = {"success": False, "reason": reason, ep.task.spec.progress: 0.0, "duration": 0.0, "detail": detail,
-              "phase": "pick", "instance_id": ep.setup.instance.instance_id}
+              "phase": ep.failure_phase, "instance_id": ep.setup.instance.instance_id}
     recorder.finish(result)
     return result

@@ -12,6 +12,9 @@
   the two worlds: the arm is still, the object rests in the fingers.
 - **Carry** (kPAM's place, paper Sec. IV, now a motion): ``T_action`` moves the perceived tool keypoint up to
   the transit height, over its start pose and down onto it, by the hand's pose servo through eq. (2).
+- **Release** (tasks that let go of the object, ``SimTask.releases``): once the agent is done, the runner
+  opens the fingers, holds still, retreats straight up and waits for the object to settle
+  (``ReleaseAndRetreat``, in place of the agent), and the task judges where the object ended.
 
 Both motions run on the arm's joint-velocity servo (``sim_dart.driver``) at the physics rate, the pose servo
 re-solved every ``relinearize_every`` steps, as the trial loop does.
@@ -19,14 +22,15 @@ re-solved every ``relinearize_every`` steps, as the trial loop does.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from kpam2_data import se3
 from kpam2_data.robot import Q_HOME
+from kpam2_data.state import AgentOutput, KeypointObservation
 from policies.controller import JointSpaceController
-from policies.planning import GraspPlanConfig, raised, reached, servo_twist, top_grasp
+from policies.planning import GraspPlanConfig, raised, ramp, reached, servo_twist, top_grasp
 from sim_dart.driver import JointVelocityDriver
 from sim_dart.gripper import Gripper
 
@@ -49,20 +53,20 @@ class PickResult:
     T_hand_object: np.ndarray  # the true grasp after the lift
     finger_positions: np.ndarray  # m per finger, where they stalled
     duration: float  # s of sim time
+    scene: object = None  # the pick's world, as the pick left it
 
 
 class HandMotion:
     """A frame on the hand (the controller's keypoint) servoed to waypoints on the joint-velocity servo."""
 
-    def __init__(self, scene, controller: JointSpaceController, every: int, gripper: Gripper | None = None):
-        self.scene, self.controller, self.every, self.gripper = scene, controller, every, gripper
+    def __init__(self, scene, controller: JointSpaceController, every: int):
+        self.scene, self.controller, self.every = scene, controller, every
         self.driver = JointVelocityDriver(scene)
+        self.twist = np.zeros(6)  # the last commanded twist (the servo ramps from it)
 
     def step(self) -> None:
-        if self.gripper is not None:
-            self.gripper.apply()
         self.driver.apply()
-        self.scene.step()
+        self.scene.step()  # the gripper, where the scene has one, is applied there
 
     def frame(self) -> np.ndarray:
         self.controller.update(self.scene.arm_positions())
@@ -70,39 +74,47 @@ class HandMotion:
 
     def move_to(self, T_target: np.ndarray, speed: float, config: PickConfig) -> bool:
         """Servo the frame onto ``T_target`` at ``speed``; False if it is not there within ``segment_time``."""
-        plan, c = config.plan, self.controller
-        for step in range(int(round(config.segment_time / self.scene.world.getTimeStep()))):
+        plan, c, dt = config.plan, self.controller, self.scene.world.getTimeStep()
+        for step in range(int(round(config.segment_time / dt))):
             if step % self.every == 0:
                 T = self.frame()
                 if reached(T, T_target, plan):
-                    self.driver.command(np.zeros(len(self.scene.arm_dofs)))
+                    self._command(np.zeros(6))
                     return True
-                q = self.scene.arm_positions()
-                self.driver.command(c.twist_to_joint_velocity(c.keypoint_jacobian(), servo_twist(T, T_target, speed, plan), q))
+                self.twist = ramp(servo_twist(T, T_target, speed, plan), self.twist, self.every * dt, plan)
+                self._command(self.twist)
             self.step()
-        self.driver.command(np.zeros(len(self.scene.arm_dofs)))
+        self._command(np.zeros(6))
         return False
+
+    def _command(self, twist: np.ndarray) -> None:
+        self.twist = twist
+        c = self.controller
+        self.driver.command(c.twist_to_joint_velocity(c.keypoint_jacobian(), twist, self.scene.arm_positions()))
 
     def hold(self, seconds: float) -> None:
         for _ in range(int(round(seconds / self.scene.world.getTimeStep()))):
             self.step()
 
 
-def run_pick(task, setup, every: int, config: PickConfig = PickConfig()) -> PickResult:
-    """The pick from home; ``setup`` holds the object's detections on the table."""
-    scene = task.build_pick(setup, np.array(Q_HOME))
-    gripper = Gripper(scene.robot)
-    motion = HandMotion(scene, JointSpaceController(np.eye(4)), every, gripper)
-    plan = config.plan
+def run_pick(task, setup, every: int, config: PickConfig = PickConfig(), scene=None) -> PickResult:
+    """The pick from home; ``setup`` holds the object's detections on the table; ``scene``: the task's pick
+    world (``build_pick``) if built already."""
+    scene = scene if scene is not None else task.build_pick(setup, np.array(Q_HOME))
+    gripper = scene.gripper = Gripper(scene.robot)
+    motion = HandMotion(scene, JointSpaceController(np.eye(4)), every)
+    plan = replace(config.plan, symmetry=setup.grasp_symmetry)
     T_grasp = top_grasp(setup.grasp_keypoint().T, motion.frame()[:3, :3], plan)
 
     def result(outcome, T_world_hand_grasp=np.eye(4), T_hand_object=np.eye(4)):
-        return PickResult(outcome, scene.arm_positions(), T_world_hand_grasp, T_hand_object, gripper.positions(), scene.time)
+        return PickResult(outcome, scene.arm_positions(), T_world_hand_grasp, T_hand_object, gripper.positions(),
+                          scene.time, scene)
 
     for T, speed, where in ((raised(T_grasp, plan.approach), plan.free_speed, "above the grasp"),
                             (T_grasp, plan.approach_speed, "to the grasp")):
         if not motion.move_to(T, speed, config):
-            return result(("grasp_failed", f"the hand could not move {where} (blocked or out of reach)"))
+            # the planned motion ran into something (the object where the plan did not expect it) or out of reach
+            return result(("kinematic_failure", f"the hand could not move {where} (blocked or out of reach)"))
     gripper.close()
     dt = scene.world.getTimeStep()
     still = 0
@@ -135,3 +147,27 @@ def carry(scene, controller: JointSpaceController, T_world_start: np.ndarray, ev
             p = motion.frame()[:3, 3]
             return "kinematic_failure", f"the carry to the start pose stopped at ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m"
     return None
+
+
+@dataclass(frozen=True)
+class ReleaseConfig:
+    open_time: float = 0.5  # s still while the fingers open
+    retreat_speed: float = 0.05  # m/s straight up (nominal z)
+    retreat_time: float = 1.2  # s
+    settle_time: float = 1.0  # s still before the judge
+
+
+class ReleaseAndRetreat:
+    """The runner's end of a trial that lets go of its object (the fingers were opened at ``t_release``):
+    still, then up, then still, as twists of the agent keypoint, recorded like the agent's."""
+
+    def __init__(self, t_release: float, config: ReleaseConfig = ReleaseConfig()):
+        self.t0, self.config = t_release, config
+
+    def act(self, obs: KeypointObservation) -> AgentOutput:
+        c, s = self.config, obs.t - self.t0
+        if s < c.open_time:
+            return AgentOutput(np.zeros(6), "release")
+        if s < c.open_time + c.retreat_time:
+            return AgentOutput(np.array([0.0, 0.0, c.retreat_speed, 0.0, 0.0, 0.0]), "retreat")
+        return AgentOutput(np.zeros(6), "settle", done=s >= c.open_time + c.retreat_time + c.settle_time)

@@ -93,7 +93,8 @@ def report_sections(df: pd.DataFrame, infos: list[TrialInfo], unreadable: list[U
     if len(picks):
         sections.append(Section(
             "Pick-then-insert", "Trials that picked the peg up from the table first (--pick): the picks that failed "
-            "(grasp_failed, no closed loop ran), and the insertion's failures out of the picks that held.",
+            "(grasp_failed; or the approach or the carry was blocked, kinematic_failure: no closed loop ran), and "
+            "the insertion's failures out of the picks that held.",
             tables=[("", picks)]))
     split = summary.per_split(df)
     sections.append(Section(

@@ -96,22 +96,28 @@ def table_two(df: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=[*GROUP, "#safety stop/#trial", "#kinematic failure/#trial", "#failure/#trial"])
 
 
+PICK_COLUMNS = ("#grasp failed/#trial", "#pick or carry blocked/#trial", "#insertion failure/#picked (rate)", "95% interval")
+
+
 def pick_then_insert(df: pd.DataFrame) -> pd.DataFrame:
-    """Pick-then-insert trials per task, category and agent: grasp failures apart, then the insertion's
-    failures out of the trials whose pick held (the closed loop ran)."""
+    """Pick-then-insert trials per task, category and agent: the grasp failures and the blocked picks and
+    carries apart (phase ``pick``: no closed loop ran), then the insertion's failures out of the trials whose
+    pick held and reached the start pose."""
     done = finished(df)
     if "config.pick" not in done:
         return pd.DataFrame()
     picks = done[done["config.pick"] == True]  # noqa: E712 - True/False/None objects
     rows = []
     for key, group in picks.groupby(GROUP, sort=True):
-        held = group[group["reason"] != "grasp_failed"]
+        before = group.get("outcome.phase", pd.Series("", index=group.index)) == "pick"
+        grasp = int((before & (group["reason"] == "grasp_failed")).sum())
+        held = group[~before]
         k = int((held["success"] != True).sum())  # noqa: E712
         lo, hi = wilson_interval(k, len(held))
-        rows.append({**dict(zip(GROUP, key)), "#grasp failed/#trial": ratio_text(len(group) - len(held), len(group)),
-                     "#insertion failure/#picked (rate)": ratio_text(k, len(held)),
-                     "95% interval": f"{lo:.0%} - {hi:.0%}" if len(held) else "-"})
-    return pd.DataFrame(rows, columns=[*GROUP, "#grasp failed/#trial", "#insertion failure/#picked (rate)", "95% interval"])
+        rows.append(dict(zip((*GROUP, *PICK_COLUMNS), (*key, ratio_text(grasp, len(group)),
+                     ratio_text(int(before.sum()) - grasp, len(group)), ratio_text(k, len(held)),
+                     f"{lo:.0%} - {hi:.0%}" if len(held) else "-"))))
+    return pd.DataFrame(rows, columns=[*GROUP, *PICK_COLUMNS])
 
 
 def _display(rates: pd.DataFrame, by: list[str]) -> pd.DataFrame:

@@ -75,3 +75,10 @@ def capture(skeletons, T_world_camera: np.ndarray, config: DepthCameraConfig, rn
     seen = np.isfinite(ranges)
     ranges = ranges[seen] + rng.normal(0.0, config.depth_std, int(seen.sum()))
     return origin + ranges[:, None] * directions[seen]
+
+
+def capture_towards(world, target, offset, config: DepthCameraConfig, rng: np.random.Generator) -> np.ndarray:
+    """Every surface of ``world`` that a camera at ``target + offset`` (world axes, m), looking at ``target``, sees."""
+    target = np.asarray(target, dtype=float)
+    T_world_camera = look_at(target + np.asarray(offset, dtype=float), target)
+    return capture([world.getSkeleton(i) for i in range(world.getNumSkeletons())], T_world_camera, config, rng)

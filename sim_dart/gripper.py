@@ -104,6 +104,41 @@ class Gripper:
             joint.setCommand(0, vi)
 
 
+def judge_held(scene, T_hand_object_closed: np.ndarray, what: str, min_force: float, min_lift: float,
+               max_slip: float) -> tuple[str, str] | None:
+    """A pick's judge after the lift, on the true state: ``grasp_failed`` unless both fingers press the object
+    with ``min_force``, its frame is ``min_lift`` above the table and it moved less than ``max_slip`` in the
+    hand since the fingers closed (``T_hand_object_closed``); None: held."""
+    T_hand_object = se3.T_inv(scene.hand_in_world()) @ scene.tool_in_world()
+    forces = finger_forces(scene.world, [scene.robot.getBodyNode(n) for n in FINGER_BODIES], scene.tool)
+    height = float(scene.tool_in_world()[2, 3])
+    slip = float(np.linalg.norm(T_hand_object[:3, 3] - T_hand_object_closed[:3, 3]))
+    if forces.min() < min_force:
+        return "grasp_failed", f"the fingers press the {what} with {forces[0]:.1f} and {forces[1]:.1f} N after the lift"
+    if height < min_lift:
+        return "grasp_failed", f"the {what} is {height * 1000:.0f} mm above the table after the lift"
+    if slip > max_slip:
+        return "grasp_failed", f"the {what} slipped {slip * 1000:.1f} mm in the fingers on the lift"
+    return None
+
+
+def finger_wrench(world: dart.simulation.World, fingers: list[dart.dynamics.BodyNode], T_world_hand: np.ndarray) -> np.ndarray:
+    """[f; tau] (hand frame, about its origin) of every contact force on the fingers in the last step: what a
+    wrist sensor between arm and hand feels of a held free object, besides the hand's own weight."""
+    names = {f.getName() for f in fingers}
+    o, R = T_world_hand[:3, 3], T_world_hand[:3, :3]
+    f_total, tau_total = np.zeros(3), np.zeros(3)
+    for contact in world.getLastCollisionResult().getContacts():
+        a = contact.collisionObject1.getShapeFrame().getBodyNodePtr().getName()
+        b = contact.collisionObject2.getShapeFrame().getBodyNodePtr().getName()
+        if (a in names) == (b in names):
+            continue
+        f = np.asarray(contact.force) * (1.0 if a in names else -1.0)  # DART: contact.force acts on object 1
+        f_total += f
+        tau_total += np.cross(np.asarray(contact.point) - o, f)
+    return np.concatenate([R.T @ f_total, R.T @ tau_total])
+
+
 def finger_forces(world: dart.simulation.World, fingers: list[dart.dynamics.BodyNode],
                   body: dart.dynamics.BodyNode) -> np.ndarray:
     """N: the magnitude of each finger's summed contact force on ``body`` in the last step."""

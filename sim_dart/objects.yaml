@@ -58,3 +58,18 @@ categories:
       - {id: block_l, kind: block, length: 0.150, width: 0.060, height: 0.035, split: heldout}
       - {id: handled_off, kind: handled, length: 0.120, width: 0.050, height: 0.020, handle: {length: 0.060, width: 0.025, height: 0.030, dx: 0.020, dy: 0.008}, split: heldout}
       - {id: block_narrow, kind: block, length: 0.090, width: 0.035, height: 0.040, friction: 0.4, split: heldout}
+  # Mugs for the place task (kPAM's): a solid cylinder (radius, height: narrow enough for the Panda's
+  # 80 mm finger span with a 5 mm detection error) and a C-shaped handle on its +x side (reach past the
+  # body, span of the height, bar thickness, width). density gives the solid the mass of a hollow mug.
+  mugs:
+    task: place
+    friction: 0.5
+    density: 800.0
+    instances:
+      - {id: cup_s, radius: 0.026, height: 0.070, handle: {reach: 0.020, span: 0.040, thickness: 0.006, width: 0.012}, split: train}
+      - {id: cup_m, radius: 0.028, height: 0.085, handle: {reach: 0.024, span: 0.050, thickness: 0.007, width: 0.014}, split: train}
+      - {id: mug_tall, radius: 0.027, height: 0.105, handle: {reach: 0.022, span: 0.065, thickness: 0.007, width: 0.014}, split: train}
+      - {id: mug_wide, radius: 0.030, height: 0.080, handle: {reach: 0.028, span: 0.055, thickness: 0.008, width: 0.016}, split: train}
+      - {id: espresso, radius: 0.026, height: 0.060, handle: {reach: 0.018, span: 0.035, thickness: 0.006, width: 0.012}, split: heldout}
+      - {id: mug_l, radius: 0.030, height: 0.100, handle: {reach: 0.030, span: 0.070, thickness: 0.008, width: 0.016}, split: heldout}
+      - {id: latte, radius: 0.029, height: 0.115, handle: {reach: 0.025, span: 0.060, thickness: 0.007, width: 0.014}, split: heldout}

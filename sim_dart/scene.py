@@ -73,8 +73,12 @@ class Scene:
     T_hand_tool: np.ndarray  # true grasp: pose of the tool body frame in the hand frame
     table_body: dart.dynamics.BodyNode
     statics: dict[str, dart.dynamics.BodyNode] = field(default_factory=dict)  # the task's static bodies by name
+    tool_free: bool = False  # the tool is a free body (held by the fingers, or lying on the table), not welded
+    gripper: object = None  # sim_dart.gripper.Gripper where the fingers are servoed: applied before every step
 
     def step(self) -> None:
+        if self.gripper is not None:
+            self.gripper.apply()
         self.world.step()
 
     @property
@@ -197,7 +201,7 @@ def build_free_object_scene(q_arm: np.ndarray, object_name: str, make_object: Ca
     make_object(body)
     joint.setPositions(dart.dynamics.FreeJoint.convertToPositions(iso(T_world_object)))
     world, table_body, bodies = _assemble(world_name, detector, robot, statics, (skel,))
-    return Scene(world, robot, robot.getBodyNode(HAND_FRAME), body, arm_dofs, np.eye(4), table_body, bodies)
+    return Scene(world, robot, robot.getBodyNode(HAND_FRAME), body, arm_dofs, np.eye(4), table_body, bodies, tool_free=True)
 
 
 def _assemble(world_name: str, detector: str, robot: dart.dynamics.Skeleton, statics: dict[str, StaticBuilder],

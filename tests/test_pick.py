@@ -117,3 +117,20 @@ def test_a_pick_trial_file_holds_the_pick_and_a_failed_pick_is_a_trial_too(tmp_p
     assert report_main([str(out), str(failed), "--out", str(tmp_path / "report"), "--quiet"]) == 0
     text = (tmp_path / "report" / "report.md").read_text()
     assert "printed (pick)" in text and "grasp_failed" in text
+
+
+def test_the_pick_section_counts_grasp_failures_and_blocked_picks_apart_from_the_insertion():
+    import pandas as pd
+    from reports.summary import pick_then_insert
+    rows = [("grasp_failed", "pick"), ("kinematic_failure", "pick"), ("kinematic_failure", "insert"), ("", "hold"),
+            ("timeout", "search"), ("", "hold")]
+    df = pd.DataFrame([{"task": "peg_hole", "category": "printed (pick)", "agent": "kpam2", "config.pick": True,
+                        "status": "failed" if r else "succeeded", "reason": r, "success": not r, "outcome.phase": ph}
+                       for r, ph in rows] + [{"task": "peg_hole", "category": "printed", "agent": "kpam2",
+                                              "config.pick": False, "status": "failed", "reason": "timeout",
+                                              "success": False, "outcome.phase": "search"}])
+    table = pick_then_insert(df)
+    assert len(table) == 1  # the trials without a pick are not in it
+    row = table.iloc[0]
+    assert row["#grasp failed/#trial"] == "1/6 (17%)" and row["#pick or carry blocked/#trial"] == "1/6 (17%)"
+    assert row["#insertion failure/#picked (rate)"] == "2/4 (50%)"

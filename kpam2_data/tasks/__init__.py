@@ -117,4 +117,4 @@ def all_reasons() -> tuple[str, ...]:
     return tuple(seen)
 
 
-from kpam2_data.tasks import peg_hole, wiping  # noqa: E402,F401  (register the built-in tasks)
+from kpam2_data.tasks import peg_hole, place, wiping  # noqa: E402,F401  (register the built-in tasks)

@@ -102,3 +102,39 @@ class OpenLoopWipingAgent:
 @register_agent("open_loop", OpenLoopWipingConfig, tasks=("wiping",))
 def _make_wiping(config: OpenLoopWipingConfig, spec: str) -> OpenLoopWipingAgent:
     return OpenLoopWipingAgent(config)
+
+
+@dataclass(frozen=True)
+class OpenLoopPlaceConfig:
+    rate_hz: float = 100.0
+    place_time: float = 1.5  # s from the start pose onto the perceived target
+
+
+class OpenLoopPlaceAgent:
+    """kPAM's own place (1.0, kinematic): ``p_bottom`` moved onto the perceived ``p_target`` in a straight
+    line planned once at the start, then released wherever that is, whatever the sensors say."""
+
+    name = "open_loop"
+
+    def __init__(self, config: OpenLoopPlaceConfig):
+        self.config = config
+        self.rate_hz = config.rate_hz
+
+    def reset(self, obs: KeypointObservation) -> None:
+        bottom, target = obs["p_bottom"], obs["p_target"]
+        T = self.config.place_time
+        self.twist = np.concatenate([(target.position - bottom.position) / T,
+                                     se3.so3_log(target.rotation @ bottom.rotation.T) / T])
+
+    def act(self, obs: KeypointObservation) -> AgentOutput:
+        if obs.t >= self.config.place_time:
+            return AgentOutput(np.zeros(6), "placed", done=True)
+        return AgentOutput(self.twist, "place")
+
+    def config_dict(self) -> dict:
+        return asdict(self.config)
+
+
+@register_agent("open_loop", OpenLoopPlaceConfig, tasks=("place",))
+def _make_place(config: OpenLoopPlaceConfig, spec: str) -> OpenLoopPlaceAgent:
+    return OpenLoopPlaceAgent(config)

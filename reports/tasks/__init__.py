@@ -70,6 +70,7 @@ def fitted_frames(spec: TaskSpec, static: dict[tuple[str, str], np.ndarray]) -> 
         frames[f"world/{kp}_fitted"] = ("world", f"{kp}_fitted")
     for kp in spec.tool_keypoints:
         frames[f"world/robot/panda_hand/{kp}_fitted"] = ("panda_hand", f"{kp}_fitted")
+        frames[f"world/{kp}_table_fitted"] = ("world", f"{kp}_table_fitted")  # fitted before a pick
     return {path: key for path, key in frames.items() if key in static}
 
 
@@ -157,4 +158,4 @@ def report_task_or_generic(name: str) -> ReportTask:
     return _REGISTRY.get(name) or ReportTask()
 
 
-from reports.tasks import peg_hole, wiping  # noqa: E402,F401  (register the built-in tasks)
+from reports.tasks import peg_hole, place, wiping  # noqa: E402,F401  (register the built-in tasks)

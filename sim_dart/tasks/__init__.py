@@ -15,8 +15,10 @@ A simulated task owns everything about its world that the generic episode loop
   that fit templates to a point cloud (tasks without a camera refuse);
 - for tasks that pick their object up first (``recorders.pick``): ``build_pick(setup, q_arm)``, the world
   with the object free on the table and the gripper servoed (``sim_dart.gripper``), and
-  ``judge_grasp(scene, T_hand_object_closed)``, the grasp's outcome after the lift; the setup gives the
-  keypoint the grasp is planned from (``Setup.grasp_keypoint``) and takes the grasp (``Setup.grasped``).
+  ``judge_grasp(scene, T_hand_object_closed)``, the grasp's outcome after the lift, and ``held_scene``, the
+  world the trial goes on in; the setup gives the keypoint the grasp is planned from
+  (``Setup.grasp_keypoint``, the object's ``grasp_symmetry``) and takes the grasp (``Setup.grasped``);
+- for tasks that let the object go (``releases``): ``release(scene, setup)``, called when the agent is done.
 
 The task's spec (keypoints, reasons, progress metric, action kind) is ``kpam2_data.tasks``. A simulated
 task never imports ``policies``: the hand's pose at home comes from the caller.
@@ -57,6 +59,11 @@ class Setup:
     def grasp_keypoint(self) -> OrientedKeypoint:
         raise TaskError("this task's object starts in the hand: there is no grasp to plan")
 
+    @property
+    def grasp_symmetry(self) -> int:
+        """Turns about the object's axis that give the same grasp (``policies.planning.aligned_rotation``)."""
+        return 4
+
     def grasped(self, T_hand_tool: np.ndarray, T_world_hand_grasp: np.ndarray, finger_positions: np.ndarray) -> None:
         raise TaskError("this task's object starts in the hand")
 
@@ -74,6 +81,7 @@ class Evaluation:
 class SimTask:
     name: str = ""
     config_cls: type = object
+    releases: bool = False  # the object is let go of when the agent is done (``release``), then the judge waits
 
     def __init__(self, config=None, perception: PerceptionConfig = PerceptionConfig()):
         self.config = config if config is not None else self.config_cls()
@@ -101,6 +109,14 @@ class SimTask:
 
     def judge_grasp(self, scene, T_hand_object_closed: np.ndarray) -> tuple[str, str] | None:
         raise TaskError(f"task '{self.name}' does not pick its object up")
+
+    def held_scene(self, pick_scene, setup: Setup):
+        """The trial's world after a pick that held: by default built anew (``build``) at the arm's
+        configuration, the object welded where it is (DART's Python binding cannot re-parent a free body)."""
+        return self.build(setup, pick_scene.arm_positions())
+
+    def release(self, scene, setup: Setup) -> None:
+        raise TaskError(f"task '{self.name}' does not release its object")
 
 
 _REGISTRY: dict[str, type] = {}
@@ -138,4 +154,4 @@ def pick(pool: list, split: str | None, rng: np.random.Generator, category: str)
     return pool[int(rng.integers(len(pool)))]
 
 
-from sim_dart.tasks import peg_hole, wiping  # noqa: E402,F401  (register the built-in tasks)
+from sim_dart.tasks import peg_hole, place, wiping  # noqa: E402,F401  (register the built-in tasks)

@@ -22,10 +22,10 @@ from kpam2_data import se3
 from kpam2_data.fixture import hole_fixture_boxes, inside_opening, peg_hole_geometry, peg_solid
 from kpam2_data.keypoints import OrientedKeypoint
 from kpam2_data.robot import FINGER_REACH, FINGER_SPHERE_OFFSET, TCP_OFFSET
-from sim_dart.camera import DepthCameraConfig, capture, look_at
+from sim_dart.camera import DepthCameraConfig, capture_towards
 from sim_dart.objects import Instance, ObjectsError, instance_entries, positive, register_category_parser
 from sim_dart.perception import detect
-from sim_dart.gripper import FINGER_BODIES, GripperConfig, add_finger_pads, finger_forces
+from sim_dart.gripper import GripperConfig, add_finger_pads, judge_held
 from sim_dart.scene import DETECTORS, Scene, add_shape, build_free_object_scene, build_scene, static_skeleton
 from sim_dart.tasks import Evaluation, Setup, SimTask, pick, register_sim_task
 
@@ -322,19 +322,8 @@ class PegHoleTask(SimTask):
                                        "kpam2_pick", self._detector(setup), lambda robot: add_finger_pads(robot, GripperConfig()))
 
     def judge_grasp(self, scene: Scene, T_hand_peg_closed: np.ndarray) -> tuple[str, str] | None:
-        """After the lift, on the true state: ``grasp_failed`` with what went wrong, or None (held)."""
         c = self.config
-        T_hand_peg = se3.T_inv(scene.hand_in_world()) @ scene.tool_in_world()
-        forces = finger_forces(scene.world, [scene.robot.getBodyNode(n) for n in FINGER_BODIES], scene.tool)
-        tip_height = float(scene.tool_in_world()[2, 3])
-        slip = float(np.linalg.norm(T_hand_peg[:3, 3] - T_hand_peg_closed[:3, 3]))
-        if forces.min() < c.grasp_min_force:
-            return "grasp_failed", f"the fingers press the peg with {forces[0]:.1f} and {forces[1]:.1f} N after the lift"
-        if tip_height < c.grasp_min_lift:
-            return "grasp_failed", f"the peg tip is {tip_height * 1000:.0f} mm above the table after the lift"
-        if slip > c.grasp_max_slip:
-            return "grasp_failed", f"the peg slipped {slip * 1000:.1f} mm in the fingers on the lift"
-        return None
+        return judge_held(scene, T_hand_peg_closed, "peg", c.grasp_min_force, c.grasp_min_lift, c.grasp_max_slip)
 
     def evaluate(self, scene, setup: PegHoleSetup) -> Evaluation:
         g = setup.instance.geometry
@@ -366,10 +355,8 @@ class PegHoleTask(SimTask):
 
     def capture_cloud(self, scene, setup: PegHoleSetup, rng) -> np.ndarray:
         """Every surface the camera sees (arm, peg, fixture, table), the camera aimed at the perceived hole."""
-        target = setup.hole_perceived.position
-        T_world_camera = look_at(target + np.asarray(self.config.camera_offset, dtype=float), target)
-        skeletons = [scene.world.getSkeleton(i) for i in range(scene.world.getNumSkeletons())]
-        return capture(skeletons, T_world_camera, self.config.camera(), rng)
+        return capture_towards(scene.world, setup.hole_perceived.position, self.config.camera_offset,
+                               self.config.camera(), rng)
 
     def _note_depth(self, t: float, depth: float) -> None:
         """Keep the depths of the last ``jammed_window`` (a shorter trial: all of them)."""
