@@ -24,6 +24,7 @@ import small_gicp
 
 from kpam2_data import se3
 from kpam2_data.fixture import hole_fixture_boxes
+from kpam2_data.mug import handle_boxes
 
 REGISTRATION_TYPES = ("ICP", "PLANE_ICP", "GICP")
 
@@ -135,6 +136,28 @@ def fixture_template_points(geometry: dict, spacing: float, reach: float) -> np.
     points = np.concatenate(points)
     keep = (np.hypot(points[:, 0], points[:, 1]) <= reach) & (points[:, 2] > -geometry["depth"] + spacing / 2.0)
     return points[keep]
+
+
+def mug_template_points(geometry: dict, spacing: float) -> np.ndarray:
+    """Points (N, 3) on the surface of a mug template (``kpam2_data.mug``: the body's cylinder and the
+    handle's boxes) in its frame ``p_bottom``."""
+    body = _cylinder_surface(geometry["radius"], geometry["height"], spacing)
+    handle = [se3.transform_points(T, _box_surface(np.asarray(size, dtype=float), spacing)) for size, T in handle_boxes(geometry)]
+    points = np.concatenate([body, *handle])
+    outside = np.hypot(points[:, 0], points[:, 1]) >= geometry["radius"] - spacing / 2.0  # the arms' ends inside the body
+    return points[outside | (np.abs(points[:, 2] - geometry["height"] / 2.0) > geometry["handle_span"] / 2.0)]
+
+
+def coaster_template_points(size: np.ndarray, spacing: float, table_reach: float) -> np.ndarray:
+    """Points (N, 3) of a box lying on the table (its top face and sides) and the table around it out to
+    ``table_reach``, in the frame at the centre of its top face (z up): the table is in the template, so the
+    points the camera sees of it around the box have a face to match."""
+    x, y, z = (float(v) for v in size)
+    box = _box_surface(np.array([x, y, z]), spacing) + [0.0, 0.0, -z / 2.0]
+    gu, gv = np.meshgrid(_ticks(x + 2 * table_reach, spacing), _ticks(y + 2 * table_reach, spacing), indexing="ij")
+    table = np.stack([gu.ravel(), gv.ravel(), np.full(gu.size, -z)], axis=1)
+    table = table[(np.abs(table[:, 0]) > x / 2.0) | (np.abs(table[:, 1]) > y / 2.0)]
+    return np.concatenate([box[box[:, 2] > -z + spacing / 2.0], table])
 
 
 def _checked_points(points, what: str) -> np.ndarray:
