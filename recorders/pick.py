@@ -74,7 +74,7 @@ class HandMotion:
 
     def move_to(self, T_target: np.ndarray, speed: float, config: PickConfig) -> bool:
         """Servo the frame onto ``T_target`` at ``speed``; False if it is not there within ``segment_time``."""
-        plan, c, dt = config.plan, self.controller, self.scene.world.getTimeStep()
+        plan, dt = config.plan, self.scene.world.getTimeStep()
         for step in range(int(round(config.segment_time / dt))):
             if step % self.every == 0:
                 T = self.frame()

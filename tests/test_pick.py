@@ -3,7 +3,6 @@ grasp is judged on the true state, and the trial file carries the pick (or its f
 
 from __future__ import annotations
 
-import dataclasses
 
 import numpy as np
 import pytest
