@@ -43,7 +43,7 @@ case "$cmd" in
     # The whole pipeline on a small default: record kpam2 peg-hole trials on training instances, export
     # the successful ones to a LeRobot dataset, train ACT briefly, evaluate it beside kpam2, open-loop and the
     # 6-DoF-pose baseline on held-out instances, add a small wiping batch (kpam2 and open-loop, held-out
-    # erasers), write the report.
+    # erasers) and a mug place batch (kpam2, open-loop, pose_icp, held-out mugs), write the report.
     out=${KPAM2_DEMO_OUT:-runs/demo}
     n_train=${KPAM2_DEMO_TRAIN_TRIALS:-12}
     n_eval=${KPAM2_DEMO_EVAL_TRIALS:-6}
@@ -59,7 +59,7 @@ case "$cmd" in
     .venv/bin/kpam2-export "$out/train" --out "$out/dataset" --repo-id local/kpam2_demo --fps 50 --agent kpam2 --split train --quiet
     echo "== 3/5 train: LeRobot ACT, $steps steps"
     .venv/bin/kpam2-train "$out/dataset" --policy act --steps "$steps" --out "$out/act"
-    echo "== 4/5 evaluate on held-out instances: learned, kpam2, open-loop, pose_icp, $n_eval trials per category; wiping: kpam2, open-loop"
+    echo "== 4/5 evaluate on held-out instances: learned, kpam2, open-loop, pose_icp, $n_eval trials per category; wiping: kpam2, open-loop; place: kpam2, open-loop, pose_icp"
     for category in printed lego usb; do
       extra=(); [ "$category" = usb ] && extra=(--two-step)
       for agent in "lerobot:$out/act/checkpoints/last/pretrained_model" kpam2 open_loop pose_icp; do
@@ -68,6 +68,9 @@ case "$cmd" in
     done
     for agent in kpam2 open_loop; do
       rec --task wiping --category erasers --agent "$agent" --split heldout --trials "$n_eval" --seed 1000 --out "$out/eval"
+    done
+    for agent in kpam2 open_loop pose_icp; do
+      rec --task place --category mugs --agent "$agent" --split heldout --trials "$n_eval" --seed 1000 --out "$out/eval"
     done
     echo "== 5/5 report"
     .venv/bin/kpam2-report "$out/eval" --out "$out/report"
