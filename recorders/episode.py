@@ -192,7 +192,7 @@ def set_up(config: TrialConfig, instances: list[Instance], rng: np.random.Genera
         picked = run_pick(task, setup, config.relinearize_every, scene=pick_scene)
         if picked.outcome is not None:
             return Episode(task, setup, agent, None, None, None, None, None, {}, failure=picked.outcome, table_cloud=cloud)
-        setup.grasped(picked.T_hand_object, picked.T_world_hand_grasp, picked.finger_positions)
+        task.grasped(setup, picked.T_hand_object, picked.T_world_hand_grasp, picked.finger_positions)
     # The controller knows the perceived keypoint in the hand and the tool's mass (a configured payload).
     controller = JointSpaceController(setup.tool_perceived[task.spec.agent_keypoint], payload_mass=setup.payload_mass,
                                       T_hand_payload_com=setup.T_hand_payload_com)

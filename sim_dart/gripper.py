@@ -23,7 +23,7 @@ import dartpy as dart
 import numpy as np
 
 from kpam2_data import se3
-from kpam2_data.robot import FINGER_JOINTS
+from kpam2_data.robot import FINGER_JOINTS, TCP_OFFSET
 from sim_dart.scene import add_shape
 
 FINGER_BODIES = ("panda_leftfinger", "panda_rightfinger")
@@ -49,6 +49,11 @@ class GripperConfig:
             raise ValueError("gripper: force and speed must be positive and coupling not negative")
         if len(self.pad_size) != 3 or min(self.pad_size) <= 0:
             raise ValueError("gripper: pad_size must be three positive lengths")
+
+
+def pad_centre_height(config: GripperConfig = GripperConfig()) -> float:
+    """m along the hand's z to the middle of the pads (their bottom is at the TCP)."""
+    return TCP_OFFSET - config.pad_size[2] / 2
 
 
 def add_finger_pads(robot: dart.dynamics.Skeleton, config: GripperConfig) -> None:

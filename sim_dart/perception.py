@@ -23,6 +23,9 @@ class PerceptionConfig:
     two_step: bool = False
     two_step_error: float = 0.002  # m
     rotation_error_deg: float = 0.3
+    # After a pick: the fingers close symmetrically and centre what they hold (as the hand's rack does), so the
+    # perceived object axis is moved across, along the closing direction, onto the fingers' midpoint.
+    centre_in_fingers: bool = True
 
     @property
     def effective_error(self) -> float:
@@ -36,3 +39,16 @@ def detect(true_kp: OrientedKeypoint, config: PerceptionConfig, rng: np.random.G
     dp = se3.random_unit_vector(rng) * config.effective_error
     dR = se3.random_rotation_of_angle(rng, np.deg2rad(config.rotation_error_deg))
     return OrientedKeypoint(true_kp.name, true_kp.position + dp, dR @ true_kp.rotation, true_kp.frame)
+
+
+def centred_in_fingers(T_hand_keypoints: dict[str, np.ndarray], T_hand_axis: np.ndarray, finger_positions,
+                       height: float) -> dict[str, np.ndarray]:
+    """The perceived keypoints of a grasped object (hand frame) moved along the fingers' closing axis (the
+    hand's y) so that the perceived object axis (z of ``T_hand_axis``, through its origin) passes through the
+    fingers' midpoint at ``height`` (hand z, where the pads hold it). Finger positions in FINGER_JOINTS
+    order: the left finger is at +q1 on the hand's y, the right one at -q2."""
+    mid = (float(finger_positions[0]) - float(finger_positions[1])) / 2.0
+    o, a = T_hand_axis[:3, 3], T_hand_axis[:3, 2]
+    y_axis = o[1] + (height - o[2]) / a[2] * a[1]
+    shift = se3.make_T(None, [0.0, mid - y_axis, 0.0])
+    return {name: shift @ T for name, T in T_hand_keypoints.items()}

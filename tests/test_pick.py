@@ -133,3 +133,18 @@ def test_the_pick_section_counts_grasp_failures_and_blocked_picks_apart_from_the
     row = table.iloc[0]
     assert row["#grasp failed/#trial"] == "1/6 (17%)" and row["#pick or carry blocked/#trial"] == "1/6 (17%)"
     assert row["#insertion failure/#picked (rate)"] == "2/4 (50%)"
+
+
+def test_the_perceived_axis_is_centred_between_the_fingers_along_their_closing_axis_only():
+    from sim_dart.perception import centred_in_fingers
+    R = se3.so3_exp(np.array([0.03, -0.02, 0.4]))
+    T_axis = se3.make_T(R, [0.004, -0.006, 0.19])  # perceived bottom, 9 cm past the pads, z up the axis
+    T_other = T_axis @ se3.make_T(None, [0.03, 0.0, 0.05])
+    moved = centred_in_fingers({"p_bottom": T_axis, "p_handle": T_other}, T_axis, [0.031, 0.029], 0.0934)
+    o, a = moved["p_bottom"][:3, 3], moved["p_bottom"][:3, 2]
+    at_pads = o + (0.0934 - o[2]) / a[2] * a
+    assert np.isclose(at_pads[1], 0.001)  # the midpoint of +31 mm and -29 mm
+    for name, T in (("p_bottom", T_axis), ("p_handle", T_other)):  # one shift along the hand's y, no turn
+        d = moved[name] @ se3.T_inv(T)
+        assert np.allclose(d[:3, :3], np.eye(3)) and np.allclose(d[[0, 2], 3], 0.0)
+        assert np.isclose(d[1, 3], moved["p_bottom"][1, 3] - T_axis[1, 3])

@@ -32,7 +32,8 @@ import numpy as np
 
 from kpam2_data.keypoints import OrientedKeypoint
 from kpam2_data.tasks import TaskError, TaskSpec, task_spec
-from sim_dart.perception import PerceptionConfig
+from sim_dart.gripper import pad_centre_height
+from sim_dart.perception import PerceptionConfig, centred_in_fingers
 
 
 @dataclass
@@ -109,6 +110,19 @@ class SimTask:
 
     def judge_grasp(self, scene, T_hand_object_closed: np.ndarray) -> tuple[str, str] | None:
         raise TaskError(f"task '{self.name}' does not pick its object up")
+
+    def grasped(self, setup: Setup, T_hand_object: np.ndarray, T_world_hand_grasp: np.ndarray,
+                finger_positions: np.ndarray) -> None:
+        """The pick held: the setup takes the grasp (``Setup.grasped``: the table's perceived keypoints carried
+        into the hand), then, if the perception centres in the fingers, the perceived tool keypoints and the
+        payload's centre move onto the fingers' midpoint (the agent keypoint's z is the object's axis)."""
+        setup.grasped(T_hand_object, T_world_hand_grasp, finger_positions)
+        if self.perception.centre_in_fingers:
+            axis = setup.tool_perceived[self.spec.agent_keypoint]
+            moved = centred_in_fingers({**setup.tool_perceived, "": setup.T_hand_payload_com}, axis, finger_positions,
+                                       pad_centre_height())
+            setup.T_hand_payload_com = moved.pop("")
+            setup.tool_perceived = moved
 
     def held_scene(self, pick_scene, setup: Setup):
         """The trial's world after a pick that held: by default built anew (``build``) at the arm's
