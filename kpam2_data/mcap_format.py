@@ -226,10 +226,17 @@ TASK_TOPICS: dict[str, tuple[str, str, str]] = {
         "",
         "the ground truth the task's judge used at each agent tick (names[i] labels values[i], SI units)",
     ),
+    "/gripper/joint_states": (
+        JOINT_STATE,
+        "",
+        "measured finger joint positions (m per finger), names panda_finger_joint1, panda_finger_joint2, in "
+        "trials whose fingers are servoed on the object all along (place: held by friction, then released); "
+        "velocity and effort empty",
+    ),
     "/camera/points": (
         POINT_CLOUD,
         "world",
-        "the depth camera's one capture at t = 0 (trials of agents that fit templates to it): an unordered "
+        "the depth camera's capture, logged at t = 0 (trials of agents that fit templates to it): an unordered "
         "cloud, fields x, y, z as float32 (m) in frame world",
     ),
 }
@@ -470,8 +477,9 @@ class TrialWriter:
 
     # -- public ------------------------------------------------------------------------------------
 
-    def joint_state(self, t: float, names: Sequence[str], position, velocity, effort) -> None:
-        """``/joint_states``: positions (rad), velocities (rad/s), measured joint torques (N m)."""
+    def joint_state(self, t: float, names: Sequence[str], position, velocity, effort, topic: str = "/joint_states") -> None:
+        """``/joint_states``: positions (rad), velocities (rad/s), measured joint torques (N m); or another
+        JointState topic (``/gripper/joint_states``)."""
         ns = _ns(t)
         msg = self._JointState(
             header=self._header(ns, ""),
@@ -480,7 +488,7 @@ class TrialWriter:
             velocity=_f64(velocity),
             effort=_f64(effort),
         )
-        self._write("/joint_states", ns, msg)
+        self._write(topic, ns, msg)
 
     def external_torque(self, t: float, names: Sequence[str], effort) -> None:
         """``/joint_torque_external``: external joint torques (N m) in ``effort``."""

@@ -22,7 +22,7 @@ from kpam2_data.mcap_format import (KEYPOINT_STATE, TASK_TOPICS, TOPICS, TWIST_S
 TICK_TOPICS = ("/joint_states", "/joint_torque_external", "/wrist_wrench", "/keypoint_wrench",
                "/wrench_estimate", "/action/keypoint_twist", "/agent/state", "/tf")
 #: per-tick topics of some tasks only (``kpam2_data.mcap_format.TASK_TOPICS``): on the same clock where present.
-TASK_TICK_TOPICS = ("/action/keypoint_wrench", "/task/truth")
+TASK_TICK_TOPICS = ("/action/keypoint_wrench", "/task/truth", "/gripper/joint_states")
 
 
 @dataclass
@@ -47,6 +47,7 @@ class TrialArrays:
     static_frames: dict[tuple[str, str], np.ndarray] = field(default_factory=dict)  # (parent, child) -> T
     phases: list[tuple[float, str, str]] = field(default_factory=list)  # (t, phase, detail) at each change
     cloud: np.ndarray | None = None  # (M, 3) m, world: the depth camera's capture (/camera/points), if any
+    fingers: np.ndarray | None = None  # (N, 2) m per finger (/gripper/joint_states), in trials that servo them
 
     def __len__(self) -> int:
         return len(self.t)
@@ -119,7 +120,9 @@ def load_trial(path: str | os.PathLike) -> TrialArrays:
             continue
         if topic not in rows:
             continue
-        if topic == "/joint_states":
+        if topic == "/gripper/joint_states":
+            value = np.asarray(msg.position, dtype=float)
+        elif topic == "/joint_states":
             joint_names = joint_names or list(msg.name)
             value = np.concatenate([msg.position, msg.velocity, msg.effort])
         elif topic == "/joint_torque_external":
@@ -163,7 +166,7 @@ def load_trial(path: str | os.PathLike) -> TrialArrays:
         twist=arrays["/action/keypoint_twist"], state_names=state_names, state=arrays["/agent/state"],
         T_world_hand=arrays["/tf"], static_frames=static, phases=phases,
         wrench_cmd=arrays.get("/action/keypoint_wrench"), truth_names=truth_names, truth=arrays.get("/task/truth"),
-        cloud=cloud,
+        cloud=cloud, fingers=arrays.get("/gripper/joint_states"),
     )
 
 

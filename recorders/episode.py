@@ -264,6 +264,8 @@ def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: 
                   **ep.setup.metadata(), "q_start": None if ep.setup.q_start is None else ep.setup.q_start.tolist()}
     if getattr(ep.agent, "needs_cloud", False) or ep.table_cloud is not None:
         trial_meta["point_cloud"] = True
+    if ep.scene is not None and ep.scene.gripper is not None:  # the fingers are servoed all trial: recorded
+        trial_meta["gripper"] = True
     if ep.failure is not None:
         return _end_before_start(ep, trial_meta, recorder)
     recorder.start(trial_meta, [("world", "nominal", ep.nominal.T_world_nominal), *ep.setup.static_frames()])
@@ -297,6 +299,7 @@ def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: 
                 "t": obs.t, "reading": reading, "obs": obs, "action": out, "wrench_keypoint": obs.wrench,
                 "wrench_estimate": estimate_wrench_from_joint_torques(controller.keypoint_jacobian(), reading.tau_ext),
                 "T_world_hand": scene.hand_in_world(), "truth": last.truth,
+                "fingers": scene.gripper.positions() if scene.gripper is not None else None,
             })
             phase = out.phase
             outcome = last.outcome or guard(config, reading, tare, q_lo, q_hi)

@@ -17,7 +17,7 @@ import numpy as np
 
 from kpam2_data import se3
 from kpam2_data.mcap_format import TrialInfo, TrialWriter
-from kpam2_data.robot import ARM_JOINTS
+from kpam2_data.robot import ARM_JOINTS, FINGER_JOINTS
 from kpam2_data.tasks import task_spec
 from kpam2_data.trial_arrays import TrialArrays
 from kpam2_data.trial_metrics import METRICS_VERSION, trial_metrics
@@ -67,7 +67,8 @@ class McapRecorder(Recorder):
     def start(self, trial_meta: dict, static_frames) -> None:
         self.meta = trial_meta
         self.spec = task_spec(trial_meta["task"])
-        topics = (*self.spec.extra_topics, *(("/camera/points",) if trial_meta.get("point_cloud") else ()))
+        topics = (*self.spec.extra_topics, *(("/camera/points",) if trial_meta.get("point_cloud") else ()),
+                  *(("/gripper/joint_states",) if trial_meta.get("gripper") else ()))
         self.writer = TrialWriter(self.path, {**trial_meta, **self.extra}, topics, self.spec.progress)
         self.writer.tf(0.0, static_frames, topic="/tf_static")
         self.ticks = _Ticks(static_frames)
@@ -86,6 +87,8 @@ class McapRecorder(Recorder):
         w.keypoint_state(t, self.spec.state_names, tick["obs"].state_vector())
         w.tf(t, [("world", "panda_hand", tick["T_world_hand"])])
         w.phase(t, tick["action"].phase)
+        if tick.get("fingers") is not None:
+            w.joint_state(t, FINGER_JOINTS, tick["fingers"], [], [], topic="/gripper/joint_states")
         if self.spec.truth_names:
             w.keypoint_state(t, self.spec.truth_names, [tick["truth"][n] for n in self.spec.truth_names], topic="/task/truth")
         self.ticks.add(tick, self.spec.truth_names)

@@ -197,7 +197,8 @@ def log_trial(rec: rr.RecordingStream, trial: TrialArrays, fps: float = 30.0, pr
     _log_phases(rec, trial)
 
     frames = display_frames(trial.t, fps)
-    fingers = (trial.info.trial.get("pick") or {}).get("finger_positions")  # a pick's fingers stay where they closed
+    # the fingers as recorded per tick (/gripper/joint_states), else where a pick closed them, else the grasp's
+    fingers = trial.fingers[frames] if trial.fingers is not None else (trial.info.trial.get("pick") or {}).get("finger_positions")
     links = frame_poses(panda, trial.q[frames], panda.links, fingers)
     T_world_tip = trial.tool_in_world(parts.spec.agent_keypoint)[frames]
     R_world_nominal = trial.static("world", "nominal")[:3, :3]

@@ -69,17 +69,20 @@ def frame_poses(panda: PandaModel, q_arm: np.ndarray, frames: tuple[str, ...],
                 finger_positions=None) -> dict[str, np.ndarray]:
     """World poses ``(N, 4, 4)`` of the named frames for each row of ``q_arm`` ``(N, 7)``, in ARM_JOINTS
     order (the order of ``/joint_states``); the fingers at the grasp opening, or at ``finger_positions``
-    (m, one per finger in FINGER_JOINTS order: where a pick's fingers closed)."""
+    (m, one per finger in FINGER_JOINTS order: ``(2,)`` where a pick's fingers closed, or ``(N, 2)`` per row)."""
     model = panda.model
     data = model.createData()
     ids = [model.getFrameId(name) for name in frames]
     out = {name: np.empty((len(q_arm), 4, 4)) for name in frames}
     q = panda.q_neutral.copy()
-    if finger_positions is not None:
-        for name, value in zip(FINGER_JOINTS, finger_positions):
-            q[model.joints[model.getJointId(name)].idx_q] = float(value)
-    for i, row in enumerate(np.asarray(q_arm, dtype=float)):
+    q_arm = np.asarray(q_arm, dtype=float)
+    fingers = None if finger_positions is None else np.broadcast_to(np.asarray(finger_positions, dtype=float),
+                                                                     (len(q_arm), len(FINGER_JOINTS)))
+    finger_index = [model.joints[model.getJointId(name)].idx_q for name in FINGER_JOINTS]
+    for i, row in enumerate(q_arm):
         q[panda.arm_q_index] = row
+        if fingers is not None:
+            q[finger_index] = fingers[i]
         pin.framesForwardKinematics(model, data, q)
         for name, fid in zip(frames, ids):
             out[name][i] = data.oMf[fid].homogeneous

@@ -76,6 +76,10 @@ def test_a_kpam2_place_puts_the_mug_on_the_coaster_as_the_judge_says(tmp_path, r
     assert phases[:2] == ["descend", "placed"] and phases[2:] == ["release", "retreat", "settle"]
     held = a.truth_of("held")
     assert held[0] == 1.0 and held[-1] == 0.0
+    # The fingers as recorded: on the mug (its diameter apart) until the release, then open.
+    assert a.info.trial["gripper"] and a.fingers is not None and a.fingers.shape == (len(a.t), 2)
+    width = a.fingers.sum(axis=1)
+    assert abs(width[0] - 2 * a.info.trial["instance"]["radius"]) < 0.003 and width[-1] > 0.079
     assert a.T_world_hand[-1, 2, 3] - a.T_world_hand[0, 2, 3] > 0.0
     # The contact the agent stopped on: the virtual sensor at p_bottom felt the coaster push up.
     assert a.wrench_keypoint[:, 2].max() > 2.0
@@ -86,6 +90,11 @@ def test_a_kpam2_place_puts_the_mug_on_the_coaster_as_the_judge_says(tmp_path, r
     verify(tmp_path / "p.rrd")
     rows = rrd_chunks(tmp_path / "p.rrd")
     assert rows["/world/mug/body"] > 10 and rows["/world/p_target/coaster"] >= 1
+    # The replay's fingers follow the recording: the left one's pose in the hand moves at the release.
+    from reports.robot_model import frame_poses, load_panda
+    poses = frame_poses(load_panda(), a.q[[0, -1]], ("panda_hand", "panda_leftfinger"), a.fingers[[0, -1]])
+    y = [(se3.T_inv(poses["panda_hand"][i]) @ poses["panda_leftfinger"][i])[1, 3] for i in (0, 1)]
+    assert np.allclose(y, a.fingers[[0, -1], 0])
     from kpam2_data.lerobot_export import main as export_main
     assert export_main([str(path.parent), "--out", str(tmp_path / "ds"), "--repo-id", "local/place", "--quiet"]) == 0
     assert read_trial_info(path).status == "success"
