@@ -26,3 +26,17 @@ def rrd_chunks(path: Path) -> Counter:
 def verify(path: Path) -> None:
     run = subprocess.run([RERUN, "rrd", "verify", str(path)], capture_output=True, text=True, env=RERUN_ENV, timeout=120)
     assert run.returncode == 0 and "verified without error" in run.stdout + run.stderr, run.stdout + run.stderr
+
+
+def static_entities(path: Path) -> set[str]:
+    """Entity paths with a static chunk (one without timeline columns), from ``rerun rrd print -vv``. Static
+    data shadows every temporal row of the same components, so an entity meant to move must have none."""
+    run = subprocess.run([RERUN, "rrd", "print", "-vv", str(path)], capture_output=True, text=True, env=RERUN_ENV, timeout=120)
+    assert run.returncode == 0, run.stderr
+    static = set()
+    for block in run.stdout.split("Chunk(")[1:]:
+        entity = re.search(r" - (/\S+) - ", block)
+        columns = next((line for line in block.splitlines() if "RowId" in line), "")
+        if entity and "log_tick" not in columns:
+            static.add(entity.group(1))
+    return static

@@ -85,11 +85,13 @@ def test_a_kpam2_place_puts_the_mug_on_the_coaster_as_the_judge_says(tmp_path, r
     assert a.wrench_keypoint[:, 2].max() > 2.0
     # Replay and export take it like any trial.
     from reports.replay import main as replay_main
-    from rrd_helpers import rrd_chunks, verify
+    from rrd_helpers import rrd_chunks, static_entities, verify
     assert replay_main([str(path), "--out", str(tmp_path / "p.rrd"), "--quiet"]) == 0
     verify(tmp_path / "p.rrd")
     rows = rrd_chunks(tmp_path / "p.rrd")
     assert rows["/world/mug/body"] > 10 and rows["/world/p_target/coaster"] >= 1
+    static = static_entities(tmp_path / "p.rrd")  # a static mug would shadow its moves: it would never leave the hand
+    assert "/world/p_target/coaster" in static and not static & {"/world/mug/body", "/world/mug/handle"}
     # The replay's fingers follow the recording: the left one's pose in the hand moves at the release.
     from reports.robot_model import frame_poses, load_panda
     poses = frame_poses(load_panda(), a.q[[0, -1]], ("panda_hand", "panda_leftfinger"), a.fingers[[0, -1]])

@@ -63,11 +63,11 @@ class PlaceReport(ReportTask):
     contact_title = "Contact and placing"
 
     def scene(self, trial: TrialArrays) -> dict[str, Solids]:
-        """The coaster and the mug as built; for an agent that fitted templates (pose_icp), its mug where the
-        fit put it on the table and where the hand holds it as perceived, and its coaster where it was fitted."""
-        mug, coaster = _geometry(trial)
-        body, handle = _mug_solids(trial, mug, MUG_COLOR)
-        solids = {COASTER_PATH: _coaster(coaster, COASTER_COLOR), MUG_BODY_PATH: body, MUG_HANDLE_PATH: handle}
+        """The coaster as built (the mug moves: ``scene_updates``); for an agent that fitted templates (pose_icp),
+        its mug where the fit put it on the table and where the hand holds it as perceived, and its coaster
+        where it was fitted."""
+        _, coaster = _geometry(trial)
+        solids = {COASTER_PATH: _coaster(coaster, COASTER_COLOR)}
         config = trial.info.trial.get("agent_config") or {}
         template, template_coaster = config.get("template_geometry"), config.get("template_coaster_size")
         fitted = fitted_frames(self.spec, trial.static_frames)
@@ -79,12 +79,12 @@ class PlaceReport(ReportTask):
         return solids
 
     def scene_updates(self, trial: TrialArrays, frames: np.ndarray):
-        """The mug's solids moved to its true pose at every displayed tick."""
+        """The mug's solids at its true pose at every displayed tick (never static: static data would shadow
+        these)."""
         poses = mug_poses(trial)
-        base = self.scene(trial)
+        base = dict(zip((MUG_BODY_PATH, MUG_HANDLE_PATH), _mug_solids(trial, _geometry(trial)[0], MUG_COLOR)))
         for i in frames:
-            yield i, {path: Solids(s.kind, s.sizes, poses[i] @ s.poses, s.colors)
-                      for path, s in base.items() if path in (MUG_BODY_PATH, MUG_HANDLE_PATH)}
+            yield i, {path: Solids(s.kind, s.sizes, poses[i] @ s.poses, s.colors) for path, s in base.items()}
 
     def series(self, trial: TrialArrays) -> dict[str, tuple[np.ndarray, list[str]]]:
         height = mug_poses(trial)[:, 2, 3] - trial.static("world", "p_target")[2, 3]
