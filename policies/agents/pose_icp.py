@@ -75,7 +75,7 @@ class Template:
     hole_points: np.ndarray  # p_hole_top frame
 
 
-def _number(where: str, entry: dict, key: str, strict: bool = True) -> float:
+def entry_number(where: str, entry: dict, key: str, strict: bool = True) -> float:
     """A positive (``strict``) or non-negative (absent: 0) length of a template entry."""
     value = entry.get(key, None if strict else 0.0)
     ok = isinstance(value, (int, float)) and not isinstance(value, bool) and np.isfinite(value)
@@ -84,9 +84,8 @@ def _number(where: str, entry: dict, key: str, strict: bool = True) -> float:
     return float(value)
 
 
-def load_template(name: str, path: str = "", config: PoseIcpConfig | None = None) -> Template:
-    """Template ``name`` of the YAML file at ``path`` (the built-in one if empty), with its surface points."""
-    c = config or PoseIcpConfig()
+def read_templates(path: str = "") -> tuple[Path, dict]:
+    """The templates file at ``path`` (the built-in one if empty) and its entries by name."""
     source = Path(path) if path else TEMPLATES
     try:
         entries = yaml.safe_load(source.read_text())
@@ -94,6 +93,13 @@ def load_template(name: str, path: str = "", config: PoseIcpConfig | None = None
         raise AgentError(f"pose_icp: cannot read templates {source}: {err}") from None
     if not isinstance(entries, dict) or not all(isinstance(v, dict) for v in entries.values()):
         raise AgentError(f"pose_icp: {source} must map template names to entries")
+    return source, entries
+
+
+def load_template(name: str, path: str = "", config: PoseIcpConfig | None = None) -> Template:
+    """Template ``name`` of the YAML file at ``path`` (the built-in one if empty), with its surface points."""
+    c = config or PoseIcpConfig()
+    source, entries = read_templates(path)
     if name not in entries:
         raise AgentError(f"pose_icp: no template '{name}' in {source} (known: {', '.join(sorted(entries))}; "
                          "pick one with --agent-option template=NAME)")
@@ -101,11 +107,11 @@ def load_template(name: str, path: str = "", config: PoseIcpConfig | None = None
     shape = entry.get("shape")
     if shape not in SIDES:
         raise AgentError(f"{where}: 'shape' must be one of {', '.join(SIDES)}, got {shape!r}")
-    sides = [_number(where, entry, k) for k in SIDES[shape]]
+    sides = [entry_number(where, entry, k) for k in SIDES[shape]]
     x, y = (sides * 2)[:2]
-    geometry = peg_hole_geometry(shape, x, y, _number(where, entry, "length"), _number(where, entry, "depth"),
-                                 _number(where, entry, "clearance", strict=False),
-                                 _number(where, entry, "chamfer", strict=False))
+    geometry = peg_hole_geometry(shape, x, y, entry_number(where, entry, "length"), entry_number(where, entry, "depth"),
+                                 entry_number(where, entry, "clearance", strict=False),
+                                 entry_number(where, entry, "chamfer", strict=False))
     peg_points = template_points({k: entry[k] for k in ("shape", "length", *SIDES[shape])}, c.spacing)
     hole_points = fixture_template_points(geometry, c.spacing, max(x, y) / 2 + geometry["chamfer"] + c.hole_reach)
     return Template(name, geometry, bool(entry.get("fit_peg", True)), peg_points, hole_points)

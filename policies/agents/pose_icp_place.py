@@ -22,16 +22,14 @@ coaster early and is pushed into it (the runner's force guard); a shorter one is
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
 
 import numpy as np
-import yaml
 
 from kpam2_data import se3
 from kpam2_data.mug import mug_geometry, mug_keypoints
 from kpam2_data.state import AgentOutput, KeypointObservation
 from policies.agents.base import AgentError, register_agent
-from policies.agents.pose_icp import TEMPLATES, Plan, _number
+from policies.agents.pose_icp import Plan, entry_number, read_templates
 from policies.pose_fit import PoseFitConfig, coaster_template_points, fit_pose, mug_template_points
 
 HANDLE_KEYS = ("reach", "span", "thickness", "width")
@@ -71,15 +69,10 @@ class MugTemplate:
 def load_mug_template(name: str, path: str = "", config: PoseIcpPlaceConfig | None = None) -> MugTemplate:
     """Mug template ``name`` of the YAML file at ``path`` (the built-in one if empty), with its surface points."""
     c = config or PoseIcpPlaceConfig()
-    source = Path(path) if path else TEMPLATES
-    try:
-        entries = yaml.safe_load(source.read_text())
-    except (OSError, yaml.YAMLError) as err:
-        raise AgentError(f"pose_icp: cannot read templates {source}: {err}") from None
-    entry = entries.get(name) if isinstance(entries, dict) else None
-    where = f"{source}: {name}"
-    if not isinstance(entry, dict) or entry.get("kind") != "mug":
-        known = sorted(k for k, v in (entries or {}).items() if isinstance(v, dict) and v.get("kind") == "mug")
+    source, entries = read_templates(path)
+    entry, where = entries.get(name), f"{source}: {name}"
+    if entry is None or entry.get("kind") != "mug":
+        known = sorted(k for k, v in entries.items() if v.get("kind") == "mug")
         raise AgentError(f"pose_icp: no mug template '{name}' in {source} (known: {', '.join(known) or 'none'}; "
                          "pick one with --agent-option template=NAME)")
     handle, coaster = entry.get("handle"), entry.get("coaster")
@@ -88,11 +81,11 @@ def load_mug_template(name: str, path: str = "", config: PoseIcpPlaceConfig | No
     if not (isinstance(coaster, list) and len(coaster) == 3):
         raise AgentError(f"{where}: 'coaster' must be the coaster's size [x, y, z] in metres")
     try:
-        geometry = mug_geometry(_number(where, entry, "radius"), _number(where, entry, "height"),
-                                *(_number(f"{where}: handle", handle, k) for k in HANDLE_KEYS))
+        geometry = mug_geometry(entry_number(where, entry, "radius"), entry_number(where, entry, "height"),
+                                *(entry_number(f"{where}: handle", handle, k) for k in HANDLE_KEYS))
     except ValueError as err:
         raise AgentError(f"{where}: {err}") from None
-    size = np.array([_number(f"{where}: coaster", dict(enumerate(coaster)), i) for i in range(3)])
+    size = np.array([entry_number(f"{where}: coaster", dict(enumerate(coaster)), i) for i in range(3)])
     return MugTemplate(name, geometry, size, mug_template_points(geometry, c.spacing),
                        coaster_template_points(size, c.spacing, c.table_reach))
 
