@@ -25,6 +25,11 @@ TICK_TOPICS = ("/joint_states", "/joint_torque_external", "/wrist_wrench", "/key
 TASK_TICK_TOPICS = ("/action/keypoint_wrench", "/task/truth", "/gripper/joint_states")
 
 
+class NoTicksError(TrialFileError):
+    """The file holds no complete agent tick: a trial that ended before its closed loop (a failed pick), or
+    one killed before its first tick."""
+
+
 @dataclass
 class TrialArrays:
     info: TrialInfo
@@ -148,7 +153,7 @@ def load_trial(path: str | os.PathLike) -> TrialArrays:
     present = TICK_TOPICS + tuple(k for k in TASK_TICK_TOPICS if rows[k])
     n = min(len(rows[k]) for k in present)
     if n == 0:
-        raise TrialFileError(f"{path}: no complete agent tick recorded")
+        raise NoTicksError(f"{path}: no complete agent tick recorded")
     t = np.asarray(times["/joint_states"][:n])
     for topic in present:
         if not np.array_equal(np.asarray(times[topic][:n]), t):

@@ -18,8 +18,8 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from kpam2_data.mcap_format import TrialFileError
-from kpam2_data.trial_arrays import load_trial
+from kpam2_data.mcap_format import TrialFileError, read_trial_info
+from kpam2_data.trial_arrays import NoTicksError, load_trial
 from kpam2_data.trial_metrics import METRICS_VERSION, trial_metrics
 
 CACHE_SUFFIX = ".metrics.json"
@@ -66,6 +66,12 @@ def compute_metrics(path: Path) -> dict:
         return gone
     try:
         metrics = trial_metrics(load_trial(path))
+    except NoTicksError as err:  # a finished trial that ended before its closed loop has nothing to measure
+        try:
+            finished = read_trial_info(path).outcome is not None
+        except TrialFileError:
+            finished = False
+        metrics = {} if finished else {"error": str(err)}
     except TrialFileError as err:
         metrics = {"error": str(err)}
     except Exception as err:  # noqa: BLE001 - damaged data the decoder did not foresee: listed, never fatal

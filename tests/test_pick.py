@@ -116,6 +116,7 @@ def test_a_pick_trial_file_holds_the_pick_and_a_failed_pick_is_a_trial_too(tmp_p
     assert report_main([str(out), str(failed), "--out", str(tmp_path / "report"), "--quiet"]) == 0
     text = (tmp_path / "report" / "report.md").read_text()
     assert "printed (pick)" in text and "grasp_failed" in text
+    assert "could not be decoded" not in text  # no tick by design: nothing to measure, not a damaged file
 
 
 def test_the_pick_section_counts_grasp_failures_and_blocked_picks_apart_from_the_insertion():
