@@ -115,7 +115,7 @@ def judge_held(scene, T_hand_object_closed: np.ndarray, what: str, min_force: fl
     with ``min_force``, its frame is ``min_lift`` above the table and it moved less than ``max_slip`` in the
     hand since the fingers closed (``T_hand_object_closed``); None: held."""
     T_hand_object = se3.T_inv(scene.hand_in_world()) @ scene.tool_in_world()
-    forces = finger_forces(scene.world, [scene.robot.getBodyNode(n) for n in FINGER_BODIES], scene.tool)
+    forces = finger_forces(scene.world, scene.tool)
     height = float(scene.tool_in_world()[2, 3])
     slip = float(np.linalg.norm(T_hand_object[:3, 3] - T_hand_object_closed[:3, 3]))
     if forces.min() < min_force:
@@ -127,10 +127,10 @@ def judge_held(scene, T_hand_object_closed: np.ndarray, what: str, min_force: fl
     return None
 
 
-def finger_wrench(world: dart.simulation.World, fingers: list[dart.dynamics.BodyNode], T_world_hand: np.ndarray) -> np.ndarray:
+def finger_wrench(world: dart.simulation.World, T_world_hand: np.ndarray) -> np.ndarray:
     """[f; tau] (hand frame, about its origin) of every contact force on the fingers in the last step: what a
     wrist sensor between arm and hand feels of a held free object, besides the hand's own weight."""
-    names = {f.getName() for f in fingers}
+    names = set(FINGER_BODIES)
     o, R = T_world_hand[:3, 3], T_world_hand[:3, :3]
     f_total, tau_total = np.zeros(3), np.zeros(3)
     for contact in world.getLastCollisionResult().getContacts():
@@ -144,14 +144,13 @@ def finger_wrench(world: dart.simulation.World, fingers: list[dart.dynamics.Body
     return np.concatenate([R.T @ f_total, R.T @ tau_total])
 
 
-def finger_forces(world: dart.simulation.World, fingers: list[dart.dynamics.BodyNode],
-                  body: dart.dynamics.BodyNode) -> np.ndarray:
-    """N: the magnitude of each finger's summed contact force on ``body`` in the last step."""
-    totals = [np.zeros(3) for _ in fingers]
+def finger_forces(world: dart.simulation.World, body: dart.dynamics.BodyNode) -> np.ndarray:
+    """N: the magnitude of each finger's (FINGER_BODIES order) summed contact force on ``body`` in the last step."""
+    totals = [np.zeros(3) for _ in FINGER_BODIES]
     for contact in world.getLastCollisionResult().getContacts():
         a = contact.collisionObject1.getShapeFrame().getBodyNodePtr()
         b = contact.collisionObject2.getShapeFrame().getBodyNodePtr()
-        for i, finger in enumerate(fingers):
-            if {a.getName(), b.getName()} == {finger.getName(), body.getName()}:
+        for i, finger in enumerate(FINGER_BODIES):
+            if {a.getName(), b.getName()} == {finger, body.getName()}:
                 totals[i] += np.asarray(contact.force)
     return np.array([np.linalg.norm(t) for t in totals])

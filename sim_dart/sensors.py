@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from kpam2_data import se3
-from sim_dart.gripper import FINGER_BODIES, finger_wrench
+from sim_dart.gripper import finger_wrench
 from sim_dart.scene import Scene
 
 
@@ -57,8 +57,7 @@ class Sensors:
 
     def true_wrist_wrench(self) -> np.ndarray:
         if self.sim.tool_free:  # held by friction: the fingers' contacts are what the sensor carries
-            return finger_wrench(self.sim.world, [self.sim.robot.getBodyNode(n) for n in FINGER_BODIES],
-                                 self.sim.hand_in_world())
+            return finger_wrench(self.sim.world, self.sim.hand_in_world())
         # DART's body force is [torque; force] that the hand applies to the tool, in the tool frame. The
         # sensor reads the opposite (tool on hand), moved to the sensor (hand) frame.
         f = self.sim.tool.getBodyForce()

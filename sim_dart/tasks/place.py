@@ -22,7 +22,7 @@ from kpam2_data import se3
 from kpam2_data.keypoints import OrientedKeypoint
 from kpam2_data.mug import handle_boxes, mug_geometry, mug_keypoints, upright_angle
 from sim_dart.camera import DepthCameraConfig, capture_towards
-from sim_dart.gripper import FINGER_BODIES, GripperConfig, add_finger_pads, finger_forces, judge_held
+from sim_dart.gripper import GripperConfig, add_finger_pads, finger_forces, judge_held
 from sim_dart.objects import Instance, ObjectsError, instance_entries, positive, register_category_parser
 from sim_dart.perception import detect
 from sim_dart.scene import Scene, add_shape, build_free_object_scene, static_skeleton
@@ -257,7 +257,7 @@ class PlaceTask(SimTask):
     def evaluate(self, scene: Scene, setup: PlaceSetup) -> Evaluation:
         T = scene.tool_in_world()
         p, q = se3.T_to_pos_quat(T)
-        forces = finger_forces(scene.world, [scene.robot.getBodyNode(n) for n in FINGER_BODIES], scene.tool)
+        forces = finger_forces(scene.world, scene.tool)
         held = bool(forces.min() >= self.config.held_force)
         self._speed = float(np.linalg.norm(scene.tool.getLinearVelocity()))
         truth = {"mug_x": p[0], "mug_y": p[1], "mug_z": p[2], "mug_qx": q[0], "mug_qy": q[1], "mug_qz": q[2],
