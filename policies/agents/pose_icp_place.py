@@ -124,9 +124,7 @@ class PoseIcpPlaceAgent:
         return dict(self.fitted)
 
     def reset(self, obs: KeypointObservation) -> None:
-        T_bottom, T_target = obs["p_bottom"].T, obs["p_target"].T
-        goal = se3.make_T(T_target[:3, :3], T_target[:3, 3])
-        self.plan = Plan([T_bottom, goal], [self.config.place_speed], 1.0, 1.0 / self.config.rate_hz)
+        self.plan = Plan([obs["p_bottom"].T, obs["p_target"].T], [self.config.place_speed], 1.0, 1.0 / self.config.rate_hz)
 
     def act(self, obs: KeypointObservation) -> AgentOutput:
         c = self.config
