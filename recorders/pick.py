@@ -2,8 +2,9 @@
 
 - **Pick** (in the task's pick world, ``SimTask.build_pick``: the object a free body, the gripper's fingers
   servoed, ``sim_dart.gripper``): from home to straight above the grasp that ``policies.planning.top_grasp``
-  plans from the perceived top keypoint, down to it, close until the fingers stall on the object, lift. The
-  task judges the grasp on the true state (``judge_grasp``). The hand's pose when the fingers closed, from
+  plans from the perceived top keypoint, down to it, close until the fingers stall on the object (then, for a
+  task that asks for it, weld it in the hand if both press it: ``SimTask.grasp_weld_force``), lift. The task
+  judges the grasp on the true state (``judge_grasp``). The hand's pose when the fingers closed, from
   the controller's kinematics, carries the object's detection on the table into the hand: that is the
   perceived grasp, and the true one is where the object really is in the hand after the lift.
 - **The weld.** DART's Python binding cannot re-parent a free body onto the hand at run time, so once the
@@ -123,6 +124,9 @@ def run_pick(task, setup, every: int, config: PickConfig = PickConfig(), scene=N
         still = 0 if max(abs(j.getVelocity(0)) for j in gripper.joints) >= config.stall_speed else still + 1
         if still * dt >= config.stall_time:
             break
+    weld_force = task.grasp_weld_force()
+    if weld_force is not None:
+        gripper.weld_if_pressed(scene.world, scene.hand, scene.tool, weld_force)
     T_world_hand_grasp = motion.frame()
     T_hand_object_closed = se3.T_inv(scene.hand_in_world()) @ scene.tool_in_world()
     if not motion.move_to(raised(T_grasp, plan.lift), plan.approach_speed, config):

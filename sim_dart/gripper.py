@@ -12,6 +12,11 @@
   box pivot up to 17 degrees in the hand on the lift. The real fingertips are flat pads; each finger
   gets one box (``pad_size``) just inside the capsule's inner face. With them no peg of the built-in
   categories tilted more than 2.3 degrees.
+- **Weld** (``weld_if_pressed``, for tasks that ask for it): once the fingers have stalled on the object, both
+  pressing it with enough force, a weld constraint holds it where it is in the hand; ``open()`` removes it.
+  It stands in for what the rubber pads' area contact does on the real hand: ODE touches a round peg between
+  flat pads at one point per pad, with no torsional friction, so on the lift it swung about the line between
+  the two points like a pendulum (2 degrees each way on a 30 mm peg) and slid along the pads.
 - **Contact.** ``finger_forces`` is the truth a judge uses: the contact force of each finger on a body.
 """
 
@@ -79,6 +84,7 @@ class Gripper:
             joint.setForceUpperLimit(0, config.force)
             joint.setLimitEnforcement(True)
         self.direction = 0.0  # -1 closing, +1 opening, 0 holding
+        self.weld = None  # (world, constraint) while the object is welded to the hand
 
     def close(self) -> None:
         # A finger pushed onto its open limit (by the hand's motion: 1e-15 m over it was seen) did not move on
@@ -91,7 +97,22 @@ class Gripper:
         self.direction = -1.0
 
     def open(self) -> None:
+        if self.weld is not None:
+            world, constraint = self.weld
+            world.getConstraintSolver().removeConstraint(constraint)
+            self.weld = None
         self.direction = 1.0
+
+    def weld_if_pressed(self, world: dart.simulation.World, hand: dart.dynamics.BodyNode,
+                        body: dart.dynamics.BodyNode, min_force: float) -> bool:
+        """Weld ``body`` to ``hand`` where it is now if both fingers pressed it with ``min_force`` in the last
+        step; False (nothing welded, the object held by friction alone) if either did not."""
+        if finger_forces(world, body).min() < min_force:
+            return False
+        constraint = dart.constraint.WeldJointConstraint(body, hand)
+        world.getConstraintSolver().addConstraint(constraint)
+        self.weld = (world, constraint)
+        return True
 
     def positions(self) -> np.ndarray:
         return np.array([joint.getPosition(0) for joint in self.joints])

@@ -59,6 +59,28 @@ def test_a_grasp_planned_beside_the_peg_fails_as_grasp_failed():
     assert "press the peg with 0.0 and 0.0 N" in picked.outcome[1]
 
 
+def test_a_round_peg_grasped_off_centre_is_welded_where_the_fingers_closed_and_let_go_when_they_open():
+    task, setup = _setup("printed", "round_30")
+    # The top perceived 4 mm off along both hand axes: the first finger pushes the standing peg across, and
+    # the pads hold it off their middle. Held by ODE's point contacts alone, it turned 0.5 degrees and slid
+    # 0.9 mm along the pads on the lift; welded once both fingers press it, it stays where they closed.
+    T_grasp = top_grasp(setup.peg_top_perceived.T, hand_at_home()[:3, :3], GraspPlanConfig())
+    shifted = setup.peg_top_perceived.T.copy()
+    shifted[:3, 3] += 0.004 * T_grasp[:3, 0] - 0.004 * T_grasp[:3, 1]
+    setup.peg_top_perceived = OrientedKeypoint.from_T("p_peg_top", shifted)
+    picked = run_pick(task, setup, every=10)
+    assert picked.outcome is None and picked.scene.gripper.weld is not None
+    T = picked.T_hand_object
+    assert np.degrees(np.arccos(abs(T[2, 2]))) < 0.2
+    assert abs(T[0, 3] + 0.004) < 0.0003
+    # Opened, the fingers let it fall: the weld goes with them.
+    scene, height = picked.scene, picked.scene.tool_in_world()[2, 3]
+    scene.gripper.open()
+    for _ in range(500):
+        scene.step()
+    assert scene.gripper.weld is None and scene.tool_in_world()[2, 3] < height - 0.05
+
+
 def test_the_judge_sees_a_peg_left_on_the_table():
     task, setup = _setup("printed", "square_20")
     picked = run_pick(task, setup, every=10)

@@ -68,8 +68,12 @@ class PegHoleConfig:
     # Pick-then-insert: the peg stands tip down on the table, beside the fixture's reach, and the arm picks
     # it up (sim_dart.gripper) before the kinematic place. The judge of the grasp, after the lift: both
     # fingers press the peg with grasp_min_force, its tip is grasp_min_lift above the table, and it moved
-    # less than grasp_max_slip in the hand since the fingers closed.
+    # less than grasp_max_slip in the hand since the fingers closed. weld_grasp: the peg is welded in the hand
+    # once both fingers press it with grasp_min_force (sim_dart.gripper: a round peg otherwise swings between
+    # the pads on the lift). The trial's sensor reads the weld either way: after the pick the world is built
+    # anew with the peg welded where it is.
     pick: bool = False
+    weld_grasp: bool = True
     pick_x: tuple = (0.35, 0.45)
     pick_y: tuple = (-0.42, -0.32)
     pick_yaw_deg: tuple = (-45.0, 45.0)
@@ -320,6 +324,9 @@ class PegHoleTask(SimTask):
         return build_free_object_scene(q_arm, "peg", lambda body: make_peg_body(body, setup.instance),
                                        setup.T_world_peg_table, {"fixture": lambda: build_fixture(setup.instance, setup.T_world_hole)},
                                        "kpam2_pick", self._detector(setup), lambda robot: add_finger_pads(robot, GripperConfig()))
+
+    def grasp_weld_force(self) -> float | None:
+        return self.config.grasp_min_force if self.config.weld_grasp else None
 
     def judge_grasp(self, scene: Scene, T_hand_peg_closed: np.ndarray) -> tuple[str, str] | None:
         c = self.config
