@@ -33,11 +33,13 @@ class UsageError(Exception):
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="kpam2-record", description="Record simulated kPAM 2.0 trials to MCAP.")
-    p.add_argument("--task", default="peg_hole", help="task: peg_hole or wiping")
+    p.add_argument("--task", default="peg_hole", help="task: peg_hole, wiping or place")
     p.add_argument("--category", default=None,
                    help="object category of the task from the objects file (built in: peg_hole printed (default), lego, "
-                        "usb; wiping erasers (default))")
-    p.add_argument("--agent", default="kpam2", help="agent: kpam2, open_loop or lerobot:PATH (a LeRobot pretrained_model folder)")
+                        "usb; wiping erasers (default); place mugs (default))")
+    p.add_argument("--agent", default="kpam2",
+                   help="agent: kpam2, open_loop, pose_icp (peg_hole and place) or lerobot:PATH (a LeRobot "
+                        "pretrained_model folder)")
     p.add_argument("--agent-option", action="append", default=[], metavar="KEY=VALUE",
                    help="set a field of the agent's config, e.g. tilt_deg=6 (repeatable)")
     p.add_argument("--task-option", action="append", default=[], metavar="KEY=VALUE",
