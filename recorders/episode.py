@@ -35,7 +35,7 @@ from recorders.pick import PickConfig, ReleaseAndRetreat, carry, run_pick
 from sim_dart.objects import Instance
 from sim_dart.perception import PerceptionConfig
 from sim_dart.sensors import SensorNoise, Sensors
-from sim_dart.tasks import Evaluation, Setup, SimTask, make_sim_task, sim_task_names
+from sim_dart.tasks import Setup, SimTask, make_sim_task, sim_task_names
 
 TASKS = tuple(t for t in task_names() if t in sim_task_names())
 
@@ -257,17 +257,10 @@ def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: 
     recorder = recorder or Recorder()
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(index)]))
     ep = set_up(config, instances, rng)
-    spec, scene, controller, actuation, sensors = ep.task.spec, ep.scene, ep.controller, ep.actuation, ep.sensors
-
-    trial_meta = {"task": config.task, "category": config.category, "seed": int(seed), "index": int(index),
-                  "agent": config.agent, "agent_config": ep.agent.config_dict(), "config": config.as_metadata(),
-                  **ep.setup.metadata(), "q_start": None if ep.setup.q_start is None else ep.setup.q_start.tolist()}
-    if getattr(ep.agent, "needs_cloud", False) or ep.table_cloud is not None:
-        trial_meta["point_cloud"] = True
-    if ep.scene is not None and ep.scene.gripper is not None:  # the fingers are servoed all trial: recorded
-        trial_meta["gripper"] = True
+    trial_meta = _trial_metadata(config, ep, seed, index)
     if ep.failure is not None:
         return _end_before_start(ep, trial_meta, recorder)
+    scene = ep.scene
     recorder.start(trial_meta, [("world", "nominal", ep.nominal.T_world_nominal), *ep.setup.static_frames()])
     if ep.table_cloud is not None:
         recorder.point_cloud(0.0, ep.table_cloud)
@@ -277,32 +270,15 @@ def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: 
     every = max(1, int(round(1.0 / (ep.agent.rate_hz * scene.world.getTimeStep()))))
     n_steps = int(round(config.time_limit / scene.world.getTimeStep()))
     outcome, last, phase, done = None, None, "", False
-    q_lo, q_hi = controller.q_lower + config.joint_limit_margin, controller.q_upper - config.joint_limit_margin
+    q_limits = (ep.controller.q_lower + config.joint_limit_margin, ep.controller.q_upper - config.joint_limit_margin)
     actor = ep.agent
     for step in range(n_steps + 1):
         if step % every == 0:
-            reading = sensors.read(actuation.tau_cmd)
-            if not (np.all(np.isfinite(reading.q)) and np.all(np.isfinite(reading.wrench_wrist))):
-                outcome = ("sim_fault", "NaN in the simulated state")
+            obs, out, evaluation, outcome = _agent_tick(ep, actor, config, scene.time - t0, tare, q_limits,
+                                                        step == 0, recorder, rng)
+            if out is None:  # a fault before the agent's output counted
                 break
-            controller.update(reading.q)
-            obs = ep.observe(scene.time - t0, reading, tare)
-            if step == 0:
-                obs = start_agent(ep, obs, recorder, rng)
-            out = actor.act(obs)
-            if not np.all(np.isfinite(out.action_vector())):
-                outcome = ("sim_fault", "agent returned a non-finite action")
-                break
-            actuation.command(out, ep.nominal, spec)
-            last = ep.task.evaluate(scene, ep.setup)
-            recorder.agent_tick({
-                "t": obs.t, "reading": reading, "obs": obs, "action": out, "wrench_keypoint": obs.wrench,
-                "wrench_estimate": estimate_wrench_from_joint_torques(controller.keypoint_jacobian(), reading.tau_ext),
-                "T_world_hand": scene.hand_in_world(), "truth": last.truth,
-                "fingers": scene.gripper.positions() if scene.gripper is not None else None,
-            })
-            phase = out.phase
-            outcome = last.outcome or guard(config, reading, tare, q_lo, q_hi)
+            last, phase = evaluation, out.phase
             if outcome is not None:
                 break
             if out.done:
@@ -312,19 +288,60 @@ def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: 
                 else:
                     done = True
                     break
-        actuation.step(step)
+        ep.actuation.step(step)
         try:
             scene.step()
         except Exception as err:  # DART raises on a broken state; the batch goes on
             outcome = ("sim_fault", f"DART step failed: {err}")
             break
-    duration = scene.time - t0
     reason, detail = outcome or ep.task.end(ep.setup, last, done, config.time_limit)
-    result = {"success": reason == "success", "reason": "" if reason == "success" else reason,
-              spec.progress: last.progress if last is not None else 0.0, "duration": duration, "detail": detail,
-              "phase": phase, "instance_id": ep.setup.instance.instance_id}
+    result = _result(ep, reason, detail, last.progress if last is not None else 0.0, scene.time - t0, phase)
     recorder.finish(result)
     return result
+
+
+def _trial_metadata(config: TrialConfig, ep: Episode, seed: int, index: int) -> dict:
+    meta = {"task": config.task, "category": config.category, "seed": int(seed), "index": int(index),
+            "agent": config.agent, "agent_config": ep.agent.config_dict(), "config": config.as_metadata(),
+            **ep.setup.metadata(), "q_start": None if ep.setup.q_start is None else ep.setup.q_start.tolist()}
+    if getattr(ep.agent, "needs_cloud", False) or ep.table_cloud is not None:
+        meta["point_cloud"] = True
+    if ep.scene is not None and ep.scene.gripper is not None:  # the fingers are servoed all trial: recorded
+        meta["gripper"] = True
+    return meta
+
+
+def _agent_tick(ep: Episode, actor, config: TrialConfig, t: float, tare, q_limits, first: bool, recorder: Recorder,
+                rng: np.random.Generator):
+    """One agent tick at trial time ``t``: read the sensors, observe, act, command, judge, record, guard.
+    Returns ``(obs, out, evaluation, outcome)``; ``out`` is None when the state or the action was not finite
+    (``outcome`` then says which), ``outcome`` is None while the trial goes on."""
+    scene, controller = ep.scene, ep.controller
+    reading = ep.sensors.read(ep.actuation.tau_cmd)
+    if not (np.all(np.isfinite(reading.q)) and np.all(np.isfinite(reading.wrench_wrist))):
+        return None, None, None, ("sim_fault", "NaN in the simulated state")
+    controller.update(reading.q)
+    obs = ep.observe(t, reading, tare)
+    if first:
+        obs = start_agent(ep, obs, recorder, rng)
+    out = actor.act(obs)
+    if not np.all(np.isfinite(out.action_vector())):
+        return obs, None, None, ("sim_fault", "agent returned a non-finite action")
+    ep.actuation.command(out, ep.nominal, ep.task.spec)
+    evaluation = ep.task.evaluate(scene, ep.setup)
+    recorder.agent_tick({
+        "t": obs.t, "reading": reading, "obs": obs, "action": out, "wrench_keypoint": obs.wrench,
+        "wrench_estimate": estimate_wrench_from_joint_torques(controller.keypoint_jacobian(), reading.tau_ext),
+        "T_world_hand": scene.hand_in_world(), "truth": evaluation.truth,
+        "fingers": scene.gripper.positions() if scene.gripper is not None else None,
+    })
+    return obs, out, evaluation, evaluation.outcome or guard(config, reading, tare, *q_limits)
+
+
+def _result(ep: Episode, reason: str, detail: str, progress: float, duration: float, phase: str) -> dict:
+    return {"success": reason == "success", "reason": "" if reason == "success" else reason,
+            ep.task.spec.progress: progress, "duration": duration, "detail": detail, "phase": phase,
+            "instance_id": ep.setup.instance.instance_id}
 
 
 def _end_before_start(ep: Episode, trial_meta: dict, recorder: Recorder) -> dict:
@@ -334,7 +351,6 @@ def _end_before_start(ep: Episode, trial_meta: dict, recorder: Recorder) -> dict
     recorder.start(trial_meta, [("world", "nominal", nominal.T_world_nominal), *ep.setup.static_frames()])
     if ep.table_cloud is not None:
         recorder.point_cloud(0.0, ep.table_cloud)
-    result = {"success": False, "reason": reason, ep.task.spec.progress: 0.0, "duration": 0.0, "detail": detail,
-              "phase": ep.failure_phase, "instance_id": ep.setup.instance.instance_id}
+    result = _result(ep, reason, detail, 0.0, 0.0, ep.failure_phase)
     recorder.finish(result)
     return result

@@ -78,8 +78,7 @@ class Sensors:
         return self.sim.robot.getVelocities()[dofs] + self.rng.normal(0.0, self.noise.joint_velocity_std, len(dofs))
 
     def read(self, tau_cmd: np.ndarray) -> Reading:
-        n, rng, robot, dofs = self.noise, self.rng, self.sim.robot, self.sim.arm_dofs
-        k = len(dofs)
+        n, rng, k = self.noise, self.rng, len(self.sim.arm_dofs)
         q = self.joint_positions()
         qd = self.joint_velocities()
         tau_ext_true = self.true_external_torque()

@@ -78,6 +78,11 @@ class PlaceConfig:
         return DepthCameraConfig(self.camera_width, self.camera_height, self.camera_fov_deg, self.camera_depth_std)
 
 
+def start_above(T_world_target: np.ndarray, height: float) -> np.ndarray:
+    """The carry's start pose: the bottom keypoint ``height`` straight above the (perceived) target, upright on it."""
+    return T_world_target @ se3.make_T(None, [0.0, 0.0, height])
+
+
 @dataclass
 class PlaceSetup(Setup):
     T_world_mug: np.ndarray = None  # true p_bottom where the mug stands
@@ -115,7 +120,7 @@ class PlaceSetup(Setup):
         if "p_target" in self.estimated:
             self.target_perceived = OrientedKeypoint.from_T("p_target", self.estimated["p_target"])
             self.targets_perceived = {"p_target": self.target_perceived}
-            self.T_world_start = self.target_perceived.T @ se3.make_T(None, [0.0, 0.0, self.start_height])
+            self.T_world_start = start_above(self.target_perceived.T, self.start_height)
 
     def grasped(self, T_hand_mug: np.ndarray, T_world_hand_grasp: np.ndarray, finger_positions: np.ndarray) -> None:
         """The perceived keypoints on the table carried into the hand by the kinematics when the fingers closed."""
@@ -218,7 +223,7 @@ class PlaceTask(SimTask):
                     for name in ("p_bottom", "p_top", "p_handle")}
         target = detect(OrientedKeypoint.from_T("p_target", T_world_target), self.perception, rng)
         return PlaceSetup(instance, np.eye(4), {}, {"p_target": target}, mug_mass(instance), np.eye(4),
-                          target.T @ se3.make_T(None, [0.0, 0.0, c.start_height]),
+                          start_above(target.T, c.start_height),
                           T_world_mug=T_world_mug, T_world_target=T_world_target, detected=detected,
                           target_perceived=target, coaster_size=tuple(c.coaster_size), start_height=c.start_height)
 
