@@ -10,9 +10,12 @@ Encoding
   text is the full .msg definition with its dependencies (``====`` / ``MSG: pkg/Type`` sections),
   generated from the rosbags ROS 2 Humble typestore (``typestore()`` here, which also holds the custom
   ``kpam2_msgs`` types below).
-- Time: every time is simulation time in seconds from the start of the trial (t = 0). A message at
-  time ``t`` has ``header.stamp = t`` and MCAP ``log_time = publish_time = round(t * 1e9)`` ns. The
-  MCAP ``sequence`` is a per-topic counter from 0.
+- Time: every time is simulation time in seconds from the start of the trial's closed loop (t = 0). A
+  message at time ``t`` has ``header.stamp = t`` and MCAP ``log_time = publish_time = round(t * 1e9) +
+  origin`` ns. ``origin`` is 0, except in a file that records what came before t = 0 (a pick trial's pick
+  and carry, at negative ``t``): there it is ``-round(t_start * 1e9)`` for the earliest time ``t_start``, so
+  that log times start at 0, and the trial metadata holds it as ``log_time_origin_ns``. Readers here give
+  ``t`` back. The MCAP ``sequence`` is a per-topic counter from 0.
 - Determinism: no wall-clock time is written anywhere (the header's ``library`` field is the fixed
   string ``LIBRARY``), so the same calls give a byte-identical file.
 - Conventions (see ``kpam2_data.se3``): quaternions ``[x, y, z, w]``, poses ``T_a_b`` (frame b in a),
@@ -233,6 +236,19 @@ TASK_TOPICS: dict[str, tuple[str, str, str]] = {
         "trials whose fingers are servoed on the object all along (place: held by friction, then released); "
         "velocity and effort empty",
     ),
+    "/pick/joint_states": (
+        JOINT_STATE,
+        "",
+        "pick trials, before t = 0: the arm's and the fingers' measured joint positions (rad, m) through the "
+        "pick and the carry, names panda_joint1..7, panda_finger_joint1, panda_finger_joint2; velocity and "
+        "effort empty",
+    ),
+    "/pick/tf": (
+        TF_MESSAGE,
+        "",
+        "pick trials, before t = 0, beside /pick/joint_states: world -> panda_hand and world -> "
+        "<tool keypoint>_pick (the true object, standing on the table, then in the fingers)",
+    ),
     "/camera/points": (
         POINT_CLOUD,
         "world",
@@ -379,11 +395,12 @@ class TrialWriter:
     ``TrialWriter(path, trial_metadata)`` creates ``<path>.part`` and writes the ``kpam2.trial``
     metadata record at once; ``finish(outcome)`` completes the file and renames it to ``path``;
     ``close()`` (or leaving a ``with`` block without ``finish``) leaves ``<path>.part``.
-    All ``t`` arguments are seconds of simulation time (>= 0).
+    All ``t`` arguments are seconds of simulation time (>= ``t_start``: 0, or earlier in a file that records
+    what came before the closed loop).
     """
 
     def __init__(self, path: str | os.PathLike, trial_metadata: dict, extra_topics: Sequence[str] = (),
-                 progress: str = "insertion_depth"):
+                 progress: str = "insertion_depth", t_start: float = 0.0):
         unknown = [t for t in extra_topics if t not in TASK_TOPICS]
         if unknown:
             raise ValueError(f"unknown task topic(s) {unknown}; known: {sorted(TASK_TOPICS)}")
@@ -394,6 +411,12 @@ class TrialWriter:
         meta = dict(trial_metadata)
         if "schema_version" in meta and str(meta.pop("schema_version")) != SCHEMA_VERSION:
             raise ValueError(f"trial_metadata['schema_version'] must be {SCHEMA_VERSION!r} if given")
+        if "log_time_origin_ns" in meta:
+            raise ValueError("trial_metadata['log_time_origin_ns'] is the writer's own (from t_start)")
+        self.t_start = float(t_start)
+        self._origin = _ns(-self.t_start) if self.t_start < 0 else 0
+        if self._origin:
+            meta["log_time_origin_ns"] = self._origin
         encoded = _encode_metadata(meta)
         encoded["schema_version"] = SCHEMA_VERSION
 
@@ -461,7 +484,15 @@ class TrialWriter:
         cid, ser = self._channels[topic]
         seq = self._seq[topic]
         self._seq[topic] = seq + 1
-        self._writer.add_message(channel_id=cid, log_time=ns, data=ser(message), publish_time=ns, sequence=seq)
+        log_ns = ns + self._origin
+        self._writer.add_message(channel_id=cid, log_time=log_ns, data=ser(message), publish_time=log_ns, sequence=seq)
+
+    def _t_ns(self, t: float) -> int:
+        """ns of trial time ``t`` (s, at or after ``t_start``)."""
+        t = float(t)
+        if not (math.isfinite(t) and t >= self.t_start):
+            raise ValueError(f"time must be finite and >= {self.t_start:g} s, got {t!r}")
+        return int(round(t * 1e9))
 
     def _check_topic(self, topic: str, msgtype: str) -> None:
         if topic not in self.topics or self.topics[topic][0] != msgtype:
@@ -480,7 +511,7 @@ class TrialWriter:
     def joint_state(self, t: float, names: Sequence[str], position, velocity, effort, topic: str = "/joint_states") -> None:
         """``/joint_states``: positions (rad), velocities (rad/s), measured joint torques (N m); or another
         JointState topic (``/gripper/joint_states``)."""
-        ns = _ns(t)
+        ns = self._t_ns(t)
         msg = self._JointState(
             header=self._header(ns, ""),
             name=list(names),
@@ -492,7 +523,7 @@ class TrialWriter:
 
     def external_torque(self, t: float, names: Sequence[str], effort) -> None:
         """``/joint_torque_external``: external joint torques (N m) in ``effort``."""
-        ns = _ns(t)
+        ns = self._t_ns(t)
         empty = np.empty(0, dtype=np.float64)
         msg = self._JointState(
             header=self._header(ns, ""), name=list(names), position=empty, velocity=empty, effort=_f64(effort)
@@ -503,7 +534,7 @@ class TrialWriter:
         """A WrenchStamped topic; ``wrench6 = [fx, fy, fz, tx, ty, tz]`` (N, N m). ``frame_id=None``
         uses the topic's default frame."""
         self._check_topic(topic, WRENCH_STAMPED)
-        ns = _ns(t)
+        ns = self._t_ns(t)
         force, torque = self._vec6(wrench6, "wrench6")
         msg = self._WrenchStamped(
             header=self._header(ns, self.topics[topic][1] if frame_id is None else frame_id),
@@ -514,7 +545,7 @@ class TrialWriter:
     def twist(self, topic: str, t: float, frame_id: str | None, twist6) -> None:
         """A TwistStamped topic; ``twist6 = [vx, vy, vz, wx, wy, wz]`` (m/s, rad/s)."""
         self._check_topic(topic, TWIST_STAMPED)
-        ns = _ns(t)
+        ns = self._t_ns(t)
         linear, angular = self._vec6(twist6, "twist6")
         msg = self._TwistStamped(
             header=self._header(ns, self.topics[topic][1] if frame_id is None else frame_id),
@@ -526,7 +557,7 @@ class TrialWriter:
         """``/tf`` (or ``/tf_static``): one TFMessage with a transform per ``(parent_frame, child_frame,
         T_parent_child)``; the rotation is stored as the unit quaternion [x, y, z, w] with w >= 0."""
         self._check_topic(topic, TF_MESSAGE)
-        ns = _ns(t)
+        ns = self._t_ns(t)
         V, Q, Tr, TS = self._Vector3, self._Quaternion, self._Transform, self._TransformStamped
         transforms = []
         for parent, child, T in frames:
@@ -546,7 +577,7 @@ class TrialWriter:
     def keypoint_state(self, t: float, names: Sequence[str], values, topic: str = "/agent/state") -> None:
         """``/agent/state`` (or ``/task/truth``): named values, ``names[i]`` labels ``values[i]``."""
         self._check_topic(topic, KEYPOINT_STATE)
-        ns = _ns(t)
+        ns = self._t_ns(t)
         vals = _f64(values)
         names = list(names)
         if len(names) != len(vals):
@@ -558,7 +589,7 @@ class TrialWriter:
         """A PointCloud2 topic: ``points`` (N, 3) in metres, in the topic's frame, as float32 x, y, z."""
         self._check_topic(topic, POINT_CLOUD)
         xyz = np.ascontiguousarray(np.asarray(points, dtype="<f4").reshape(-1, 3))
-        ns = _ns(t)
+        ns = self._t_ns(t)
         PointField = self._types["sensor_msgs/msg/PointField"]
         fields = [PointField(name=n, offset=4 * k, datatype=PointField.FLOAT32, count=1) for k, n in enumerate("xyz")]
         msg = self._types[POINT_CLOUD](
@@ -574,7 +605,7 @@ class TrialWriter:
         phase = str(phase)
         if phase == self._last_phase:
             return
-        ns = _ns(t)
+        ns = self._t_ns(t)
         self._write("/agent/phase", ns, self._Phase(header=self._header(ns, ""), phase=phase, detail=str(detail)))
         self._last_phase = phase
 
@@ -592,7 +623,7 @@ class TrialWriter:
         out[self.progress] = float(out[self.progress])
         out["duration"] = float(out["duration"])
         out["detail"] = str(out["detail"])
-        ns = _ns(out["duration"])
+        ns = self._t_ns(out["duration"])
         msg = self._TrialOutcome(
             header=self._header(ns, ""),
             success=out["success"],
@@ -809,7 +840,7 @@ def read_trial_info(path: str | os.PathLike) -> TrialInfo:
     if outcome is not None and isinstance(outcome.get("duration"), (int, float)):
         duration = float(outcome["duration"])
     else:
-        duration = None if last_ns is None else last_ns / 1e9
+        duration = None if last_ns is None else (last_ns - _origin_ns(trial)) / 1e9
     warnings = []
     if schema_version not in KNOWN_SCHEMA_VERSIONS:
         warnings.append(f"schema_version {schema_version!r}, this reader knows {', '.join(KNOWN_SCHEMA_VERSIONS)}")
@@ -874,8 +905,23 @@ def read_messages(
     return _iter_messages(p, size, has_index, wanted)
 
 
+def _origin_ns(trial: dict) -> int:
+    """The log time (ns) of t = 0 in a file with this trial metadata (see Time above)."""
+    origin = trial.get("log_time_origin_ns", 0)
+    return origin if isinstance(origin, int) and origin >= 0 else 0
+
+
+def _record_origin_ns(metadata: dict[str, str]) -> int:
+    """``_origin_ns`` of a raw ``kpam2.trial`` metadata record (JSON-encoded values)."""
+    try:
+        return _origin_ns({"log_time_origin_ns": json.loads(metadata.get("log_time_origin_ns", "0"))})
+    except ValueError:
+        return 0
+
+
 def _iter_messages(p: Path, size: int, has_index: bool, wanted: set[str] | None) -> Iterator[tuple[str, float, object]]:
     decoders = _Decoders(p)
+    origin = 0
 
     def decode(schema, channel, message):
         ts, msgtype = decoders.get(schema, channel)
@@ -883,22 +929,27 @@ def _iter_messages(p: Path, size: int, has_index: bool, wanted: set[str] | None)
             return ts.deserialize_cdr(message.data, msgtype)
         except Exception as err:  # noqa: BLE001
             raise TrialFileError(
-                f"{p}: cannot decode {msgtype} on {channel.topic} at t={message.log_time / 1e9:.9f}: {err}"
+                f"{p}: cannot decode {msgtype} on {channel.topic} at t={(message.log_time - origin) / 1e9:.9f}: {err}"
             ) from None
 
     with open(p, "rb") as f:
         if has_index:
             reader = make_reader(f, validate_crcs=True)
             try:
+                for rec in reader.iter_metadata():
+                    if rec.name == TRIAL_METADATA:
+                        origin = _record_origin_ns(rec.metadata)
                 for schema, channel, message in reader.iter_messages(topics=wanted, log_time_order=True):
-                    yield channel.topic, message.log_time / 1e9, decode(schema, channel, message)
+                    yield channel.topic, (message.log_time - origin) / 1e9, decode(schema, channel, message)
             except CORRUPT_DATA_ERRORS as err:
                 raise TrialFileError(f"{p}: corrupt MCAP data: {err}") from None
             return
         schemas: dict[int, Schema] = {}
         channels: dict[int, Channel] = {}
         for rec in _stream_records(f, size):
-            if isinstance(rec, Schema):
+            if isinstance(rec, Metadata) and rec.name == TRIAL_METADATA:
+                origin = _record_origin_ns(rec.metadata)  # written before any message
+            elif isinstance(rec, Schema):
                 schemas[rec.id] = rec
             elif isinstance(rec, Channel):
                 channels[rec.id] = rec
@@ -908,12 +959,13 @@ def _iter_messages(p: Path, size: int, has_index: bool, wanted: set[str] | None)
                     continue
                 if wanted is not None and channel.topic not in wanted:
                     continue
-                yield channel.topic, rec.log_time / 1e9, decode(schemas.get(channel.schema_id), channel, rec)
+                yield channel.topic, (rec.log_time - origin) / 1e9, decode(schemas.get(channel.schema_id), channel, rec)
 
 
 
 def read_raw_messages(path: str | os.PathLike, topics: Iterable[str]) -> Iterator[tuple[str, int, bytes]] | None:
-    """``(topic, log_time_ns, CDR payload)`` of a complete file's messages on ``topics``, in log-time
+    """``(topic, t_ns, CDR payload)`` (``t_ns``: trial time, the log time less the file's origin) of a
+    complete file's messages on ``topics``, in log-time
     order, undecoded (for bulk decoding of fixed layouts); None for a file without a readable summary,
     whose messages only ``read_messages`` can stream. CRCs are checked."""
     p, f, size = _open_checked(path)
@@ -932,8 +984,12 @@ def read_raw_messages(path: str | os.PathLike, topics: Iterable[str]) -> Iterato
     def messages():
         with f:
             try:
+                origin = 0
+                for rec in found[0].iter_metadata():
+                    if rec.name == TRIAL_METADATA:
+                        origin = _record_origin_ns(rec.metadata)
                 for _schema, channel, message in found[0].iter_messages(topics=list(topics), log_time_order=True):
-                    yield channel.topic, message.log_time, message.data
+                    yield channel.topic, message.log_time - origin, message.data
             except CORRUPT_DATA_ERRORS as err:
                 raise TrialFileError(f"{p}: corrupt MCAP data: {err}") from None
 

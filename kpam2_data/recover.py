@@ -29,6 +29,7 @@ from kpam2_data.mcap_format import (
     TrialFileError,
     _encode_metadata,
     _open_checked,
+    _record_origin_ns,
     _stream_records,
     _summary_or_none,
     trial_stem,
@@ -101,6 +102,7 @@ def _copy_records(records, writer: Writer, result: Recovery) -> None:
     so they come out as in the source (the map keeps it right even if they did not)."""
     schema_ids: dict[int, int] = {0: 0}  # schema id 0: a channel without schema
     channels: dict[int, tuple[int, str]] = {}  # source channel id -> (new id, topic)
+    origin = 0  # the log time of t = 0 (kpam2_data.mcap_format, Time): from the trial record, before any message
     for rec in records:
         if isinstance(rec, Schema) and rec.id not in schema_ids:
             schema_ids[rec.id] = writer.register_schema(name=rec.name, encoding=rec.encoding, data=rec.data)
@@ -113,9 +115,11 @@ def _copy_records(records, writer: Writer, result: Recovery) -> None:
             writer.add_message(channel_id=cid, log_time=rec.log_time, data=rec.data,
                                publish_time=rec.publish_time, sequence=rec.sequence)
             result.message_counts[topic] = result.message_counts.get(topic, 0) + 1
-            t = rec.log_time / 1e9
+            t = (rec.log_time - origin) / 1e9
             result.last_time = t if result.last_time is None else max(result.last_time, t)
         elif isinstance(rec, Metadata) and rec.name not in result.metadata:
+            if rec.name == TRIAL_METADATA:
+                origin = _record_origin_ns(rec.metadata)
             writer.add_metadata(rec.name, dict(rec.metadata))
             result.metadata.append(rec.name)
 

@@ -240,3 +240,53 @@ def test_bad_arguments(tmp_path):
     with pytest.raises(ValueError):
         w.finish({"success": True})
     w.close()
+
+
+def _write_with_prelude(path, finish: bool = True) -> mf.TrialWriter:
+    """A file that starts 1.5 s before t = 0 (a pick's samples), then 1500 ticks from t = 0."""
+    w = mf.TrialWriter(path, TRIAL, ("/pick/joint_states",), t_start=-1.5)
+    w.tf(-1.5, [("world", "nominal", np.eye(4))], topic="/tf_static")
+    for i in range(150):
+        w.joint_state(-1.5 + 0.01 * i, JOINTS, np.full(7, i), [], [], topic="/pick/joint_states")
+    for i in range(1500):
+        w.joint_state(i * 1e-3, JOINTS, np.full(7, i), np.zeros(7), np.zeros(7))
+    if finish:
+        w.finish(dict(OUTCOME, duration=1.5))
+    return w
+
+
+def test_a_file_with_times_before_zero_shifts_its_log_times_and_readers_shift_them_back(tmp_path):
+    path = tmp_path / "pick.mcap"
+    _write_with_prelude(path)
+    info = mf.read_trial_info(path)
+    assert info.trial == {**TRIAL, "log_time_origin_ns": 1_500_000_000} and info.duration == 1.5
+    # On disk: log times from 0 (MCAP's are unsigned), header stamps on the trial clock, negative before t = 0.
+    with open(path, "rb") as f:
+        first = next(iter(make_reader(f).iter_messages(log_time_order=True)))[2]
+    assert first.log_time == 0
+    with AnyReader([path]) as reader:
+        stamps = [reader.deserialize(raw, c.msgtype).header.stamp
+                  for c, _, raw in reader.messages(connections=[c for c in reader.connections if c.topic == "/pick/joint_states"])]
+    assert (stamps[0].sec, stamps[0].nanosec) == (-2, 500_000_000)  # -1.5 s
+    # Ours give the trial clock back, sorted, from the summary and from a file without one.
+    ts = [(topic, t) for topic, t, _ in mf.read_messages(path, topics=("/pick/joint_states", "/joint_states"))]
+    assert ts[0] == ("/pick/joint_states", -1.5) and ts[150] == ("/joint_states", 0.0)
+    assert [t for topic, t, _ in mf.read_messages(path, topics="/trial/outcome")] == [1.5]
+    raw = mf.read_raw_messages(path, ["/joint_states"])
+    assert next(raw)[1] == 0
+    killed = tmp_path / "killed.mcap.part"
+    w = _write_with_prelude(tmp_path / "k.mcap", finish=False)
+    shutil.copyfile(tmp_path / "k.mcap.part", killed)
+    w.close()
+    streamed = [(topic, t) for topic, t, _ in mf.read_messages(killed)]
+    assert streamed[0] == ("/tf_static", -1.5) and ("/joint_states", 0.0) in streamed
+    assert 0.0 < mf.read_trial_info(killed).duration < 1.5
+    from kpam2_data.recover import recover_trial
+    recovered = recover_trial(killed, tmp_path / "r.mcap")
+    assert 0.0 < recovered.last_time < 1.5
+    assert [(topic, t) for topic, t, _ in mf.read_messages(tmp_path / "r.mcap")][:2] == streamed[:2]
+    # Times before t_start are refused, as negative ones are in a file without a prelude.
+    w = mf.TrialWriter(tmp_path / "y.mcap", {}, t_start=-1.0)
+    with pytest.raises(ValueError):
+        w.joint_state(-1.1, JOINTS, np.zeros(7), [], [])
+    w.close()
