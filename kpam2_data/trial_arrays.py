@@ -25,6 +25,18 @@ TICK_TOPICS = ("/joint_states", "/joint_torque_external", "/wrist_wrench", "/key
 TASK_TICK_TOPICS = ("/action/keypoint_wrench", "/task/truth", "/gripper/joint_states")
 
 
+@dataclass
+class PickArrays:
+    """Before t = 0 in a trial that picked its object up (/pick/joint_states, /pick/tf): the pick and the carry."""
+
+    t: np.ndarray  # (M,) s, negative
+    q: np.ndarray  # (M, 7) rad, the arm
+    fingers: np.ndarray  # (M, 2) m per finger
+    T_world_hand: np.ndarray  # (M, 4, 4)
+    T_world_object: np.ndarray  # (M, 4, 4) the true object's frame (its first tool keypoint)
+    object_frame: str  # ``<tool keypoint>_pick``
+
+
 class NoTicksError(TrialFileError):
     """The file holds no complete agent tick: a trial that ended before its closed loop (a failed pick), or
     one killed before its first tick."""
@@ -53,6 +65,7 @@ class TrialArrays:
     phases: list[tuple[float, str, str]] = field(default_factory=list)  # (t, phase, detail) at each change
     cloud: np.ndarray | None = None  # (M, 3) m, world: the depth camera's capture (/camera/points), if any
     fingers: np.ndarray | None = None  # (N, 2) m per finger (/gripper/joint_states), in trials that servo them
+    pick: PickArrays | None = None  # before t = 0, in trials that picked their object up
 
     def __len__(self) -> int:
         return len(self.t)
@@ -98,9 +111,11 @@ def _transform(tf) -> np.ndarray:
     return se3.T_from_pos_quat(np.array(_vec3(p)), np.array([r.x, r.y, r.z, r.w]))
 
 
-def load_trial(path: str | os.PathLike) -> TrialArrays:
+def load_trial(path: str | os.PathLike, *, pick_only: bool = False) -> TrialArrays:
     """Decode every message of a trial file. Raises ``TrialFileError`` (one-line message) for a file
-    that is missing, not MCAP, not a kpam2 trial, or whose messages cannot be decoded."""
+    that is missing, not MCAP, not a kpam2 trial, or whose messages cannot be decoded, and ``NoTicksError``
+    for one without an agent tick, unless ``pick_only`` and it recorded a pick (a pick that failed): then
+    its arrays have no tick and hold the pick, the static frames and the phases."""
     path = Path(path)
     info = read_trial_info(path)
     every = TICK_TOPICS + TASK_TICK_TOPICS
@@ -112,7 +127,11 @@ def load_trial(path: str | os.PathLike) -> TrialArrays:
     joint_names: list[str] = []
     state_names: list[str] = []
     cloud = None
+    pick_rows: dict[str, list] = {"/pick/joint_states": [], "/pick/tf": []}
     for topic, t, msg in read_messages(path):
+        if topic in pick_rows:
+            pick_rows[topic].append((t, msg))
+            continue
         if topic == "/tf_static":
             for tf in msg.transforms:
                 static[(tf.header.frame_id, tf.child_frame_id)] = _transform(tf)
@@ -153,7 +172,14 @@ def load_trial(path: str | os.PathLike) -> TrialArrays:
     present = TICK_TOPICS + tuple(k for k in TASK_TICK_TOPICS if rows[k])
     n = min(len(rows[k]) for k in present)
     if n == 0:
-        raise NoTicksError(f"{path}: no complete agent tick recorded")
+        pick = _pick_arrays(path, pick_rows) if pick_only else None
+        if pick is None:
+            raise NoTicksError(f"{path}: no complete agent tick recorded")
+        return TrialArrays(
+            info=info, t=np.zeros(0), joint_names=[], q=np.zeros((0, 7)), qd=np.zeros((0, 7)), tau=np.zeros((0, 7)),
+            tau_ext=np.zeros((0, 7)), wrench_wrist=np.zeros((0, 6)), wrench_keypoint=np.zeros((0, 6)),
+            wrench_estimate=np.zeros((0, 6)), twist=np.zeros((0, 6)), state_names=[], state=np.zeros((0, 0)),
+            T_world_hand=np.zeros((0, 4, 4)), static_frames=static, phases=phases, cloud=cloud, pick=pick)
     t = np.asarray(times["/joint_states"][:n])
     for topic in present:
         if not np.array_equal(np.asarray(times[topic][:n]), t):
@@ -171,8 +197,29 @@ def load_trial(path: str | os.PathLike) -> TrialArrays:
         twist=arrays["/action/keypoint_twist"], state_names=state_names, state=arrays["/agent/state"],
         T_world_hand=arrays["/tf"], static_frames=static, phases=phases,
         wrench_cmd=arrays.get("/action/keypoint_wrench"), truth_names=truth_names, truth=arrays.get("/task/truth"),
-        cloud=cloud, fingers=arrays.get("/gripper/joint_states"),
+        cloud=cloud, fingers=arrays.get("/gripper/joint_states"), pick=_pick_arrays(path, pick_rows),
     )
+
+
+def _pick_arrays(path: Path, rows: dict[str, list]) -> PickArrays | None:
+    joints, tfs = rows["/pick/joint_states"], rows["/pick/tf"]
+    n = min(len(joints), len(tfs))
+    if n == 0:
+        return None
+    t = np.array([t for t, _ in joints[:n]])
+    if not np.array_equal(t, np.array([t for t, _ in tfs[:n]])):
+        raise TrialFileError(f"{path}: /pick/tf is not on the clock of /pick/joint_states")
+    try:
+        q = np.stack([np.asarray(m.position, dtype=float) for _, m in joints[:n]])
+        frames = [{tf.child_frame_id: _transform(tf) for tf in m.transforms} for _, m in tfs[:n]]
+        obj = next(name for name in frames[0] if name != "panda_hand")
+        hand = np.stack([f["panda_hand"] for f in frames])
+        T_obj = np.stack([f[obj] for f in frames])
+    except (ValueError, KeyError, StopIteration) as err:
+        raise TrialFileError(f"{path}: malformed pick messages: {err!r}") from None
+    if q.shape[1] != 9:
+        raise TrialFileError(f"{path}: /pick/joint_states has {q.shape[1]} joints, not the arm's 7 and 2 fingers")
+    return PickArrays(t=t, q=q[:, :7], fingers=q[:, 7:], T_world_hand=hand, T_world_object=T_obj, object_frame=obj)
 
 
 def point_cloud_xyz(msg) -> np.ndarray:

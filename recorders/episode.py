@@ -31,7 +31,7 @@ from policies.agents import make_agent
 from policies.controller import JointSpaceController
 from policies.planning import top_grasp
 from recorders.actuation import make_actuation
-from recorders.pick import PickConfig, ReleaseAndRetreat, carry, run_pick
+from recorders.pick import PickConfig, PickLog, ReleaseAndRetreat, carry, run_pick
 from sim_dart.objects import Instance
 from sim_dart.perception import PerceptionConfig
 from sim_dart.sensors import SensorNoise, Sensors
@@ -71,9 +71,11 @@ class TrialConfig:
 class Recorder:
     """What the trial loop tells whoever records it. The base class records nothing."""
 
-    def start(self, trial_meta: dict, static_frames: list[tuple[str, str, np.ndarray]]) -> None:
+    def start(self, trial_meta: dict, static_frames: list[tuple[str, str, np.ndarray]],
+              pick: tuple[np.ndarray, list] | None = None) -> None:
         """Called once before t = 0 with the metadata and the frames that never move
-        (parent, child, T_parent_child)."""
+        (parent, child, T_parent_child); for a trial that picked its object up, ``pick``: the trial times
+        (s, negative) and the ``recorders.pick.PickSample``s of the pick and the carry."""
 
     def agent_tick(self, tick: dict) -> None: ...
 
@@ -143,6 +145,7 @@ class Episode:
     failure: tuple[str, str] | None = None  # the pick or the carry failed: no closed loop runs
     failure_phase: str = "pick"
     table_cloud: np.ndarray | None = None  # world: the camera's capture before the pick, for agents that fit poses
+    pick_log: PickLog | None = None  # the pick and the carry, sampled (tasks that pick their object up)
 
     def observe(self, t: float, reading, tare: np.ndarray) -> KeypointObservation:
         """Tool keypoints tracked through the kinematics, targets as perceived, and the virtual sensor
@@ -189,19 +192,24 @@ def set_up(config: TrialConfig, instances: list[Instance], rng: np.random.Genera
                 return Episode(task, setup, agent, None, None, None, None, None, {}, table_cloud=cloud, failure_phase="fit",
                                failure=("kinematic_failure", f"the pose fit failed: {agent.fit_error}"))
             setup.use_estimates(estimates)
-        picked = run_pick(task, setup, config.relinearize_every, scene=pick_scene)
+        log = PickLog(pick_scene.world.getTimeStep())
+        picked = run_pick(task, setup, config.relinearize_every, scene=pick_scene, log=log)
         if picked.outcome is not None:
-            return Episode(task, setup, agent, None, None, None, None, None, {}, failure=picked.outcome, table_cloud=cloud)
+            log.sample(picked.scene)
+            return Episode(task, setup, agent, None, None, None, None, None, {}, failure=picked.outcome, table_cloud=cloud,
+                           pick_log=log)
         task.grasped(setup, picked.T_hand_object, picked.T_world_hand_grasp, picked.finger_positions)
     # The controller knows the perceived keypoint in the hand and the tool's mass (a configured payload).
     controller = JointSpaceController(setup.tool_perceived[task.spec.agent_keypoint], payload_mass=setup.payload_mass,
                                       T_hand_payload_com=setup.T_hand_payload_com)
     if setup.picks:
         scene = task.held_scene(picked.scene, setup)
-        failure = carry(scene, controller, setup.T_world_start, config.relinearize_every)
+        failure = carry(scene, controller, setup.T_world_start, config.relinearize_every, log=log)
         setup.q_start = scene.arm_positions()
         if failure is not None:
-            return Episode(task, setup, agent, controller, scene, None, None, None, {}, failure=failure, table_cloud=cloud)
+            log.sample(scene)
+            return Episode(task, setup, agent, controller, scene, None, None, None, {}, failure=failure, table_cloud=cloud,
+                           pick_log=log)
     else:
         setup.q_start = pick_and_place(controller, setup.T_world_start)
         scene = task.build(setup, setup.q_start)
@@ -210,7 +218,7 @@ def set_up(config: TrialConfig, instances: list[Instance], rng: np.random.Genera
     nominal = NominalFrame.for_task(setup.targets_perceived[task.spec.target_keypoints[0]], task.spec.nominal)
     targets = {n: nominal.keypoint_to_nominal(kp) for n, kp in setup.targets_perceived.items()}
     return Episode(task, setup, agent, controller, scene, actuation, sensors, nominal, targets,
-                   table_cloud=cloud if setup.picks else None)
+                   table_cloud=cloud if setup.picks else None, pick_log=log if setup.picks else None)
 
 
 def settle_and_tare(ep: Episode, steps: int) -> np.ndarray:
@@ -261,7 +269,9 @@ def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: 
     if ep.failure is not None:
         return _end_before_start(ep, trial_meta, recorder)
     scene = ep.scene
-    recorder.start(trial_meta, [("world", "nominal", ep.nominal.T_world_nominal), *ep.setup.static_frames()])
+    # The pick's samples end where the carry did: settle_steps before t = 0.
+    pick = _pick_samples(ep, config.settle_steps * scene.world.getTimeStep())
+    recorder.start(trial_meta, [("world", "nominal", ep.nominal.T_world_nominal), *ep.setup.static_frames()], pick)
     if ep.table_cloud is not None:
         recorder.point_cloud(0.0, ep.table_cloud)
 
@@ -338,6 +348,13 @@ def _agent_tick(ep: Episode, actor, config: TrialConfig, t: float, tare, q_limit
     return obs, out, evaluation, evaluation.outcome or guard(config, reading, tare, *q_limits)
 
 
+def _pick_samples(ep: Episode, t_end: float) -> tuple[np.ndarray, list] | None:
+    """What the pick log holds, on the trial clock: its last step ``t_end`` before t = 0."""
+    if ep.pick_log is None or not ep.pick_log.samples:
+        return None
+    return ep.pick_log.times(t_end), ep.pick_log.samples
+
+
 def _result(ep: Episode, reason: str, detail: str, progress: float, duration: float, phase: str) -> dict:
     return {"success": reason == "success", "reason": "" if reason == "success" else reason,
             ep.task.spec.progress: progress, "duration": duration, "detail": detail, "phase": phase,
@@ -348,7 +365,8 @@ def _end_before_start(ep: Episode, trial_meta: dict, recorder: Recorder) -> dict
     """A trial whose pick or carry failed: its file holds the setup and the outcome, and no tick."""
     reason, detail = ep.failure
     nominal = NominalFrame.for_task(ep.setup.targets_perceived[ep.task.spec.target_keypoints[0]], ep.task.spec.nominal)
-    recorder.start(trial_meta, [("world", "nominal", nominal.T_world_nominal), *ep.setup.static_frames()])
+    recorder.start(trial_meta, [("world", "nominal", nominal.T_world_nominal), *ep.setup.static_frames()],
+                   _pick_samples(ep, 0.0))
     if ep.table_cloud is not None:
         recorder.point_cloud(0.0, ep.table_cloud)
     result = _result(ep, reason, detail, 0.0, 0.0, ep.failure_phase)

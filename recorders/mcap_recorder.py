@@ -6,7 +6,10 @@ vector, /tf (the hand, the only frame that moves) and the phase when it changes;
 also its commanded wrench, and a task with ground-truth names the judge's truth (``/task/truth``). The
 frames fixed to the world or to the hand (targets, nominal, true and perceived grasp) go to /tf_static once;
 the depth camera's capture, for an agent that asked for one, to /camera/points once at t = 0, and that
-agent's fitted keypoints (``<keypoint>_fitted``) to a second /tf_static message.
+agent's fitted keypoints (``<keypoint>_fitted``) to a second /tf_static message. A trial that picked its
+object up first also has the pick and the carry before t = 0 (``recorders.pick.PickLog``): the arm's and
+the fingers' joints on /pick/joint_states, the hand and the true object (``<tool keypoint>_pick``) on
+/pick/tf; its /tf_static then comes at the first of those times, so the frames are there all along.
 """
 
 from __future__ import annotations
@@ -64,14 +67,24 @@ class McapRecorder(Recorder):
         self.extra = extra_metadata or {}
         self.writer: TrialWriter | None = None
 
-    def start(self, trial_meta: dict, static_frames) -> None:
+    def start(self, trial_meta: dict, static_frames, pick=None) -> None:
         self.meta = trial_meta
         self.spec = task_spec(trial_meta["task"])
         topics = (*self.spec.extra_topics, *(("/camera/points",) if trial_meta.get("point_cloud") else ()),
-                  *(("/gripper/joint_states",) if trial_meta.get("gripper") else ()))
-        self.writer = TrialWriter(self.path, {**trial_meta, **self.extra}, topics, self.spec.progress)
-        self.writer.tf(0.0, static_frames, topic="/tf_static")
+                  *(("/gripper/joint_states",) if trial_meta.get("gripper") else ()),
+                  *(("/pick/joint_states", "/pick/tf") if pick is not None else ()))
+        t_start = float(pick[0][0]) if pick is not None else 0.0
+        self.writer = TrialWriter(self.path, {**trial_meta, **self.extra}, topics, self.spec.progress, t_start=t_start)
+        self.writer.tf(t_start, static_frames, topic="/tf_static")
+        if pick is not None:
+            self._pick(*pick)
         self.ticks = _Ticks(static_frames)
+
+    def _pick(self, times: np.ndarray, samples) -> None:
+        w, names, obj = self.writer, (*ARM_JOINTS, *FINGER_JOINTS), f"{self.spec.tool_keypoints[0]}_pick"
+        for t, s in zip(times.tolist(), samples):
+            w.joint_state(t, names, np.concatenate([s.q_arm, s.fingers]), [], [], topic="/pick/joint_states")
+            w.tf(t, [("world", "panda_hand", s.T_world_hand), ("world", obj, s.T_world_object)], topic="/pick/tf")
 
     def agent_tick(self, tick: dict) -> None:
         w, t, r = self.writer, tick["t"], tick["reading"]

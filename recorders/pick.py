@@ -18,7 +18,9 @@
   (``ReleaseAndRetreat``, in place of the agent), and the task judges where the object ended.
 
 Both motions run on the arm's joint-velocity servo (``sim_dart.driver``) at the physics rate, the pose servo
-re-solved every ``relinearize_every`` steps, as the trial loop does.
+re-solved every ``relinearize_every`` steps, as the trial loop does. A ``PickLog`` given to them keeps the
+arm, the fingers, the hand and the true object every ``PickLogConfig.every`` steps, for the trial file
+(``/pick/joint_states``, ``/pick/tf``, before t = 0): the grasp as it happened, for the replay.
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from kpam2_data import se3
-from kpam2_data.robot import Q_HOME
+from kpam2_data.robot import FINGER_JOINTS, Q_HOME
 from kpam2_data.state import AgentOutput, KeypointObservation
 from policies.controller import JointSpaceController
 from policies.planning import GraspPlanConfig, raised, ramp, reached, servo_twist, top_grasp
@@ -57,15 +59,56 @@ class PickResult:
     scene: object = None  # the pick's world, as the pick left it
 
 
+@dataclass(frozen=True)
+class PickLogConfig:
+    every: int = 20  # physics steps between samples (20 ms at 1 ms: the replay's display rate and more)
+
+
+@dataclass
+class PickSample:
+    step: int  # physics steps since the pick began
+    q_arm: np.ndarray  # rad
+    fingers: np.ndarray  # m per finger, FINGER_JOINTS order
+    T_world_hand: np.ndarray
+    T_world_object: np.ndarray  # the true object (the task's first tool keypoint)
+
+
+class PickLog:
+    """The state before t = 0, sampled every ``config.every`` physics steps of the pick and the carry (both
+    worlds: the steps are counted here, not read off a world's clock)."""
+
+    def __init__(self, dt: float, config: PickLogConfig = PickLogConfig()):
+        self.dt, self.config = dt, config
+        self.steps = 0
+        self.samples: list[PickSample] = []
+
+    def step(self, scene) -> None:
+        """Called before each physics step: the state the step starts from."""
+        if self.steps % self.config.every == 0:
+            self.sample(scene)
+        self.steps += 1
+
+    def sample(self, scene) -> None:
+        fingers = np.array([scene.robot.getJoint(name).getPosition(0) for name in FINGER_JOINTS])
+        self.samples.append(PickSample(self.steps, scene.arm_positions().copy(), fingers, scene.hand_in_world().copy(),
+                                       scene.tool_in_world().copy()))
+
+    def times(self, t_end: float) -> np.ndarray:
+        """s on the trial clock of each sample, the last logged step ending ``t_end`` before t = 0."""
+        return np.array([(s.step - self.steps) * self.dt for s in self.samples]) - t_end
+
+
 class HandMotion:
     """A frame on the hand (the controller's keypoint) servoed to waypoints on the joint-velocity servo."""
 
-    def __init__(self, scene, controller: JointSpaceController, every: int):
-        self.scene, self.controller, self.every = scene, controller, every
+    def __init__(self, scene, controller: JointSpaceController, every: int, log: PickLog | None = None):
+        self.scene, self.controller, self.every, self.log = scene, controller, every, log
         self.driver = JointVelocityDriver(scene)
         self.twist = np.zeros(6)  # the last commanded twist (the servo ramps from it)
 
     def step(self) -> None:
+        if self.log is not None:
+            self.log.step(self.scene)
         self.driver.apply()
         self.scene.step()  # the gripper, where the scene has one, is applied there
 
@@ -98,12 +141,13 @@ class HandMotion:
             self.step()
 
 
-def run_pick(task, setup, every: int, config: PickConfig = PickConfig(), scene=None) -> PickResult:
+def run_pick(task, setup, every: int, config: PickConfig = PickConfig(), scene=None,
+             log: PickLog | None = None) -> PickResult:
     """The pick from home; ``setup`` holds the object's detections on the table; ``scene``: the task's pick
-    world (``build_pick``) if built already."""
+    world (``build_pick``) if built already; ``log``: where the state is sampled (none: not kept)."""
     scene = scene if scene is not None else task.build_pick(setup, np.array(Q_HOME))
     gripper = scene.gripper = Gripper(scene.robot)
-    motion = HandMotion(scene, JointSpaceController(np.eye(4)), every)
+    motion = HandMotion(scene, JointSpaceController(np.eye(4)), every, log)
     plan = replace(config.plan, symmetry=setup.grasp_symmetry)
     T_grasp = top_grasp(setup.grasp_keypoint().T, motion.frame()[:3, :3], plan)
 
@@ -137,10 +181,10 @@ def run_pick(task, setup, every: int, config: PickConfig = PickConfig(), scene=N
 
 
 def carry(scene, controller: JointSpaceController, T_world_start: np.ndarray, every: int,
-          config: PickConfig = PickConfig()) -> tuple[str, str] | None:
+          config: PickConfig = PickConfig(), log: PickLog | None = None) -> tuple[str, str] | None:
     """Move the controller's (perceived) tool keypoint up to the transit height, over ``T_world_start`` and
     down onto it; (reason, detail) if a leg is blocked."""
-    motion = HandMotion(scene, controller, every)
+    motion = HandMotion(scene, controller, every, log)
     plan = config.plan
     height = max(motion.frame()[2, 3], T_world_start[2, 3] + plan.transit_height)
     T_here = motion.frame()

@@ -19,6 +19,12 @@ wiping adds ``world/p_board_edge/board``, ``world/p_board_edge/ink`` (logged whe
 ``world/robot/panda_hand/p_center/eraser``, ``plots/normal_force`` (true, and the commanded fz),
 ``plots/front_edge_offset`` and ``plots/erased_fraction``.
 
+A pick trial (``trial.pick``) starts before t = 0 with its pick and carry: the robot and its fingers as
+recorded on /pick/joint_states, the object (``ReportTask.object_solids``) at its true pose from /pick/tf
+under ``world/pick_object``, cleared at t = 0, where the closed loop's own drawing of it takes over (the
+scene's solids held in the hand appear only then). A pick that failed (no closed loop) replays alone, up to
+its outcome at t = 0.
+
 A file cut short (killed recorder) replays up to its last whole chunk. Reads trials only through
 ``kpam2_data.trial_arrays.load_trial``.
 """
@@ -51,6 +57,8 @@ CLOUD_PATH = "world/camera_points"  # the depth camera's capture, in trials that
 CLOUD_COLOR = (90, 200, 120)
 CLOUD_RADIUS = 0.0006  # m, half the pixel footprint at the camera's distance
 GENERIC_ENTITIES = ("world/keypoint_force", "plots/force", "plots/torque", "phase", "trial")
+PICK_OBJECT_PATH = "world/pick_object"
+HAND_PATH = "world/robot/panda_hand/"
 
 
 def entities(task: str) -> tuple[str, ...]:
@@ -127,14 +135,21 @@ def _log_static_scene(rec: rr.RecordingStream, trial: TrialArrays, panda: PandaM
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     for link in panda.links:
         _log_primitives(rec, f"world/robot/{link}", panda.primitives[link])
+    held = len(trial) > 0  # a pick that failed holds nothing: no frame or solid in the hand
     for path, (parent, child) in keypoint_frames(parts.spec).items():
-        rec.log(path, _transform(trial.static(parent, child)), rr.TransformAxes3D(AXIS_LENGTH, show_frame=True),
-                static=True)
+        if held or parent != "panda_hand":
+            rec.log(path, _transform(trial.static(parent, child)), rr.TransformAxes3D(AXIS_LENGTH, show_frame=True),
+                    static=True)
     for path, (parent, child) in fitted_frames(parts.spec, trial.static_frames).items():
         rec.log(path, _transform(trial.static(parent, child)), rr.TransformAxes3D(AXIS_LENGTH, show_frame=True),
                 static=True)
     for path, solids in parts.scene(trial).items():
-        rec.log(path, _solids(solids), static=True)
+        if trial.pick is not None and path.startswith(HAND_PATH):  # not in the hand before the pick
+            if held:
+                rec.set_time(TIMELINE, duration=0.0)
+                rec.log(path, _solids(solids))
+        else:
+            rec.log(path, _solids(solids), static=True)
     if trial.cloud is not None:
         rec.log(CLOUD_PATH, rr.Points3D(trial.cloud, colors=CLOUD_COLOR, radii=CLOUD_RADIUS), static=True)
     rec.log("trial", rr.TextDocument(_summary_markdown(trial, parts), media_type=rr.MediaType.MARKDOWN), static=True)
@@ -149,7 +164,9 @@ def _summary_markdown(trial: TrialArrays, parts: ReportTask) -> str:
         f"- status: **{info.status}**" + (f" ({outcome.get('reason')})" if outcome.get("reason") else ""),
         f"- task: {parts.name}, agent: {meta.get('agent')}, category: {meta.get('category')}, "
         f"instance: {instance.get('instance_id')} ({instance.get('split')})",
-        f"- replayed: {len(trial)} ticks, t = {trial.t[0]:.2f} .. {trial.t[-1]:.2f} s",
+        (f"- replayed: {len(trial)} ticks, t = {trial.t[0]:.2f} .. {trial.t[-1]:.2f} s" if len(trial) else
+         "- replayed: the pick alone (it ended the trial before the closed loop)")
+        + (f", after the pick and the carry from t = {trial.pick.t[0]:.2f} s" if trial.pick is not None and len(trial) else ""),
         *parts.summary_lines(trial),
     ]
     return "\n".join(lines) + "\n"
@@ -168,14 +185,15 @@ def _log_time_series(rec: rr.RecordingStream, trial: TrialArrays, parts: ReportT
 
 
 def _log_phases(rec: rr.RecordingStream, trial: TrialArrays) -> None:
+    t_last = trial.t[-1] if len(trial) else 0.0  # a pick that failed: its outcome at t = 0
     for t, phase, detail in trial.phases:
-        if t > trial.t[-1]:
+        if t > t_last:
             break  # past the replayed ticks (a truncated file)
         rec.set_time(TIMELINE, duration=t)
         rec.log("phase", rr.TextLog(f"{phase}: {detail}" if detail else phase, level=rr.TextLogLevel.INFO))
     if trial.info.outcome is not None:
         out = trial.info.outcome
-        rec.set_time(TIMELINE, duration=trial.t[-1])
+        rec.set_time(TIMELINE, duration=t_last)
         level = rr.TextLogLevel.INFO if out.get("success") else rr.TextLogLevel.WARN
         rec.log("phase", rr.TextLog(f"outcome: {'success' if out.get('success') else out.get('reason')} "
                                     f"{out.get('detail', '')}".rstrip(), level=level))
@@ -188,13 +206,36 @@ def _report_parts(trial: TrialArrays) -> ReportTask:
         raise TrialFileError(f"{trial.info.path}: {err}") from None
 
 
+def _log_pick(rec: rr.RecordingStream, trial: TrialArrays, panda: PandaModel, parts: ReportTask, fps: float) -> int:
+    """The pick and the carry before t = 0: the robot, its fingers and the object; returns the frames logged."""
+    pick = trial.pick
+    frames = display_frames(pick.t, fps)
+    links = frame_poses(panda, pick.q[frames], panda.links, pick.fingers[frames])
+    rec.set_time(TIMELINE, duration=pick.t[0])
+    rec.log("phase", rr.TextLog("pick and carry", level=rr.TextLogLevel.INFO))
+    for name, solids in parts.object_solids(trial).items():
+        rec.log(f"{PICK_OBJECT_PATH}/{name}", _solids(solids))
+    for k, i in enumerate(frames):
+        rec.set_time(TIMELINE, duration=pick.t[i])
+        for link in panda.links:
+            rec.log(f"world/robot/{link}", _transform(links[link][k]))
+        rec.log(PICK_OBJECT_PATH, _transform(pick.T_world_object[i]))
+    if len(trial):  # the closed loop draws it from t = 0; a pick that failed leaves it where it ended
+        rec.set_time(TIMELINE, duration=0.0)
+        rec.log(PICK_OBJECT_PATH, rr.Clear(recursive=True))
+    return len(frames)
+
+
 def log_trial(rec: rr.RecordingStream, trial: TrialArrays, fps: float = 30.0, progress: bool = True) -> Replay:
     """Log one trial into ``rec`` (any sink). Returns what was logged."""
     parts = _report_parts(trial)
     panda = load_panda()
     _log_static_scene(rec, trial, panda, parts)
-    _log_time_series(rec, trial, parts)
+    pick_frames = _log_pick(rec, trial, panda, parts, fps) if trial.pick is not None else 0
     _log_phases(rec, trial)
+    if not len(trial):  # the pick alone
+        return Replay(output=Path(), frames=pick_frames, samples=0, duration=float(-trial.pick.t[0]))
+    _log_time_series(rec, trial, parts)
 
     frames = display_frames(trial.t, fps)
     # the fingers as recorded per tick (/gripper/joint_states), else where a pick closed them, else the grasp's
@@ -216,14 +257,15 @@ def log_trial(rec: rr.RecordingStream, trial: TrialArrays, fps: float = 30.0, pr
             for path, solids in update[1].items():
                 rec.log(path, _solids(solids))
             update = next(updates, None)
-    return Replay(output=Path(), frames=len(frames), samples=len(trial), duration=float(trial.t[-1] - trial.t[0]))
+    t_first = trial.pick.t[0] if trial.pick is not None else trial.t[0]
+    return Replay(output=Path(), frames=pick_frames + len(frames), samples=len(trial), duration=float(trial.t[-1] - t_first))
 
 
 def replay_trial(path: str | os.PathLike, out: str | os.PathLike | None = None, *, fps: float = 30.0,
                  spawn: bool = False, progress: bool = True) -> Replay:
     """Write the Rerun recording of a trial file to ``out`` (default ``default_output(path)``); with
     ``spawn`` also stream it to a Rerun viewer started for it. Raises ``TrialFileError`` for a bad file."""
-    trial = load_trial(path)
+    trial = load_trial(path, pick_only=True)
     _report_parts(trial)  # a task without a replay is refused before any file is written
     out = Path(out) if out is not None else default_output(Path(path))
     if not out.parent.is_dir():

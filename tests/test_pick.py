@@ -111,6 +111,19 @@ def test_a_pick_trial_file_holds_the_pick_and_a_failed_pick_is_a_trial_too(tmp_p
     # The perceived grasp is the table detection carried into the hand: its error is the detection's and the pick's.
     assert 0.0 < t["peg_detection_error_m"] < 0.02
     assert info.outcome["reason"] != "grasp_failed" and info.duration > 1.5
+    # The pick and the carry are in the file before t = 0: the fingers close on the peg standing where the
+    # setup put it, and carry it to where the closed loop finds it in the hand.
+    from kpam2_data.trial_arrays import NoTicksError, load_trial
+    a = load_trial(path)
+    pick = a.pick
+    assert pick is not None and pick.object_frame == "p_peg_end_pick" and pick.t[0] < -5.0 and pick.t[-1] < 0.0
+    assert np.all(np.diff(pick.t) > 0) and a.t[0] == 0.0
+    pose = lambda d: se3.T_from_pos_quat(d["position"], d["quaternion_xyzw"])  # noqa: E731
+    assert np.allclose(pick.T_world_object[0], pose(t["pick"]["peg_pose_table"]), atol=1e-6)
+    assert np.allclose(pick.fingers[0], 0.04) and np.allclose(pick.fingers[-1], t["pick"]["finger_positions"], atol=1e-6)
+    T_hand_peg = se3.T_inv(pick.T_world_hand[-1]) @ pick.T_world_object[-1]
+    assert np.allclose(T_hand_peg, pose(t["grasp_pose"]), atol=1e-5)
+    assert np.linalg.norm(pick.T_world_hand[-1][:3, 3] - a.T_world_hand[0][:3, 3]) < 0.002
     # Same seed, same file, pick included.
     again = tmp_path / "again"
     assert record_main([*args, "--trials", "1", "--seed", "4", "--out", str(again)]) == 0
@@ -121,6 +134,12 @@ def test_a_pick_trial_file_holds_the_pick_and_a_failed_pick_is_a_trial_too(tmp_p
     from rrd_helpers import verify
     assert replay_main([str(path), "--out", str(tmp_path / "pick.rrd"), "--quiet"]) == 0
     verify(tmp_path / "pick.rrd")
+    # ... and the pick: the peg moves with its recorded pose until t = 0, the one in the hand is drawn only from
+    # then on (static, it would be in the hand all along).
+    from rrd_helpers import rrd_chunks, static_entities
+    rows = rrd_chunks(tmp_path / "pick.rrd")
+    assert rows["/world/pick_object"] > 100 and rows["/world/pick_object/peg"] == 1
+    assert "/world/robot/panda_hand/p_peg_end/peg" not in static_entities(tmp_path / "pick.rrd")
     q1, q2 = t["pick"]["finger_positions"]
     poses = frame_poses(load_panda(), np.array([t["q_start"]]), ("panda_hand", "panda_leftfinger", "panda_rightfinger"), (q1, q2))
     T_hand = poses["panda_hand"][0]
@@ -133,7 +152,16 @@ def test_a_pick_trial_file_holds_the_pick_and_a_failed_pick_is_a_trial_too(tmp_p
     info = read_trial_info(bad)
     assert info.outcome["reason"] == "grasp_failed" and info.outcome["phase"] == "pick"
     assert "grasp_pose" not in info.trial and "pick" in info.trial
-    assert replay_main([str(bad), "--out", str(tmp_path / "bad.rrd"), "--quiet"]) == 2  # one line: no tick
+    assert info.message_counts["/pick/joint_states"] > 100  # the failed grasp itself, up to t = 0
+    # Its replay is the failed grasp alone: the fingers close beside the peg, which stays on the table.
+    assert replay_main([str(bad), "--out", str(tmp_path / "bad.rrd"), "--quiet"]) == 0
+    verify(tmp_path / "bad.rrd")
+    rows = rrd_chunks(tmp_path / "bad.rrd")
+    assert rows["/world/pick_object"] > 100 and "/world/robot/panda_hand/p_peg_end/peg" not in rows
+    lost = load_trial(bad, pick_only=True)
+    assert len(lost) == 0 and lost.pick.t[-1] == 0.0 and lost.pick.T_world_object[-1][2, 3] < 0.005
+    with pytest.raises(NoTicksError):
+        load_trial(bad)
     from reports.cli import main as report_main
     assert report_main([str(out), str(failed), "--out", str(tmp_path / "report"), "--quiet"]) == 0
     text = (tmp_path / "report" / "report.md").read_text()

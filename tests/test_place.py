@@ -92,6 +92,13 @@ def test_a_kpam2_place_puts_the_mug_on_the_coaster_as_the_judge_says(tmp_path, r
     assert rows["/world/mug/body"] > 10 and rows["/world/p_target/coaster"] >= 1
     static = static_entities(tmp_path / "p.rrd")  # a static mug would shadow its moves: it would never leave the hand
     assert "/world/p_target/coaster" in static and not static & {"/world/mug/body", "/world/mug/handle"}
+    # Before t = 0 the pick: the mug from the table into the fingers, as recorded on /pick/tf.
+    assert a.pick is not None and a.pick.t[-1] < 0.0 and rows["/world/pick_object"] > 100
+    assert rows["/world/pick_object/body"] == 1 and rows["/world/pick_object/handle"] == 1
+    T_start = se3.T_inv(a.pick.T_world_hand[-1]) @ a.pick.T_world_object[-1]
+    from reports.tasks.place import mug_poses
+    T_tick0 = se3.T_inv(a.T_world_hand[0]) @ mug_poses(a)[0]
+    assert np.allclose(T_start[:3, 3], T_tick0[:3, 3], atol=0.001)
     # The replay's fingers follow the recording: the left one's pose in the hand moves at the release.
     from reports.robot_model import frame_poses, load_panda
     poses = frame_poses(load_panda(), a.q[[0, -1]], ("panda_hand", "panda_leftfinger"), a.fingers[[0, -1]])

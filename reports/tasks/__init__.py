@@ -95,6 +95,10 @@ class ReportTask:
         """``(tick index, {path: Solids})`` at the displayed ticks where some geometry changes."""
         return iter(())
 
+    def object_solids(self, trial: TrialArrays) -> dict[str, Solids]:
+        """The object a pick trial picks up, in the frame of its first tool keypoint: name -> solids."""
+        return {}
+
     def series(self, trial: TrialArrays) -> dict[str, tuple[np.ndarray, list[str]]]:
         return {}
 

@@ -58,6 +58,12 @@ class PegHoleReport(ReportTask):
         except (KeyError, TypeError) as err:
             raise TrialFileError(f"{trial.info.path}: trial metadata lacks the geometry key {err}") from None
 
+    def object_solids(self, trial: TrialArrays) -> dict[str, Solids]:
+        try:
+            return {"peg": _peg(trial.info.trial.get("instance", {}))}
+        except (KeyError, TypeError) as err:
+            raise TrialFileError(f"{trial.info.path}: trial metadata lacks the geometry key {err}") from None
+
     def series(self, trial: TrialArrays) -> dict[str, tuple[np.ndarray, list[str]]]:
         return {"plots/insertion_depth": (trial.insertion_depth()[:, None], ["insertion depth (m)"])}
 

@@ -86,6 +86,9 @@ class PlaceReport(ReportTask):
         for i in frames:
             yield i, {path: Solids(s.kind, s.sizes, poses[i] @ s.poses, s.colors) for path, s in base.items()}
 
+    def object_solids(self, trial: TrialArrays) -> dict[str, Solids]:
+        return dict(zip(("body", "handle"), _mug_solids(trial, _geometry(trial)[0], MUG_COLOR)))
+
     def series(self, trial: TrialArrays) -> dict[str, tuple[np.ndarray, list[str]]]:
         height = mug_poses(trial)[:, 2, 3] - trial.static("world", "p_target")[2, 3]
         return {"plots/bottom_height": (height[:, None], ["bottom above the coaster (m)"])}
