@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from kpam2_data import se3
 from kpam2_data.keypoints import OrientedKeypoint
 from kpam2_data.tasks import TaskError, TaskSpec, task_spec
 from sim_dart.gripper import pad_centre_height
@@ -171,6 +172,12 @@ def pick(pool: list, split: str | None, rng: np.random.Generator, category: str)
     if not pool:
         raise ValueError(f"category '{category}' has no '{split}' instances")
     return pool[int(rng.integers(len(pool)))]
+
+
+def start_above(T_world_target: np.ndarray, height: float) -> np.ndarray:
+    """The kinematic place's start pose: the tool keypoint ``height`` straight above the (perceived) target
+    keypoint, aligned with it."""
+    return T_world_target @ se3.make_T(None, [0.0, 0.0, height])
 
 
 from sim_dart.tasks import peg_hole, place, wiping  # noqa: E402,F401  (register the built-in tasks)

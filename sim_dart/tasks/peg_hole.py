@@ -27,7 +27,7 @@ from sim_dart.objects import Instance, ObjectsError, instance_entries, positive,
 from sim_dart.perception import detect
 from sim_dart.gripper import GripperConfig, add_finger_pads, judge_held
 from sim_dart.scene import DETECTORS, Scene, add_shape, build_free_object_scene, build_scene, static_skeleton
-from sim_dart.tasks import Evaluation, Setup, SimTask, pick, register_sim_task
+from sim_dart.tasks import Evaluation, Setup, SimTask, pick, register_sim_task, start_above
 
 SHAPES = {"square": ("side",), "round": ("diameter",), "rect": ("x", "y")}
 
@@ -281,7 +281,7 @@ class PegHoleTask(SimTask):
         return PegHoleSetup(
             instance, T_hand_peg, {"p_peg_end": T_hand_peg_perceived}, {"p_hole_top": hole_perceived},
             peg_mass(instance), T_hand_peg_perceived @ se3.make_T(None, [0.0, 0.0, g["peg_length"] / 2]),
-            hole_perceived.T @ se3.make_T(None, [0.0, 0.0, c.start_height]),
+            start_above(hole_perceived.T, c.start_height),
             T_world_hole=T_world_hole, hole_perceived=hole_perceived, peg_detected=peg_detected,
             success_depth=c.success_depth_fraction * g["depth"])
 
@@ -299,7 +299,7 @@ class PegHoleTask(SimTask):
         top_perceived = detect(OrientedKeypoint.from_T("p_peg_top", T_world_top), self.perception, rng)
         return PegHoleSetup(
             instance, np.eye(4), {}, {"p_hole_top": hole_perceived}, peg_mass(instance), np.eye(4),
-            hole_perceived.T @ se3.make_T(None, [0.0, 0.0, c.start_height]),
+            start_above(hole_perceived.T, c.start_height),
             T_world_hole=T_world_hole, hole_perceived=hole_perceived, peg_detected=end_perceived,
             success_depth=c.success_depth_fraction * g["depth"], T_world_peg_table=T_world_peg,
             peg_end_table_perceived=end_perceived, peg_top_perceived=top_perceived)

@@ -26,7 +26,7 @@ from sim_dart.gripper import GripperConfig, add_finger_pads, finger_forces, judg
 from sim_dart.objects import Instance, ObjectsError, instance_entries, positive, register_category_parser
 from sim_dart.perception import detect
 from sim_dart.scene import Scene, add_shape, build_free_object_scene, static_skeleton
-from sim_dart.tasks import Evaluation, Setup, SimTask, pick, register_sim_task
+from sim_dart.tasks import Evaluation, Setup, SimTask, pick, register_sim_task, start_above
 
 COASTER_COLOR = [0.3, 0.6, 0.3]
 MUG_COLOR = [0.9, 0.85, 0.75]
@@ -76,11 +76,6 @@ class PlaceConfig:
 
     def camera(self) -> DepthCameraConfig:
         return DepthCameraConfig(self.camera_width, self.camera_height, self.camera_fov_deg, self.camera_depth_std)
-
-
-def start_above(T_world_target: np.ndarray, height: float) -> np.ndarray:
-    """The carry's start pose: the bottom keypoint ``height`` straight above the (perceived) target, upright on it."""
-    return T_world_target @ se3.make_T(None, [0.0, 0.0, height])
 
 
 @dataclass
