@@ -919,6 +919,11 @@ def _record_origin_ns(metadata: dict[str, str]) -> int:
         return 0
 
 
+def _summary_origin_ns(reader) -> int:
+    """``_origin_ns`` of a complete file, from its seeking reader's metadata."""
+    return next((_record_origin_ns(rec.metadata) for rec in reader.iter_metadata() if rec.name == TRIAL_METADATA), 0)
+
+
 def _iter_messages(p: Path, size: int, has_index: bool, wanted: set[str] | None) -> Iterator[tuple[str, float, object]]:
     decoders = _Decoders(p)
     origin = 0
@@ -936,9 +941,7 @@ def _iter_messages(p: Path, size: int, has_index: bool, wanted: set[str] | None)
         if has_index:
             reader = make_reader(f, validate_crcs=True)
             try:
-                for rec in reader.iter_metadata():
-                    if rec.name == TRIAL_METADATA:
-                        origin = _record_origin_ns(rec.metadata)
+                origin = _summary_origin_ns(reader)
                 for schema, channel, message in reader.iter_messages(topics=wanted, log_time_order=True):
                     yield channel.topic, (message.log_time - origin) / 1e9, decode(schema, channel, message)
             except CORRUPT_DATA_ERRORS as err:
@@ -984,10 +987,7 @@ def read_raw_messages(path: str | os.PathLike, topics: Iterable[str]) -> Iterato
     def messages():
         with f:
             try:
-                origin = 0
-                for rec in found[0].iter_metadata():
-                    if rec.name == TRIAL_METADATA:
-                        origin = _record_origin_ns(rec.metadata)
+                origin = _summary_origin_ns(found[0])
                 for _schema, channel, message in found[0].iter_messages(topics=list(topics), log_time_order=True):
                     yield channel.topic, message.log_time - origin, message.data
             except CORRUPT_DATA_ERRORS as err:
