@@ -164,12 +164,19 @@ def _summary_markdown(trial: TrialArrays, parts: ReportTask) -> str:
         f"- status: **{info.status}**" + (f" ({outcome.get('reason')})" if outcome.get("reason") else ""),
         f"- task: {parts.name}, agent: {meta.get('agent')}, category: {meta.get('category')}, "
         f"instance: {instance.get('instance_id')} ({instance.get('split')})",
-        (f"- replayed: {len(trial)} ticks, t = {trial.t[0]:.2f} .. {trial.t[-1]:.2f} s" if len(trial) else
-         "- replayed: the pick alone (it ended the trial before the closed loop)")
-        + (f", after the pick and the carry from t = {trial.pick.t[0]:.2f} s" if trial.pick is not None and len(trial) else ""),
+        _replayed_line(trial),
         *parts.summary_lines(trial),
     ]
     return "\n".join(lines) + "\n"
+
+
+def _replayed_line(trial: TrialArrays) -> str:
+    if not len(trial):
+        return "- replayed: the pick alone (it ended the trial before the closed loop)"
+    line = f"- replayed: {len(trial)} ticks, t = {trial.t[0]:.2f} .. {trial.t[-1]:.2f} s"
+    if trial.pick is not None:
+        line += f", after the pick and the carry from t = {trial.pick.t[0]:.2f} s"
+    return line
 
 
 def _log_time_series(rec: rr.RecordingStream, trial: TrialArrays, parts: ReportTask) -> None:
