@@ -75,9 +75,7 @@ def main() -> None:
 
             meta = recorder.meta
 
-            def T(pose):
-                return se3.T_from_pos_quat(np.array(pose["position"]), np.array(pose["quaternion_xyzw"]))
-
+            T = se3.pose_from_dict
             instance = next(i for i in instances if i.instance_id == meta["instance"]["instance_id"])
             sim = build_world(instance, T(meta["hole_pose"]), T(meta["grasp_pose"]), np.array(meta["q_start"]))
             replay = driver_module.JointVelocityDriver(sim)

@@ -134,6 +134,17 @@ def T_to_pos_quat(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return T[:3, 3].copy(), rot_to_quat(T[:3, :3])
 
 
+def pose_to_dict(T: np.ndarray) -> dict:
+    """A pose as the trial metadata writes it: ``{"position": [x, y, z] (m), "quaternion_xyzw": [x, y, z, w]}``."""
+    p, q = T_to_pos_quat(T)
+    return {"position": p.tolist(), "quaternion_xyzw": q.tolist()}
+
+
+def pose_from_dict(pose: dict) -> np.ndarray:
+    """The inverse of ``pose_to_dict``."""
+    return T_from_pos_quat(np.asarray(pose["position"], dtype=float), np.asarray(pose["quaternion_xyzw"], dtype=float))
+
+
 def T_inv(T: np.ndarray) -> np.ndarray:
     R, p = T[:3, :3], T[:3, 3]
     Ti = np.eye(4)

@@ -118,7 +118,7 @@ def test_a_pick_trial_file_holds_the_pick_and_a_failed_pick_is_a_trial_too(tmp_p
     pick = a.pick
     assert pick is not None and pick.object_frame == "p_peg_end_pick" and pick.t[0] < -5.0 and pick.t[-1] < 0.0
     assert np.all(np.diff(pick.t) > 0) and a.t[0] == 0.0
-    pose = lambda d: se3.T_from_pos_quat(d["position"], d["quaternion_xyzw"])  # noqa: E731
+    pose = se3.pose_from_dict
     assert np.allclose(pick.T_world_object[0], pose(t["pick"]["peg_pose_table"]), atol=1e-6)
     assert np.allclose(pick.fingers[0], 0.04) and np.allclose(pick.fingers[-1], t["pick"]["finger_positions"], atol=1e-6)
     T_hand_peg = se3.T_inv(pick.T_world_hand[-1]) @ pick.T_world_object[-1]

@@ -100,14 +100,13 @@ def test_a_pose_icp_place_trial_records_its_cloud_and_fits_and_replays_them(tmp_
     meta = a.info.trial
     assert meta["point_cloud"] and a.cloud is not None and len(a.cloud) > 10_000
     # The cloud is of the table before the pick: the mug's points stand at its true place on the table.
-    T_mug = se3.T_from_pos_quat(meta["mug_pose_table"]["position"], meta["mug_pose_table"]["quaternion_xyzw"])
+    T_mug = se3.pose_from_dict(meta["mug_pose_table"])
     near = np.linalg.norm(a.cloud[:, :2] - T_mug[:2, 3], axis=1) < meta["instance"]["radius"] - 0.003
     assert near.sum() > 100 and np.isclose(np.median(a.cloud[near, 2]), meta["instance"]["height"], atol=0.002)
     # The carried keypoint is the template's where the fit put it: the fit's error is recorded, the frames too.
     assert set(meta["estimate_error_m"]) == {"p_bottom", "p_top", "p_handle", "p_target"}
     assert ("world", "p_target_fitted") in a.static_frames and ("world", "p_bottom_table_fitted") in a.static_frames
-    assert np.allclose(a.static("world", "p_target_fitted"), se3.T_from_pos_quat(
-        meta["estimated"]["p_target"]["position"], meta["estimated"]["p_target"]["quaternion_xyzw"]))
+    assert np.allclose(a.static("world", "p_target_fitted"), se3.pose_from_dict(meta["estimated"]["p_target"]))
     assert a.info.outcome["phase"] in ("place", "hold", "release", "retreat", "settle")
     from reports.replay import main as replay_main
     from rrd_helpers import rrd_chunks, verify

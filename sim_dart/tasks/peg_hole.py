@@ -132,10 +132,7 @@ class PegHoleSetup(Setup):
         return self.tool_perceived["p_peg_end"]
 
     def metadata(self) -> dict:
-        def pose(T):
-            p, q = se3.T_to_pos_quat(T)
-            return {"position": p.tolist(), "quaternion_xyzw": q.tolist()}
-
+        pose = se3.pose_to_dict
         held = bool(self.tool_perceived)  # a failed pick holds nothing
         meta = {"success_depth_m": self.success_depth, "instance": self.instance.as_metadata(),
                 "hole_pose": pose(self.T_world_hole), "hole_pose_perceived": pose(self.hole_perceived.T)}

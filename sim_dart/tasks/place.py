@@ -126,10 +126,7 @@ class PlaceSetup(Setup):
         self.pick = {"finger_positions": [float(f) for f in finger_positions]}
 
     def metadata(self) -> dict:
-        def pose(T):
-            p, q = se3.T_to_pos_quat(T)
-            return {"position": p.tolist(), "quaternion_xyzw": q.tolist()}
-
+        pose = se3.pose_to_dict
         meta = {"instance": self.instance.as_metadata(), "mug_pose_table": pose(self.T_world_mug),
                 "target_pose": pose(self.T_world_target), "target_pose_perceived": pose(self.target_perceived.T),
                 "coaster_size": list(self.coaster_size)}

@@ -78,10 +78,7 @@ class WipingSetup(Setup):
     board: dict = field(default_factory=dict)  # sizes and ink grid (kpam2_data.wiping)
 
     def metadata(self) -> dict:
-        def pose(T):
-            p, q = se3.T_to_pos_quat(T)
-            return {"position": p.tolist(), "quaternion_xyzw": q.tolist()}
-
+        pose = se3.pose_to_dict
         center_err = self.tool_perceived["p_center"][:3, 3] - self.T_hand_tool[:3, 3]
         return {"instance": self.instance.as_metadata(), "board": self.board, "board_tilt_deg": self.tilt_deg,
                 "board_pose": pose(self.T_world_edge), "board_pose_perceived": pose(self.edge_perceived.T),
