@@ -165,6 +165,16 @@ def test_rot_from_6d_projects_to_a_rotation(R, noise, s1, s2):
 
 
 @given(poses(scale=2.0))
+def test_pose_dict_round_trip_through_json(T):
+    """The trial metadata's pose form: plain lists that survive JSON, quaternion [x, y, z, w]."""
+    import json
+    d = json.loads(json.dumps(se3.pose_to_dict(T)))
+    assert set(d) == {"position", "quaternion_xyzw"} and len(d["position"]) == 3 and len(d["quaternion_xyzw"]) == 4
+    np.testing.assert_allclose(d["quaternion_xyzw"], se3.rot_to_quat(T[:3, :3]), atol=0)
+    np.testing.assert_allclose(se3.pose_from_dict(d), T, atol=1e-12)
+
+
+@given(poses(scale=2.0))
 def test_T_inv(T):
     Ti = se3.T_inv(T)
     np.testing.assert_allclose(Ti @ T, np.eye(4), atol=1e-12)
