@@ -376,10 +376,11 @@ def part_path(path: str | os.PathLike) -> Path:
     return Path(str(path) + ".part")
 
 
-def _ns(t: float) -> int:
+def _ns(t: float, t_min: float = 0.0) -> int:
+    """ns of time ``t`` (s, finite, at or after ``t_min``)."""
     t = float(t)
-    if not (math.isfinite(t) and t >= 0.0):
-        raise ValueError(f"time must be finite and >= 0 s, got {t!r}")
+    if not (math.isfinite(t) and t >= t_min):
+        raise ValueError(f"time must be finite and >= {t_min:g} s, got {t!r}")
     return int(round(t * 1e9))
 
 
@@ -487,13 +488,6 @@ class TrialWriter:
         log_ns = ns + self._origin
         self._writer.add_message(channel_id=cid, log_time=log_ns, data=ser(message), publish_time=log_ns, sequence=seq)
 
-    def _t_ns(self, t: float) -> int:
-        """ns of trial time ``t`` (s, at or after ``t_start``)."""
-        t = float(t)
-        if not (math.isfinite(t) and t >= self.t_start):
-            raise ValueError(f"time must be finite and >= {self.t_start:g} s, got {t!r}")
-        return int(round(t * 1e9))
-
     def _check_topic(self, topic: str, msgtype: str) -> None:
         if topic not in self.topics or self.topics[topic][0] != msgtype:
             ok = sorted(k for k, v in self.topics.items() if v[0] == msgtype)
@@ -511,7 +505,7 @@ class TrialWriter:
     def joint_state(self, t: float, names: Sequence[str], position, velocity, effort, topic: str = "/joint_states") -> None:
         """``/joint_states``: positions (rad), velocities (rad/s), measured joint torques (N m); or another
         JointState topic (``/gripper/joint_states``)."""
-        ns = self._t_ns(t)
+        ns = _ns(t, self.t_start)
         msg = self._JointState(
             header=self._header(ns, ""),
             name=list(names),
@@ -523,7 +517,7 @@ class TrialWriter:
 
     def external_torque(self, t: float, names: Sequence[str], effort) -> None:
         """``/joint_torque_external``: external joint torques (N m) in ``effort``."""
-        ns = self._t_ns(t)
+        ns = _ns(t, self.t_start)
         empty = np.empty(0, dtype=np.float64)
         msg = self._JointState(
             header=self._header(ns, ""), name=list(names), position=empty, velocity=empty, effort=_f64(effort)
@@ -534,7 +528,7 @@ class TrialWriter:
         """A WrenchStamped topic; ``wrench6 = [fx, fy, fz, tx, ty, tz]`` (N, N m). ``frame_id=None``
         uses the topic's default frame."""
         self._check_topic(topic, WRENCH_STAMPED)
-        ns = self._t_ns(t)
+        ns = _ns(t, self.t_start)
         force, torque = self._vec6(wrench6, "wrench6")
         msg = self._WrenchStamped(
             header=self._header(ns, self.topics[topic][1] if frame_id is None else frame_id),
@@ -545,7 +539,7 @@ class TrialWriter:
     def twist(self, topic: str, t: float, frame_id: str | None, twist6) -> None:
         """A TwistStamped topic; ``twist6 = [vx, vy, vz, wx, wy, wz]`` (m/s, rad/s)."""
         self._check_topic(topic, TWIST_STAMPED)
-        ns = self._t_ns(t)
+        ns = _ns(t, self.t_start)
         linear, angular = self._vec6(twist6, "twist6")
         msg = self._TwistStamped(
             header=self._header(ns, self.topics[topic][1] if frame_id is None else frame_id),
@@ -557,7 +551,7 @@ class TrialWriter:
         """``/tf`` (or ``/tf_static``): one TFMessage with a transform per ``(parent_frame, child_frame,
         T_parent_child)``; the rotation is stored as the unit quaternion [x, y, z, w] with w >= 0."""
         self._check_topic(topic, TF_MESSAGE)
-        ns = self._t_ns(t)
+        ns = _ns(t, self.t_start)
         V, Q, Tr, TS = self._Vector3, self._Quaternion, self._Transform, self._TransformStamped
         transforms = []
         for parent, child, T in frames:
@@ -577,7 +571,7 @@ class TrialWriter:
     def keypoint_state(self, t: float, names: Sequence[str], values, topic: str = "/agent/state") -> None:
         """``/agent/state`` (or ``/task/truth``): named values, ``names[i]`` labels ``values[i]``."""
         self._check_topic(topic, KEYPOINT_STATE)
-        ns = self._t_ns(t)
+        ns = _ns(t, self.t_start)
         vals = _f64(values)
         names = list(names)
         if len(names) != len(vals):
@@ -589,7 +583,7 @@ class TrialWriter:
         """A PointCloud2 topic: ``points`` (N, 3) in metres, in the topic's frame, as float32 x, y, z."""
         self._check_topic(topic, POINT_CLOUD)
         xyz = np.ascontiguousarray(np.asarray(points, dtype="<f4").reshape(-1, 3))
-        ns = self._t_ns(t)
+        ns = _ns(t, self.t_start)
         PointField = self._types["sensor_msgs/msg/PointField"]
         fields = [PointField(name=n, offset=4 * k, datatype=PointField.FLOAT32, count=1) for k, n in enumerate("xyz")]
         msg = self._types[POINT_CLOUD](
@@ -605,7 +599,7 @@ class TrialWriter:
         phase = str(phase)
         if phase == self._last_phase:
             return
-        ns = self._t_ns(t)
+        ns = _ns(t, self.t_start)
         self._write("/agent/phase", ns, self._Phase(header=self._header(ns, ""), phase=phase, detail=str(detail)))
         self._last_phase = phase
 
@@ -623,7 +617,7 @@ class TrialWriter:
         out[self.progress] = float(out[self.progress])
         out["duration"] = float(out["duration"])
         out["detail"] = str(out["detail"])
-        ns = self._t_ns(out["duration"])
+        ns = _ns(out["duration"], self.t_start)
         msg = self._TrialOutcome(
             header=self._header(ns, ""),
             success=out["success"],
