@@ -59,10 +59,7 @@ class PegHoleReport(ReportTask):
             raise TrialFileError(f"{trial.info.path}: trial metadata lacks the geometry key {err}") from None
 
     def object_solids(self, trial: TrialArrays) -> dict[str, Solids]:
-        try:
-            return {"peg": _peg(trial.info.trial.get("instance", {}))}
-        except (KeyError, TypeError) as err:
-            raise TrialFileError(f"{trial.info.path}: trial metadata lacks the geometry key {err}") from None
+        return {"peg": self.scene(trial)[PEG_PATH]}  # drawn in p_peg_end's frame, as the pick's object is
 
     def series(self, trial: TrialArrays) -> dict[str, tuple[np.ndarray, list[str]]]:
         return {"plots/insertion_depth": (trial.insertion_depth()[:, None], ["insertion depth (m)"])}

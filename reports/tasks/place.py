@@ -82,7 +82,8 @@ class PlaceReport(ReportTask):
         """The mug's solids at its true pose at every displayed tick (never static: static data would shadow
         these)."""
         poses = mug_poses(trial)
-        base = dict(zip((MUG_BODY_PATH, MUG_HANDLE_PATH), _mug_solids(trial, _geometry(trial)[0], MUG_COLOR)))
+        mug = self.object_solids(trial)
+        base = {MUG_BODY_PATH: mug["body"], MUG_HANDLE_PATH: mug["handle"]}
         for i in frames:
             yield i, {path: Solids(s.kind, s.sizes, poses[i] @ s.poses, s.colors) for path, s in base.items()}
 
