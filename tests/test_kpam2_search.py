@@ -89,6 +89,30 @@ def test_a_deep_dip_locks_at_once():
     assert agent.phase == "lock" and "center" not in phases
 
 
+@pytest.mark.parametrize("across", [0.0, 0.6])
+def test_a_lock_that_slides_off_along_a_wall_searches_again_where_it_stands(across):
+    """Pushed along d without going down, a lock slides off: straight along d (a flat surface, ``across`` 0) the
+    dip was no hole and the next line is searched; turned across the line as a round opening's wall turns it
+    (``across`` mm along n per mm along d), the same line is searched again once, through where it stands."""
+    p = np.array([0.001, 0.0, 0.0])
+    agent = _searching_agent(p)
+    agent.lock_start = p[:2].copy()
+    agent._goto("lock", _obs(0.0, p, agent.R_tilt))
+    step = agent.config.push_speed * DT * (agent.d[:2] + across * agent.n[:2]) / np.hypot(1.0, across)
+    t = 0.0
+    while agent.phase == "lock" and t < agent.config.lock_max_time:
+        agent.act(_obs(t, p, agent.R_tilt))
+        p[:2] += step
+        t += DT
+    assert agent.phase == "approach"
+    if across:
+        assert agent.retried and agent.pass_index == 0
+        np.testing.assert_allclose(agent._line_start(), (p - np.append(step, 0.0) + agent.r_contact) * [1, 1, 0]
+                                   + agent.config.retry_back * agent.d, atol=1e-12)
+    else:
+        assert agent.pass_index == 1 and not agent.retried
+
+
 @pytest.mark.parametrize("on_chamfer", [True, False])
 def test_a_peg_stuck_on_the_rim_searches_its_own_line_once_then_the_next(on_chamfer):
     """It waits stuck_time for the first millimetre behind a chamfer the lock felt (lego took up to 2.8 s

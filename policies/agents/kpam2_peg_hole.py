@@ -32,7 +32,9 @@ Strategy, each step a phase:
    settles into the hole's corner (or against a round wall). If it rises instead, it is riding up a
    chamfer: from then on the push is as hard down as sideways (45 degrees), which no friction lets
    ride up a 45-degree chamfer; settled means the walls push back as asked. Pushed
-   5 mm along the surface without going down, it was not the hole: ``approach`` the next line.
+   5 mm along the surface without going down, it was not the hole: ``approach`` the next line; unless the
+   push was turned across the line, as a round opening's wall turns it towards the axis: then the opening
+   is there, and the line through where the lowest point now stands is searched once.
 6. ``straighten``: rotate upright about the contact point, still pushing into the corner.
 7. ``insert``: push down under compliance in every other direction (translation and rotation, about
    the tip centre), no faster than ``insert_speed``, the lateral anchor circling by a tenth of a
@@ -107,6 +109,12 @@ class Kpam2Config:
     lock_max_time: float = 4.0  # s
     lock_max_travel: float = 0.005  # m: pushed this far with no descent, the dip was not the hole
     lock_min_descent: float = 0.0005  # m below the touched surface that a lowest point caught in the opening reaches
+    # m across the line (along n) that a slid-off lock moved: a flat surface lets the push go straight along d,
+    # a round opening's wall turns it towards the hole's axis. Such a lock searches again through where its lowest
+    # point stands, nearer the axis, instead of on the next line. Dev round pegs of 25-32 mm (no file holds them),
+    # no pick, seed 2100: in 7 of the 8 timeouts a lock slid off this way (one began 5.7 mm off the axis and was
+    # turned 2.9 mm towards it before it climbed out over the rim), and the next line missed or dipped shallow.
+    lock_wall_turn: float = 0.001
     climb_rise: float = 0.0003  # m: pushed into the corner, a lowest point that rises this much rides up a
     # chamfer (a wall would stop it): from then on the push into the corner is as hard down as sideways
     # (45 deg), which no friction lets ride up a 45-deg chamfer, while it still slides along one
@@ -531,13 +539,16 @@ class Kpam2Agent:
         """The corner push has carried the peg across the surface without it going down: the dip was
         not the hole. Search on."""
         c = self.config
-        moved = np.linalg.norm(obs["p_peg_end"].position[:2] - self.lock_start)
+        moved = obs["p_peg_end"].position[:2] - self.lock_start
         descended = obs["p_peg_end"].position[2] < self.z_contact - c.lock_min_descent
-        if moved <= c.lock_max_travel or descended:
+        if np.linalg.norm(moved) <= c.lock_max_travel or descended:
             return False
         self.lock_anchor = None
         self.tilt = np.deg2rad(self.config.tilt_deg)
-        self._next_pass(obs)
+        if abs(float(moved @ self.n[:2])) > c.lock_wall_turn and not self.retried:
+            self._retry_line(obs)  # a wall turned it: the opening is there, nearer its axis
+        else:
+            self._next_pass(obs)
         return True
 
     def _lock(self, obs):
