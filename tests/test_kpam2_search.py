@@ -80,6 +80,24 @@ def test_a_shallow_dip_steps_across_the_line_to_the_deepest_point_and_locks_ther
     np.testing.assert_allclose(agent.lock_start, p[:2])
 
 
+@pytest.mark.parametrize("push", [-0.5, 0.5, 0.05])
+def test_the_first_centring_step_goes_the_way_the_edge_pushed_the_sinking_peg(push):
+    """A shallow dip whose sink read ``push`` N across the line (along n) steps that way first; a push under
+    center_force_min says nothing, and the first step is along +n."""
+    p = np.array([0.002, -0.001, -0.0001])
+    agent = _searching_agent(p)
+    agent.dip_surface_z = 0.0
+    agent._goto("sink", _obs(0.0, p, agent.R_tilt))
+    wrench = np.concatenate([push * agent.n[:2], [PRESS, 0.0, 0.0, 0.0]])
+    t = 0.0
+    while agent.phase == "sink":
+        agent.act(_obs(t, p, agent.R_tilt, wrench=wrench))
+        t += DT
+    assert agent.phase == "center"
+    side = np.sign(push) if abs(push) >= agent.config.center_force_min else 1.0
+    assert agent.center_offset == pytest.approx(side * agent.config.center_step)
+
+
 def test_a_deep_dip_locks_at_once():
     p = np.array([0.0, 0.0, -0.0006])
     agent = _searching_agent(p)

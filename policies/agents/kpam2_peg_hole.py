@@ -26,8 +26,9 @@ Strategy, each step a phase:
    opening far enough to catch on its wall.
    ``center``: a dip still shallow after the sink is the lowest point at the side of the opening, the
    end held up by the surface beside it (a round peg's rim on a line 2-4 mm off the hole's middle). The
-   depth grows towards the middle and falls away from it, so step across the line (along n), first one
-   way, then the other, while the peg sinks deeper; lock at the deepest step.
+   depth grows towards the middle and falls away from it, so step across the line (along n), first the way
+   the opening's edge pushed the peg while it sank (towards the middle), then the other, while the peg sinks
+   deeper; lock at the deepest step.
    ``lock``: push back along +d and down under force control: the lowest point, now below the rim,
    settles into the hole's corner (or against a round wall). If it rises instead, it is riding up a
    chamfer: from then on the push is as hard down as sideways (45 degrees), which no friction lets
@@ -126,6 +127,10 @@ class Kpam2Config:
     # step along n while it grows, then lock.
     center_below: float = 0.0004  # m below the surface before the dip
     center_step: float = 0.001  # m across the line per step
+    # N: the first step goes the way the contact pushes the peg across the line while it sinks, if at least this
+    # hard (else +n). An opening's edge pushes the lowest point towards the opening's middle: in 21 shallow dips
+    # of the dev round pegs (seed 2100) the sign of that force pointed to the hole's axis 18 times.
+    center_force_min: float = 0.1
     center_dwell: float = 0.3  # s pressed at each step before its depth is read
     center_gain: float = 0.00003  # m deeper than the best so far that counts as towards the middle
     center_max_steps: int = 6
@@ -262,6 +267,7 @@ class Kpam2Agent:
         self.center_offset = 0.0  # m along n from center_origin, of the step being read
         self.center_best = (np.inf, 0.0)  # (keypoint height, offset) of the deepest step so far
         self.center_flipped = False
+        self.center_first = 1.0  # the side (along n) of the first step
         self.center_done = False
         self.lock_low_z = np.inf
         self.on_chamfer = False
@@ -492,11 +498,14 @@ class Kpam2Agent:
         twist = self._servo(obs, obs["p_peg_end"].position, self.R_tilt)
         twist[:2] = 0.0
         twist[2] = self._press_z(c.press_force)
+        self.samples.append(float(self.f_filtered[:2] @ self.n[:2]))
         if self._elapsed(obs) > c.sink_time:
             shallow = float(obs["p_peg_end"].position[2]) > self.dip_surface_z - c.center_below
             if shallow:
+                f_across = float(np.mean(self.samples))
+                self.center_first = float(np.sign(f_across)) if abs(f_across) >= c.center_force_min else 1.0
                 self.center_origin = obs["p_peg_end"].position[:2].copy()
-                self.center_offset, self.center_flipped, self.center_done = c.center_step, False, False
+                self.center_offset, self.center_flipped, self.center_done = self.center_first * c.center_step, False, False
                 self.center_best = (float(obs["p_peg_end"].position[2]), 0.0)
             self._goto("center" if shallow else "lock", obs)
         return twist
@@ -519,7 +528,7 @@ class Kpam2Agent:
                 self._center_step(obs, self.center_offset + np.sign(self.center_offset) * c.center_step)
             elif not self.center_flipped and self.center_best[1] == 0.0:
                 self.center_flipped = True
-                self._center_step(obs, -c.center_step)
+                self._center_step(obs, -self.center_first * c.center_step)
             else:  # back to the deepest step, then lock there
                 self.center_done = True
                 self._center_step(obs, self.center_best[1])
