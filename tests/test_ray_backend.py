@@ -55,10 +55,14 @@ def test_a_killed_ray_run_resumes_without_duplicates(cluster, local_files, tmp_p
     cmd = [sys.executable, "-m", "recorders.cli", *BATCH, "--backend", "ray", "--address", cluster, "--out", str(out)]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
-        deadline = time.monotonic() + 120
+        # Killed once its first trial is final. The wait ends there, or when the command ends; the deadline
+        # only guards against a hung command: on 2 busy cores (the suite beside two batches) the first of
+        # these 1.5 s trials took over 120 s.
+        deadline = time.monotonic() + 900
         while not list(out.glob("*.mcap")) and proc.poll() is None and time.monotonic() < deadline:
             time.sleep(0.02)
         assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
+        assert list(out.glob("*.mcap")), "no trial finished within 900 s"
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(10)
     finally:
