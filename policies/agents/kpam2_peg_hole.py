@@ -267,7 +267,6 @@ class Kpam2Agent:
         self.center_offset = 0.0  # m along n from center_origin, of the step being read
         self.center_best = (np.inf, 0.0)  # (keypoint height, offset) of the deepest step so far
         self.center_flipped = False
-        self.center_first = 1.0  # the side (along n) of the first step
         self.center_done = False
         self.lock_low_z = np.inf
         self.on_chamfer = False
@@ -503,9 +502,9 @@ class Kpam2Agent:
             shallow = float(obs["p_peg_end"].position[2]) > self.dip_surface_z - c.center_below
             if shallow:
                 f_across = float(np.mean(self.samples))
-                self.center_first = float(np.sign(f_across)) if abs(f_across) >= c.center_force_min else 1.0
+                first = float(np.sign(f_across)) if abs(f_across) >= c.center_force_min else 1.0
                 self.center_origin = obs["p_peg_end"].position[:2].copy()
-                self.center_offset, self.center_flipped, self.center_done = self.center_first * c.center_step, False, False
+                self.center_offset, self.center_flipped, self.center_done = first * c.center_step, False, False
                 self.center_best = (float(obs["p_peg_end"].position[2]), 0.0)
             self._goto("center" if shallow else "lock", obs)
         return twist
@@ -527,8 +526,9 @@ class Kpam2Agent:
                 self.center_best = (z, self.center_offset)
                 self._center_step(obs, self.center_offset + np.sign(self.center_offset) * c.center_step)
             elif not self.center_flipped and self.center_best[1] == 0.0:
+                # the first step was not deeper (a deeper one would be the best): the other side
                 self.center_flipped = True
-                self._center_step(obs, -self.center_first * c.center_step)
+                self._center_step(obs, -np.sign(self.center_offset) * c.center_step)
             else:  # back to the deepest step, then lock there
                 self.center_done = True
                 self._center_step(obs, self.center_best[1])
