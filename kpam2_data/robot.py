@@ -18,6 +18,17 @@ TCP_OFFSET = 0.1034  # m, panda_hand -> fingertip centre (panda_hand_tcp)
 # and stand this far off it sideways (centres), at FINGER_OPENING.
 FINGER_REACH = 0.015  # m
 FINGER_SPHERE_OFFSET = FINGER_OPENING + 0.015  # m
+# Where the fingers are servoed (a pick), the simulator replaces those capsules by boxes
+# (``sim_dart.gripper.dress_hand``), ((x0, x1), (y0, y1), (z0, z1)) m in the link's frame, around the vertices of
+# the collision meshes shipped beside the URDF: the hand (hand.stl: 63 mm wide down to 20 mm below the flange,
+# 44 mm to 45 mm, 39 mm to its bottom at 66 mm) and the left finger (finger.stl, from its joint: the base to 19 mm,
+# the web to 36 mm, the tip to 54 mm, its inner face y = 0 from 36 mm on; the right finger is its mirror in y).
+HAND_BOXES = (((-0.0316, 0.0316), (-0.104, 0.104), (-0.026, 0.020)),
+              ((-0.022, 0.022), (-0.1005, 0.1005), (0.020, 0.045)),
+              ((-0.0195, 0.0195), (-0.1005, 0.1005), (0.045, 0.066)))
+FINGER_BOXES = (((-0.0105, 0.0105), (0.0025, 0.0264), (0.0, 0.019)),
+                ((-0.0105, 0.0105), (0.008, 0.025), (0.019, 0.036)),
+                ((-0.0087, 0.0087), (0.0005, 0.016), (0.036, 0.054)))
 
 
 @lru_cache(maxsize=1)

@@ -236,7 +236,7 @@ def _log_pick(rec: rr.RecordingStream, trial: TrialArrays, panda: PandaModel, pa
 def log_trial(rec: rr.RecordingStream, trial: TrialArrays, fps: float = 30.0, progress: bool = True) -> Replay:
     """Log one trial into ``rec`` (any sink). Returns what was logged."""
     parts = _report_parts(trial)
-    panda = load_panda()
+    panda = load_panda(dressed=trial.pick is not None)
     _log_static_scene(rec, trial, panda, parts)
     pick_frames = _log_pick(rec, trial, panda, parts, fps) if trial.pick is not None else 0
     _log_phases(rec, trial)

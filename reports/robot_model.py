@@ -1,6 +1,8 @@
 """The Panda as the replay draws it: the URDF's collision primitives per link and the links' world
 poses from recorded joint positions, through Pinocchio forward kinematics (the same URDF the simulator
-and the controller load; the fingers stay at the grasp opening, as in the simulator)."""
+and the controller load; the fingers stay at the grasp opening, as in the simulator). For a trial that
+picked its object (``dressed``) the hand and the fingers are the boxes the simulator gave them there
+(``kpam2_data.robot.HAND_BOXES``, ``FINGER_BOXES``)."""
 
 from __future__ import annotations
 
@@ -10,7 +12,8 @@ from functools import lru_cache
 import numpy as np
 import pinocchio as pin
 
-from kpam2_data.robot import ARM_JOINTS, FINGER_JOINTS, FINGER_OPENING, example_robot_data_share, panda_urdf_path
+from kpam2_data.robot import (ARM_JOINTS, FINGER_BOXES, FINGER_JOINTS, FINGER_OPENING, HAND_BOXES, example_robot_data_share,
+                              panda_urdf_path)
 
 
 @dataclass(frozen=True)
@@ -43,8 +46,14 @@ def _primitive(geometry) -> tuple[str, tuple[float, ...]] | None:
     return None  # meshes and the like: the collision URDF has none
 
 
-@lru_cache(maxsize=1)
-def load_panda() -> PandaModel:
+def _boxes(boxes, y_sign: float) -> list[Primitive]:
+    return [Primitive("box", ((x1 - x0) / 2, (y1 - y0) / 2, (z1 - z0) / 2),
+                      np.array([[1.0, 0, 0, (x0 + x1) / 2], [0, 1.0, 0, y_sign * (y0 + y1) / 2], [0, 0, 1.0, (z0 + z1) / 2], [0, 0, 0, 1.0]]))
+            for (x0, x1), (y0, y1), (z0, z1) in boxes]
+
+
+@lru_cache(maxsize=2)
+def load_panda(dressed: bool = False) -> PandaModel:
     urdf = str(panda_urdf_path())
     model = pin.buildModelFromUrdf(urdf)
     geom = pin.buildGeomFromUrdf(model, urdf, pin.COLLISION, package_dirs=[str(example_robot_data_share())])
@@ -57,6 +66,9 @@ def load_panda() -> PandaModel:
         # GeometryObject.placement is relative to the parent joint; draw it in its link's frame.
         T_link_shape = (frame.placement.inverse() * obj.placement).homogeneous
         primitives.setdefault(frame.name, []).append(Primitive(found[0], found[1], T_link_shape))
+    if dressed:
+        primitives.update({"panda_hand": _boxes(HAND_BOXES, 1.0), "panda_leftfinger": _boxes(FINGER_BOXES, 1.0),
+                           "panda_rightfinger": _boxes(FINGER_BOXES, -1.0)})
     links = tuple(sorted(primitives, key=lambda name: model.getFrameId(name)))
     q = pin.neutral(model)
     for name in FINGER_JOINTS:

@@ -12,6 +12,12 @@
   box pivot up to 17 degrees in the hand on the lift. The real fingertips are flat pads; each finger
   gets one box (``pad_size``) just inside the capsule's inner face. With them no peg of the built-in
   categories tilted more than 2.3 degrees.
+- **The hand's collision** (``dress_hand``). The URDF's capsules are far fatter than the hand: each finger a
+  30 mm capsule, the hand a 100 mm one. With them no grasp of a mug lying on its side could pass its handle
+  (the finger struck it 18-24 mm outside the body), and the hand's capsule sank into the mug's top. They are
+  replaced by boxes around the collision meshes that example-robot-data ships beside the URDF
+  (``meshes/collision/hand.stl``, ``finger.stl``; ``HAND_BOXES``, ``FINGER_BOXES``): a fingertip is 17.4 mm
+  wide and 16 mm thick, the hand 39-44 mm wide below its top 46 mm.
 - **Weld** (``weld_if_pressed``, for tasks that ask for it): once the fingers have stalled on the object, both
   pressing it with enough force, a weld constraint holds it where it is in the hand; ``open()`` removes it.
   It stands in for what the rubber pads' area contact does on the real hand: ODE touches a round peg between
@@ -28,7 +34,7 @@ import dartpy as dart
 import numpy as np
 
 from kpam2_data import se3
-from kpam2_data.robot import FINGER_JOINTS, TCP_OFFSET
+from kpam2_data.robot import FINGER_BOXES, FINGER_JOINTS, HAND_BOXES, TCP_OFFSET
 from sim_dart.scene import add_shape
 
 FINGER_BODIES = ("panda_leftfinger", "panda_rightfinger")
@@ -48,6 +54,7 @@ class GripperConfig:
     pad_size: tuple = (0.018, 0.004, 0.020)  # m: across the finger, thickness, along the finger
     pad_protrusion: float = 0.0005  # m: how far a pad stands out of the capsule's inner face
     pad_friction: float = 1.0  # rubber; DART takes the lower of the two bodies' coefficients
+    body_friction: float = 0.5  # the hand's and the fingers' metal and plastic around the pads
 
     def __post_init__(self):
         if self.force <= 0 or self.speed <= 0 or self.coupling < 0:
@@ -59,6 +66,25 @@ class GripperConfig:
 def pad_centre_height(config: GripperConfig = GripperConfig()) -> float:
     """m along the hand's z to the middle of the pads (their bottom is at the TCP)."""
     return TCP_OFFSET - config.pad_size[2] / 2
+
+
+def _boxes(body: dart.dynamics.BodyNode, boxes, y_sign: float, friction: float) -> None:
+    for (x0, x1), (y0, y1), (z0, z1) in boxes:
+        centre = [(x0 + x1) / 2, y_sign * (y0 + y1) / 2, (z0 + z1) / 2]
+        add_shape(body, dart.dynamics.BoxShape(np.array([x1 - x0, y1 - y0, z1 - z0])), se3.make_T(None, centre), friction)
+
+
+def dress_hand(robot: dart.dynamics.Skeleton, config: GripperConfig) -> None:
+    """The hand's and the fingers' collision as ``HAND_BOXES`` and ``FINGER_BOXES`` in place of the URDF's
+    capsules, and the pads (``add_finger_pads``)."""
+    for name, boxes, y_sign in (("panda_hand", HAND_BOXES, 1.0), (FINGER_BODIES[0], FINGER_BOXES, 1.0),
+                                (FINGER_BODIES[1], FINGER_BOXES, -1.0)):
+        body = robot.getBodyNode(name)
+        for node in body.getShapeNodes():
+            if node.hasCollisionAspect():
+                node.removeCollisionAspect()
+        _boxes(body, boxes, y_sign, config.body_friction)
+    add_finger_pads(robot, config)
 
 
 def add_finger_pads(robot: dart.dynamics.Skeleton, config: GripperConfig) -> None:

@@ -25,7 +25,7 @@ from kpam2_data.robot import FINGER_REACH, FINGER_SPHERE_OFFSET, TCP_OFFSET
 from sim_dart.camera import DepthCameraConfig, capture_towards
 from sim_dart.objects import Instance, ObjectsError, instance_entries, positive, register_category_parser
 from sim_dart.perception import detect
-from sim_dart.gripper import GripperConfig, add_finger_pads, judge_held
+from sim_dart.gripper import GripperConfig, dress_hand, judge_held
 from sim_dart.scene import DETECTORS, Scene, add_shape, build_free_object_scene, build_scene, static_skeleton
 from sim_dart.tasks import Evaluation, Setup, SimTask, pick, register_sim_task, start_above
 
@@ -313,14 +313,14 @@ class PegHoleTask(SimTask):
         return build_scene(q_arm, setup.T_hand_peg, "peg", lambda body: make_peg_body(body, setup.instance),
                            {"fixture": lambda: build_fixture(setup.instance, setup.T_world_hole)},
                            detector=self._detector(setup), finger_opening=setup.pick["finger_positions"],
-                           dress_robot=lambda robot: add_finger_pads(robot, GripperConfig()))
+                           dress_robot=lambda robot: dress_hand(robot, GripperConfig()))
 
     def build_pick(self, setup: PegHoleSetup, q_arm: np.ndarray) -> Scene:
         """The pick's world: the peg a free body standing on the table, the fixture in its place, the
         fingers open with their pads (``sim_dart.gripper``)."""
         return build_free_object_scene(q_arm, "peg", lambda body: make_peg_body(body, setup.instance),
                                        setup.T_world_peg_table, {"fixture": lambda: build_fixture(setup.instance, setup.T_world_hole)},
-                                       "kpam2_pick", self._detector(setup), lambda robot: add_finger_pads(robot, GripperConfig()))
+                                       "kpam2_pick", self._detector(setup), lambda robot: dress_hand(robot, GripperConfig()))
 
     def grasp_weld_force(self) -> float | None:
         return self.config.grasp_min_force if self.config.weld_grasp else None

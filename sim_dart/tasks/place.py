@@ -22,7 +22,7 @@ from kpam2_data import se3
 from kpam2_data.keypoints import OrientedKeypoint
 from kpam2_data.mug import handle_boxes, mug_geometry, mug_keypoints, upright_angle
 from sim_dart.camera import DepthCameraConfig, capture_towards
-from sim_dart.gripper import GripperConfig, add_finger_pads, finger_forces, judge_held
+from sim_dart.gripper import GripperConfig, dress_hand, finger_forces, judge_held
 from sim_dart.objects import Instance, ObjectsError, instance_entries, positive, register_category_parser
 from sim_dart.perception import detect
 from sim_dart.scene import Scene, add_shape, build_free_object_scene, static_skeleton
@@ -223,7 +223,7 @@ class PlaceTask(SimTask):
         self._speed = 0.0
         return build_free_object_scene(q_arm, "mug", lambda body: make_mug_body(body, setup.instance), setup.T_world_mug,
                                        {"coaster": lambda: self._coaster(setup)}, "kpam2_place", "ode",
-                                       lambda robot: add_finger_pads(robot, GripperConfig()))
+                                       lambda robot: dress_hand(robot, GripperConfig()))
 
     def _coaster(self, setup: PlaceSetup):
         size = np.array(self.config.coaster_size)
