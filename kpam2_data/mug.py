@@ -4,7 +4,10 @@ that draws it agree.
 The mug frame is ``p_bottom``: at the centre of the bottom face, z up the mug's axis, x towards the handle.
 ``p_top`` is the centre of the rim's plane, ``p_handle`` the middle of the handle's outer bar, both with the
 mug frame's axes. The body is a solid cylinder (the simulator gives it the mass of a hollow mug through its
-category's density); the handle is a C of three boxes on the body's +x side.
+category's density); the handle is a C of three boxes on the body's +x side, of the same density.
+
+A mug lying on its side rests on its body and the outer lower edge of its handle's bar (the handle's mass
+rolls it there): ``lying_roll`` is the handle's angle below the horizontal then, ``lying_pose`` its pose.
 """
 
 from __future__ import annotations
@@ -40,6 +43,30 @@ def handle_boxes(g: dict) -> list[tuple[np.ndarray, np.ndarray]]:
              (np.array([arm_length, w, t]), se3.make_T(None, [arm_x, 0.0, z_mid - (span - t) / 2])),
              (np.array([t, w, span]), se3.make_T(None, [r + reach - t / 2, 0.0, z_mid]))]
     return boxes
+
+
+def handle_volume(g: dict) -> float:
+    """m^3 of the handle's boxes."""
+    return float(sum(np.prod(size) for size, _ in handle_boxes(g)))
+
+
+def lying_roll(g: dict) -> float:
+    """rad the handle (the mug's x) points below the horizontal when the mug lies on its side: the bar's outer
+    lower edge, at (r + reach, -width / 2) across the axis, touches the table, ``r`` below the axis."""
+    a, b = g["radius"] + g["handle_reach"], g["handle_width"] / 2
+    return float(np.arcsin(g["radius"] / np.hypot(a, b)) - np.arctan2(b, a))
+
+
+def lying_pose(g: dict, xy, axis_yaw: float, side: float) -> np.ndarray:
+    """T_world_bottom of a mug lying on the table (z = 0) with its axis's middle above ``xy``, the axis (bottom
+    to top) at ``axis_yaw`` and the handle on its left (``side`` +1, seen from above looking along the axis)
+    or right (-1), resting as ``lying_roll`` says."""
+    axis = np.array([np.cos(axis_yaw), np.sin(axis_yaw), 0.0])
+    left = np.array([-np.sin(axis_yaw), np.cos(axis_yaw), 0.0])
+    roll = lying_roll(g)
+    x = side * np.cos(roll) * left - np.sin(roll) * np.array([0.0, 0.0, 1.0])
+    R = np.column_stack([x, np.cross(axis, x), axis])
+    return se3.make_T(R, np.array([xy[0], xy[1], g["radius"]]) - axis * g["height"] / 2)
 
 
 def mug_keypoints(g: dict) -> dict[str, np.ndarray]:

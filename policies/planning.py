@@ -1,6 +1,17 @@
-"""Kinematic planning from oriented keypoints (kPAM, paper Sec. IV): the grasp of an object standing on the
-table, planned from its perceived top keypoint, and the hand's pose servo that executes such plans on the
-joint-velocity interface (eq. 2). No simulator imports: these run on the real arm as they are."""
+"""Kinematic planning from oriented keypoints (kPAM, paper Sec. IV): the grasp of an object standing or lying
+on the table, planned from its perceived top keypoint, and the hand's pose servo that executes such plans on
+the joint-velocity interface (eq. 2). No simulator imports: these run on the real arm as they are.
+
+A lying object (its top keypoint's axis more than ``lying_axis_deg`` off up; a mug on its side) is taken at
+its top end: fingers across the axis, the hand leant from straight down towards the object's bottom.
+Straight down, a fingertip reaches past the TCP and met the handle of mugs whose handle ends 12.5 mm from
+the rim, and the hand, turned upright with the object at the place, pointed sideways, where the Panda's
+wrist (link 6) met the table. The carry turns such an object by 90 degrees or more, and at the place the
+hand leans as far from the horizontal as it leant from the vertical at the grasp; the wrist often could
+not follow (the last joint past its limit, or the sixth below its lower one). So the planner solves the IK
+of the motion's waypoints for each lean and finger order (``limit_margin``) and takes the one that stays
+furthest from the limits.
+"""
 
 from __future__ import annotations
 
@@ -33,6 +44,13 @@ def aligned_rotation(R_end: np.ndarray, R_goal: np.ndarray, symmetry: int) -> np
 class GraspPlanConfig:
     held: float = 0.014  # m of the object between the pads, below its perceived top (the pads are 20 mm long)
     symmetry: int = 4  # quarter turns of the object about its axis that give the same grasp (any prism fits 80 mm)
+    lying_axis_deg: float = 45.0  # an object whose top keypoint's z is further than this from up lies on its side
+    # the hand's leans from straight down towards a lying object's bottom that the planner chooses from: at the
+    # place the hand leans as far from the horizontal, and one lean alone left 25 of 100 lying mugs (train)
+    # with a waypoint the IK could not reach off the joints' limits, these four 6
+    lying_tilts_deg: tuple = (15.0, 30.0, 45.0, 60.0)
+    lying_inset: float = 0.004  # m: a lying object's TCP this far in from its perceived top along the axis...
+    lying_below: float = 0.004  # m: ...and this far below it (the pads, 20 mm up from the TCP, meet its side)
     approach: float = 0.08  # m: the pre-grasp, straight above the grasp
     lift: float = 0.10  # m straight up after closing
     transit_height: float = 0.10  # m: a carried object moves at least this far above its target
@@ -58,6 +76,54 @@ def top_grasp(T_world_top: np.ndarray, R_world_hand_home: np.ndarray, config: Gr
     R = aligned_rotation(R_world_hand_home, T_world_top[:3, :3] @ R_TOP_HAND, config.symmetry)
     p_tcp = T_world_top[:3, 3] - config.held * T_world_top[:3, 2]
     return se3.make_T(R, p_tcp - TCP_OFFSET * R[:, 2])
+
+
+def lying_grasp(T_world_top: np.ndarray, R_world_hand_home: np.ndarray, config: GraspPlanConfig,
+                T_action: np.ndarray | None = None, arm=None) -> np.ndarray:
+    """T_world_hand of a grasp of a lying object at its top end (module docstring). Of the leans
+    (``lying_tilts_deg``) and the two finger orders, with ``T_action`` (the carry's motion of the object, world)
+    and ``arm`` (a hand-frame ``JointSpaceController`` and the arm's configuration now) the one whose IK, from
+    the pre-grasp to the place in order, stays furthest from the joints' limits; without them the first lean's
+    order nearest the home orientation."""
+    up = np.array([0.0, 0.0, 1.0])
+    axis = T_world_top[:3, 2]
+    across = se3.cross(up, axis)
+    across /= np.linalg.norm(across)
+    p_tcp = T_world_top[:3, 3] - config.lying_inset * axis - config.lying_below * up
+    grasps = []
+    for tilt in np.deg2rad(config.lying_tilts_deg):
+        z = -np.cos(tilt) * up - np.sin(tilt) * axis
+        R = np.column_stack([se3.cross(across, z), across, z])
+        grasps += [se3.make_T(Rk, p_tcp - TCP_OFFSET * Rk[:, 2]) for Rk in (R, R @ se3.rot_z(np.pi))]
+    if T_action is None or arm is None:
+        return min(grasps[:2], key=lambda T: np.linalg.norm(se3.so3_log(T[:3, :3] @ R_world_hand_home.T)))
+    controller, q = arm
+    return max(grasps, key=lambda T: limit_margin(controller, q, [raised(T, config.approach), T, raised(T, config.lift),
+                                                                   raised(T_action @ T, config.transit_height), T_action @ T]))
+
+
+def limit_margin(controller, q0: np.ndarray, poses: list[np.ndarray]) -> float:
+    """rad: the nearest any joint comes to a limit over IK solutions of the controller's frame at ``poses``, each
+    seeded by the last from ``q0`` (as the pose servo goes through them); -inf if one has none."""
+    q, margin = np.asarray(q0, dtype=float), np.inf
+    for T in poses:
+        q, ok = controller.ik(q, T)
+        if not ok:
+            return -np.inf
+        margin = min(margin, float(np.min(np.minimum(q - controller.q_lower, controller.q_upper - q))))
+    return margin
+
+
+def lies(T_world_top: np.ndarray, config: GraspPlanConfig) -> bool:
+    return bool(T_world_top[2, 2] < np.cos(np.deg2rad(config.lying_axis_deg)))
+
+
+def plan_grasp(T_world_top: np.ndarray, R_world_hand_home: np.ndarray, config: GraspPlanConfig,
+               T_action: np.ndarray | None = None, arm=None) -> np.ndarray:
+    """``lying_grasp`` for an object that lies on its side, else ``top_grasp``."""
+    if lies(T_world_top, config):
+        return lying_grasp(T_world_top, R_world_hand_home, config, T_action, arm)
+    return top_grasp(T_world_top, R_world_hand_home, config)
 
 
 def raised(T: np.ndarray, height: float) -> np.ndarray:

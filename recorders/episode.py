@@ -29,7 +29,7 @@ from kpam2_data.tasks import task_names
 from kpam2_data.wrench import estimate_wrench_from_joint_torques, wrench_at_keypoint
 from policies.agents import make_agent
 from policies.controller import JointSpaceController
-from policies.planning import top_grasp
+from policies.planning import lies, plan_grasp
 from recorders.actuation import make_actuation
 from recorders.pick import PickConfig, PickLog, ReleaseAndRetreat, carry, run_pick
 from sim_dart.objects import Instance
@@ -105,8 +105,11 @@ def check_reachable(config: TrialConfig, instances: list[Instance], draws: int =
     for _ in range(draws):
         setup = task.sample(rng, instances, config.split, home, config.category)
         if setup.picks:  # the grasp as planned, and the object held there
-            T_grasp = top_grasp(setup.grasp_keypoint().T, home[:3, :3], PickConfig().plan)
-            _reach(JointSpaceController(np.eye(4)), T_grasp, config.task, "grasp")
+            plan = PickConfig().plan
+            T_grasp = plan_grasp(setup.grasp_keypoint().T, home[:3, :3], plan, setup.T_action(),
+                                 (JointSpaceController(np.eye(4)), np.array(Q_HOME)))
+            if not lies(setup.grasp_keypoint().T, plan):  # a lying object's grasp is chosen by reach per trial
+                _reach(JointSpaceController(np.eye(4)), T_grasp, config.task, "grasp")
             setup.grasped(np.eye(4), T_grasp, np.zeros(2))
         _reach(JointSpaceController(setup.tool_perceived[task.spec.agent_keypoint]), setup.T_world_start, config.task, "start")
 

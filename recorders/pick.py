@@ -1,8 +1,8 @@
 """Pick-then-insert before t = 0: the arm picks the object up from the table, then carries it to the start.
 
 - **Pick** (in the task's pick world, ``SimTask.build_pick``: the object a free body, the gripper's fingers
-  servoed, ``sim_dart.gripper``): from home to straight above the grasp that ``policies.planning.top_grasp``
-  plans from the perceived top keypoint, down to it, close until the fingers stall on the object (then, for a
+  servoed, ``sim_dart.gripper``): from home to straight above the grasp that ``policies.planning.plan_grasp``
+  plans from the perceived top keypoint (from above, or at the top end of an object lying on its side), down to it, close until the fingers stall on the object (then, for a
   task that asks for it, weld it in the hand if both press it: ``SimTask.grasp_weld_force``), lift. The task
   judges the grasp on the true state (``judge_grasp``). The hand's pose when the fingers closed, from
   the controller's kinematics, carries the object's detection on the table into the hand: that is the
@@ -33,7 +33,7 @@ from kpam2_data import se3
 from kpam2_data.robot import FINGER_JOINTS, Q_HOME
 from kpam2_data.state import AgentOutput, KeypointObservation
 from policies.controller import JointSpaceController
-from policies.planning import GraspPlanConfig, raised, ramp, reached, servo_twist, top_grasp
+from policies.planning import GraspPlanConfig, plan_grasp, raised, ramp, reached, servo_twist
 from sim_dart.driver import JointVelocityDriver
 from sim_dart.gripper import Gripper
 
@@ -149,7 +149,8 @@ def run_pick(task, setup, every: int, config: PickConfig = PickConfig(), scene=N
     gripper = scene.gripper = Gripper(scene.robot)
     motion = HandMotion(scene, JointSpaceController(np.eye(4)), every, log)
     plan = replace(config.plan, symmetry=setup.grasp_symmetry)
-    T_grasp = top_grasp(setup.grasp_keypoint().T, motion.frame()[:3, :3], plan)
+    T_grasp = plan_grasp(setup.grasp_keypoint().T, motion.frame()[:3, :3], plan, setup.T_action(),
+                         (JointSpaceController(np.eye(4)), scene.arm_positions()))
 
     def result(outcome, T_world_hand_grasp=np.eye(4), T_hand_object=np.eye(4)):
         return PickResult(outcome, scene.arm_positions(), T_world_hand_grasp, T_hand_object, gripper.positions(),
@@ -168,7 +169,7 @@ def run_pick(task, setup, every: int, config: PickConfig = PickConfig(), scene=N
         still = 0 if max(abs(j.getVelocity(0)) for j in gripper.joints) >= config.stall_speed else still + 1
         if still * dt >= config.stall_time:
             break
-    weld_force = task.grasp_weld_force()
+    weld_force = task.grasp_weld_force(setup)
     if weld_force is not None:
         gripper.weld_if_pressed(scene.world, scene.hand, scene.tool, weld_force)
     T_world_hand_grasp = motion.frame()

@@ -24,6 +24,10 @@
   flat pads at one point per pad, with no torsional friction, so on the lift it swung about the line between
   the two points like a pendulum (2 degrees each way on a 30 mm peg) and slid along the pads.
 - **Contact.** ``finger_forces`` is the truth a judge uses: the contact force of each finger on a body.
+- **The wrist's load** (``finger_wrench``, or ``Gripper.held_wrench`` while a weld holds the object): what a
+  sensor between arm and hand feels of the held object. With a weld the fingers' contacts no longer carry all
+  the load, so it is the object's Newton-Euler balance: its momentum's change over the step, less gravity and
+  the contacts of everything but the hand on it; and what the hand and the fingers touch themselves.
 """
 
 from __future__ import annotations
@@ -104,13 +108,15 @@ class Gripper:
         self.config = config
         self.joints = [robot.getJoint(name) for name in FINGER_JOINTS]
         self.bodies = [robot.getBodyNode(name) for name in FINGER_BODIES]
+        self.hand = robot.getBodyNode("panda_hand")
         for joint in self.joints:
             joint.setActuatorType(dart.dynamics.ActuatorType.SERVO)
             joint.setForceLowerLimit(0, -config.force)
             joint.setForceUpperLimit(0, config.force)
             joint.setLimitEnforcement(True)
         self.direction = 0.0  # -1 closing, +1 opening, 0 holding
-        self.weld = None  # (world, constraint) while the object is welded to the hand
+        self.weld = None  # (world, constraint, body) while the object is welded to the hand
+        self._before = None  # the welded body's COM velocity and angular velocity before the step (world)
 
     def close(self) -> None:
         # A finger pushed onto its open limit (by the hand's motion: 1e-15 m over it was seen) did not move on
@@ -124,9 +130,9 @@ class Gripper:
 
     def open(self) -> None:
         if self.weld is not None:
-            world, constraint = self.weld
+            world, constraint, _ = self.weld
             world.getConstraintSolver().removeConstraint(constraint)
-            self.weld = None
+            self.weld = self._before = None
         self.direction = 1.0
 
     def weld_if_pressed(self, world: dart.simulation.World, hand: dart.dynamics.BodyNode,
@@ -137,8 +143,35 @@ class Gripper:
             return False
         constraint = dart.constraint.WeldJointConstraint(body, hand)
         world.getConstraintSolver().addConstraint(constraint)
-        self.weld = (world, constraint)
+        self.weld = (world, constraint, body)
         return True
+
+    @property
+    def welded(self) -> bool:
+        return self.weld is not None
+
+    def held_wrench(self, T_world_hand: np.ndarray) -> np.ndarray:
+        """[f; tau] (hand frame, about its origin) the welded body loads the hand with over the last step (its
+        Newton-Euler balance: the momentum's change less gravity and the contacts of every body but the hand's),
+        and what the hand and the fingers touch themselves."""
+        world, _, body = self.weld
+        hand = {"panda_hand", *FINGER_BODIES}
+        if self._before is None:
+            return finger_wrench(world, T_world_hand)  # no step since the weld
+        dt = world.getTimeStep()
+        m, com, R = body.getMass(), np.asarray(body.getCOM()), body.getWorldTransform().rotation()
+        v0, w0 = self._before
+        v1, w1 = np.asarray(body.getCOMLinearVelocity()), np.asarray(body.getAngularVelocity())
+        I = R @ body.getInertia().getMoment() @ R.T
+        f_env, tau_env = contact_wrench_on(world, body, exclude=hand, about=com)
+        f_hand = m * (v1 - v0) / dt - m * np.asarray(world.getGravity()) - f_env
+        tau_hand = I @ (w1 - w0) / dt + np.cross(w1, I @ w1) - tau_env
+        o, R_hand = T_world_hand[:3, 3], T_world_hand[:3, :3]
+        f_load, tau_load = -f_hand, -(tau_hand + np.cross(com - o, f_hand))
+        for part in (self.hand, *self.bodies):
+            f, tau = contact_wrench_on(world, part, exclude=hand | {body.getName()}, about=o)
+            f_load, tau_load = f_load + f, tau_load + tau
+        return np.concatenate([R_hand.T @ f_load, R_hand.T @ tau_load])
 
     def positions(self) -> np.ndarray:
         return np.array([joint.getPosition(0) for joint in self.joints])
@@ -148,6 +181,9 @@ class Gripper:
         return float(self.positions().sum() - 2 * self.config.pad_protrusion)
 
     def apply(self) -> None:
+        if self.weld is not None:
+            body = self.weld[2]
+            self._before = (np.asarray(body.getCOMLinearVelocity()).copy(), np.asarray(body.getAngularVelocity()).copy())
         q = self.positions()
         v = self.direction * self.config.speed - self.config.coupling * (q - q[::-1]) / 2
         if self.direction == 0.0:
@@ -189,6 +225,23 @@ def finger_wrench(world: dart.simulation.World, T_world_hand: np.ndarray) -> np.
         f_total += f
         tau_total += np.cross(np.asarray(contact.point) - o, f)
     return np.concatenate([R.T @ f_total, R.T @ tau_total])
+
+
+def contact_wrench_on(world: dart.simulation.World, body: dart.dynamics.BodyNode, exclude: set[str],
+                      about: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(f, tau) world: the last step's contact forces on ``body`` from every body not named in ``exclude``,
+    the torque about the point ``about``."""
+    name = body.getName()
+    f_total, tau_total = np.zeros(3), np.zeros(3)
+    for contact in world.getLastCollisionResult().getContacts():
+        a = contact.collisionObject1.getShapeFrame().getBodyNodePtr().getName()
+        b = contact.collisionObject2.getShapeFrame().getBodyNodePtr().getName()
+        if name not in (a, b) or (b if a == name else a) in exclude:
+            continue
+        f = np.asarray(contact.force) * (1.0 if a == name else -1.0)  # DART: contact.force acts on object 1
+        f_total += f
+        tau_total += np.cross(np.asarray(contact.point) - about, f)
+    return f_total, tau_total
 
 
 def finger_forces(world: dart.simulation.World, body: dart.dynamics.BodyNode) -> np.ndarray:

@@ -56,7 +56,10 @@ class Sensors:
         self.T_hand_tool = sim.T_hand_tool
 
     def true_wrist_wrench(self) -> np.ndarray:
-        if self.sim.tool_free:  # held by friction: the fingers' contacts are what the sensor carries
+        if self.sim.tool_free:  # held by the fingers: their contacts carry the load, or with a weld its balance
+            gripper = self.sim.gripper
+            if gripper is not None and gripper.welded:
+                return gripper.held_wrench(self.sim.hand_in_world())
             return finger_wrench(self.sim.world, self.sim.hand_in_world())
         # DART's body force is [torque; force] that the hand applies to the tool, in the tool frame. The
         # sensor reads the opposite (tool on hand), moved to the sensor (hand) frame.

@@ -80,7 +80,7 @@ def test_the_template_grasp_that_left_a_finger_on_its_open_limit_holds_the_mug()
     template is 2 degrees tilted, and the approach left one finger 1e-15 m over its open limit, where DART's
     servo and the limit's constraint deadlocked it (the fingers stood open, the pick failed with 0 N) until
     ``Gripper.close`` put it back inside."""
-    task = make_sim_task("place", PlaceConfig(camera_offset=(0.55, 0.0, 0.50)))
+    task = make_sim_task("place", PlaceConfig(camera_offset=(0.55, 0.0, 0.50), lying_fraction=0.0))  # standing
     agent = make_agent("pose_icp", {}, "place", "mugs")
     rng = np.random.default_rng(np.random.SeedSequence([7, 1]))
     setup = task.sample(rng, list(MUGS.values()), "train", hand_at_home(), "mugs")

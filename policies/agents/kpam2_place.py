@@ -2,7 +2,8 @@
 down by force, not by a height.
 
 In the nominal frame (at the perceived target, z up): the bottom's horizontal offset and its rotation
-against the target's (the handle's heading) are servoed to zero while it descends at ``speed``; the descent
+against the target's (the handle's heading) are servoed to zero while it descends at ``speed``, and at
+``slow_speed`` once the bottom is within ``slow_above`` of the target as perceived; the descent
 ends when the virtual sensor at ``p_bottom`` feels the coaster push up with ``contact_force`` (low-passed
 over ``filter_time``): then the agent is done and the runner releases the mug. A mug taller or shorter than
 its keypoints say, or a coaster perceived too high or too low, is put down all the same.
@@ -23,6 +24,11 @@ from policies.agents.base import register_agent
 class Kpam2PlaceConfig:
     rate_hz: float = 100.0
     speed: float = 0.02  # m/s down
+    # m/s down within slow_above of the perceived target: a mug welded in the hand (one that lay on its side)
+    # landed at 2 cm/s with the arm's momentum in one step, 121 N on the wrist; slow_above covers the mug's and
+    # the coaster's detection errors (5 mm each) and a mug turned a few degrees in the hand by the grasp
+    slow_speed: float = 0.005
+    slow_above: float = 0.02  # m
     gain: float = 3.0  # 1/s on the horizontal offset and the rotation
     max_lateral_speed: float = 0.02  # m/s
     contact_force: float = 3.0  # N up on the virtual sensor: the mug stands on something
@@ -55,7 +61,8 @@ class Kpam2PlaceAgent:
         if norm > c.max_lateral_speed:
             v *= c.max_lateral_speed / norm
         w = c.gain * se3.so3_log(target.rotation @ bottom.rotation.T)
-        return AgentOutput(np.array([v[0], v[1], -c.speed, *w]), "descend")
+        speed = c.slow_speed if bottom.position[2] - target.position[2] < c.slow_above else c.speed
+        return AgentOutput(np.array([v[0], v[1], -speed, *w]), "descend")
 
     def config_dict(self) -> dict:
         return asdict(self.config)

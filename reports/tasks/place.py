@@ -98,7 +98,7 @@ class PlaceReport(ReportTask):
         meta, outcome = trial.info.trial, trial.info.outcome or {}
         mug = meta.get("instance") or {}
         lines = [f"- mug: radius {1e3 * float(mug.get('radius', np.nan)):.0f} mm, height "
-                 f"{1e3 * float(mug.get('height', np.nan)):.0f} mm",
+                 f"{1e3 * float(mug.get('height', np.nan)):.0f} mm, {meta.get('mug_start', 'standing')} on the table",
                  f"- detection error: mug {1e3 * float(meta.get('mug_detection_error_m', np.nan)):.1f} mm, "
                  f"coaster {1e3 * float(meta.get('target_detection_error_m', np.nan)):.1f} mm"]
         if outcome:
@@ -106,5 +106,6 @@ class PlaceReport(ReportTask):
         return lines
 
     def failure_columns(self, fails: pd.DataFrame) -> dict[str, pd.Series]:
-        return {"mug height (mm)": (number(fails, "instance.height") * 1000.0).round(0),
+        start = fails["mug_start"] if "mug_start" in fails else pd.Series("standing", index=fails.index)
+        return {"start": start.fillna("standing"), "mug height (mm)": (number(fails, "instance.height") * 1000.0).round(0),
                 "bottom above the coaster at the end (mm)": (number(fails, f"outcome.{self.spec.progress}") * 1000.0).round(1)}

@@ -61,6 +61,11 @@ class Setup:
     def grasp_keypoint(self) -> OrientedKeypoint:
         raise TaskError("this task's object starts in the hand: there is no grasp to plan")
 
+    def T_action(self) -> np.ndarray | None:
+        """kPAM's T_action (world): the perceived agent keypoint's motion from the table to ``T_world_start``,
+        for a grasp planner that checks the arm can hold its grasp at the place; None: not used."""
+        return None
+
     @property
     def grasp_symmetry(self) -> int:
         """Turns about the object's axis that give the same grasp (``policies.planning.aligned_rotation``)."""
@@ -109,7 +114,7 @@ class SimTask:
     def build_pick(self, setup: Setup, q_arm: np.ndarray):
         raise TaskError(f"task '{self.name}' does not pick its object up")
 
-    def grasp_weld_force(self) -> float | None:
+    def grasp_weld_force(self, setup: Setup) -> float | None:
         """N each finger must press the object with, once the fingers stalled on it, for the pick to weld it in
         the hand (``Gripper.weld_if_pressed``); None: it is held by friction alone."""
         return None

@@ -1,11 +1,13 @@
-"""Mug placing in DART (kPAM's task; paper Sec. IV, Fig. 4): pick a mug standing on the table, place it
-upright on a coaster, handle to the coaster's heading, release it and retreat.
+"""Mug placing in DART (kPAM's task; paper Sec. IV, Fig. 4): pick a mug standing or lying on the table, place
+it upright on a coaster, handle to the coaster's heading, release it and retreat.
 
-Setup, from the trial's generator in this order: the instance; the mug's position and heading on the table;
+Setup, from the trial's generator in this order: the instance; whether it lies on its side
+(``lying_fraction``); the mug's position and heading on the table (standing: the handle's heading; lying: its
+axis's, and the side its handle rests on);
 the coaster's position and heading; one noisy detection each of ``p_bottom``, ``p_top`` (the grasp's) and
 ``p_handle`` on the table, and of ``p_target``. The mug is a free body all trial: the gripper
-(``sim_dart.gripper``) holds it by friction and lets go of it at the release, so the world of the pick is
-the trial's world. Judge, on the true state every agent tick: ``dropped`` when the mug moved in the hand
+(``sim_dart.gripper``) holds it, welded in the hand once both pads press it (``weld_grasp``), and lets go of
+it at the release, so the world of the pick is the trial's world. Judge, on the true state every agent tick: ``dropped`` when the mug moved in the hand
 (``drop_distance``) before the release; after it (the runner opens the fingers when the agent is done, retreats and lets
 the mug settle) ``toppled`` past ``upright_deg``, ``misplaced`` with the bottom more than ``position_tolerance``
 from the coaster's centre or still moving, else success.
@@ -20,7 +22,7 @@ import numpy as np
 
 from kpam2_data import se3
 from kpam2_data.keypoints import OrientedKeypoint
-from kpam2_data.mug import handle_boxes, mug_geometry, mug_keypoints, upright_angle
+from kpam2_data.mug import handle_boxes, handle_volume, lying_pose, mug_geometry, mug_keypoints, upright_angle
 from sim_dart.camera import DepthCameraConfig, capture_towards
 from sim_dart.gripper import GripperConfig, dress_hand, finger_forces, judge_held
 from sim_dart.objects import Instance, ObjectsError, instance_entries, positive, register_category_parser
@@ -36,7 +38,14 @@ MUG_COLOR = [0.9, 0.85, 0.75]
 class PlaceConfig:
     mug_x: tuple = (0.35, 0.45)  # m: where the mug stands, beside the coaster's region
     mug_y: tuple = (-0.40, -0.30)
-    mug_yaw_deg: tuple = (-60.0, 60.0)  # the handle's heading
+    mug_yaw_deg: tuple = (-60.0, 60.0)  # the handle's heading (standing)
+    # of the trials start with the mug lying on its side, its axis at any heading (drawn unless 0 or 1)
+    lying_fraction: float = 0.5
+    # Once both pads press the mug with grasp_min_force, a weld holds it where it is in the hand (gone at the
+    # release): ODE touches a cylinder at one point per pad, with no torsional friction, so a mug swings about
+    # the line between the pads as soon as its centre of mass is off that line: a lying mug held at its rim,
+    # and a standing one by its handle's mass (5 of 12 standing train mugs slipped 5.6-9.2 mm on the lift)
+    weld_grasp: bool = True
     target_x: tuple = (0.45, 0.58)
     target_y: tuple = (0.0, 0.15)
     target_yaw_deg: tuple = (-30.0, 30.0)
@@ -70,6 +79,8 @@ class PlaceConfig:
             lo, hi = getattr(self, name)
             if lo > hi:
                 raise ValueError(f"{name}: the range's low end is above its high end")
+        if not 0.0 <= self.lying_fraction <= 1.0:
+            raise ValueError("lying_fraction must be between 0 and 1")
         if self.start_height <= 0 or self.position_tolerance <= 0:
             raise ValueError("start_height and position_tolerance must be positive")
         self.camera()  # its own checks
@@ -80,7 +91,8 @@ class PlaceConfig:
 
 @dataclass
 class PlaceSetup(Setup):
-    T_world_mug: np.ndarray = None  # true p_bottom where the mug stands
+    T_world_mug: np.ndarray = None  # true p_bottom where the mug stands or lies
+    lying: bool = False  # the mug starts lying on its side
     T_world_target: np.ndarray = None  # true p_target, on the coaster's top
     detected: dict = None  # keypoint -> its one detection on the table (p_bottom, p_top, p_handle)
     target_perceived: OrientedKeypoint = None
@@ -104,6 +116,9 @@ class PlaceSetup(Setup):
 
     def grasp_keypoint(self) -> OrientedKeypoint:
         return OrientedKeypoint.from_T("p_top", self.perceived("p_top"))
+
+    def T_action(self) -> np.ndarray:
+        return self.T_world_start @ se3.T_inv(self.perceived("p_bottom"))
 
     def detections(self) -> dict[str, np.ndarray]:
         return {**{name: kp.T for name, kp in self.detected.items()}, "p_target": self.target_perceived.T}
@@ -129,7 +144,7 @@ class PlaceSetup(Setup):
         pose = se3.pose_to_dict
         meta = {"instance": self.instance.as_metadata(), "mug_pose_table": pose(self.T_world_mug),
                 "target_pose": pose(self.T_world_target), "target_pose_perceived": pose(self.target_perceived.T),
-                "coaster_size": list(self.coaster_size)}
+                "coaster_size": list(self.coaster_size), "mug_start": "lying" if self.lying else "standing"}
         meta["target_detection_error_m"] = float(np.linalg.norm(self.target_perceived.position - self.T_world_target[:3, 3]))
         meta["mug_detection_error_m"] = float(np.linalg.norm(self.detected["p_bottom"].position - self.T_world_mug[:3, 3]))
         if self.tool_perceived:
@@ -157,24 +172,30 @@ class PlaceSetup(Setup):
 
 
 def make_mug_body(body: dart.dynamics.BodyNode, instance: Instance) -> None:
-    """The mug's solids (``kpam2_data.mug``) on ``body``, whose frame is ``p_bottom``; its mass from the
-    category's density over the solid body (a hollow mug's mass), centred on the axis at half height."""
+    """The mug's solids (``kpam2_data.mug``) on ``body``, whose frame is ``p_bottom``; the mass of each from the
+    category's density (over the solid body: a hollow mug's mass), the inertia theirs about the common centre
+    of mass (the handle's puts it 1.6-3 mm towards the handle in the built-in mugs, and rolls a lying mug
+    onto its handle)."""
     g = instance.geometry
-    body_shape = dart.dynamics.CylinderShape(g["radius"], g["height"])
-    add_shape(body, body_shape, se3.make_T(None, [0.0, 0.0, g["height"] / 2]), instance.friction, MUG_COLOR)
-    for size, T in handle_boxes(g):
-        add_shape(body, dart.dynamics.BoxShape(size), T, instance.friction, MUG_COLOR)
-    mass = mug_mass(instance)
+    parts = []
+    for shape, T in [(dart.dynamics.CylinderShape(g["radius"], g["height"]), se3.make_T(None, [0.0, 0.0, g["height"] / 2]))] + \
+            [(dart.dynamics.BoxShape(size), T) for size, T in handle_boxes(g)]:
+        add_shape(body, shape, T, instance.friction, MUG_COLOR)
+        m = instance.density * shape.getVolume()
+        parts.append((m, T[:3, 3], shape.computeInertia(m)))
+    mass = sum(m for m, _, _ in parts)
+    com = sum(m * c for m, c, _ in parts) / mass
+    moment = sum(I + m * (np.dot(c - com, c - com) * np.eye(3) - np.outer(c - com, c - com)) for m, c, I in parts)
     inertia = dart.dynamics.Inertia()
     inertia.setMass(mass)
-    inertia.setLocalCOM(np.array([0.0, 0.0, g["height"] / 2]))
-    inertia.setMoment(body_shape.computeInertia(mass))
+    inertia.setLocalCOM(com)
+    inertia.setMoment(moment)
     body.setInertia(inertia)
 
 
 def mug_mass(instance: Instance) -> float:
     g = instance.geometry
-    return float(instance.density * np.pi * g["radius"] ** 2 * g["height"])
+    return float(instance.density * (np.pi * g["radius"] ** 2 * g["height"] + handle_volume(g)))
 
 
 @register_category_parser("place")
@@ -206,8 +227,12 @@ class PlaceTask(SimTask):
     def sample(self, rng, instances, split, T_world_hand_home, category: str = "") -> PlaceSetup:
         c = self.config
         instance = pick(instances, split, rng, category)
-        T_world_mug = se3.make_T(se3.rot_z(np.deg2rad(rng.uniform(*c.mug_yaw_deg))),
-                                 [rng.uniform(*c.mug_x), rng.uniform(*c.mug_y), 0.0])
+        lying = c.lying_fraction == 1.0 or (0.0 < c.lying_fraction and rng.uniform() < c.lying_fraction)
+        xy = (rng.uniform(*c.mug_x), rng.uniform(*c.mug_y))
+        if lying:
+            T_world_mug = lying_pose(instance.geometry, xy, rng.uniform(-np.pi, np.pi), 1.0 if rng.uniform() < 0.5 else -1.0)
+        else:
+            T_world_mug = se3.make_T(se3.rot_z(np.deg2rad(rng.uniform(*c.mug_yaw_deg))), [*xy, 0.0])
         T_world_target = se3.make_T(se3.rot_z(np.deg2rad(rng.uniform(*c.target_yaw_deg))),
                                     [rng.uniform(*c.target_x), rng.uniform(*c.target_y), c.coaster_size[2]])
         keypoints = mug_keypoints(instance.geometry)
@@ -216,7 +241,7 @@ class PlaceTask(SimTask):
         target = detect(OrientedKeypoint.from_T("p_target", T_world_target), self.perception, rng)
         return PlaceSetup(instance, np.eye(4), {}, {"p_target": target}, mug_mass(instance), np.eye(4),
                           start_above(target.T, c.start_height),
-                          T_world_mug=T_world_mug, T_world_target=T_world_target, detected=detected,
+                          T_world_mug=T_world_mug, lying=lying, T_world_target=T_world_target, detected=detected,
                           target_perceived=target, coaster_size=tuple(c.coaster_size), start_height=c.start_height)
 
     def build_pick(self, setup: PlaceSetup, q_arm: np.ndarray) -> Scene:
@@ -238,6 +263,9 @@ class PlaceTask(SimTask):
         mug = (setup.detected["p_bottom"].position + setup.detected["p_top"].position) / 2
         return np.concatenate([capture_towards(scene.world, where, c.camera_offset, c.camera(), rng)
                                for where in (mug, setup.target_perceived.position)])
+
+    def grasp_weld_force(self, setup: PlaceSetup) -> float | None:
+        return self.config.grasp_min_force if self.config.weld_grasp else None
 
     def held_scene(self, pick_scene: Scene, setup: PlaceSetup) -> Scene:
         return pick_scene  # the mug stays a free body in the fingers: it must be released
