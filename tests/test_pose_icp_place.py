@@ -94,12 +94,12 @@ def test_the_template_grasp_that_left_a_finger_on_its_open_limit_holds_the_mug()
 def test_a_pose_icp_place_trial_records_its_cloud_and_fits_and_replays_them(tmp_path):
     out = tmp_path / "runs"
     assert record_main(["--task", "place", "--agent", "pose_icp", "--split", "train", "--trials", "1", "--seed", "3",
-                        "--time-limit", "15", "--out", str(out), "--quiet"]) == 0
+                        "--time-limit", "15", "--task-option", "lying_fraction=0.0", "--out", str(out), "--quiet"]) == 0
     path = next(out.glob("*.mcap"))
     a = load_trial(path)
     meta = a.info.trial
     assert meta["point_cloud"] and a.cloud is not None and len(a.cloud) > 10_000
-    # The cloud is of the table before the pick: the mug's points stand at its true place on the table.
+    # The cloud is of the table before the pick: the (standing) mug's points stand at its true place on the table.
     T_mug = se3.pose_from_dict(meta["mug_pose_table"])
     near = np.linalg.norm(a.cloud[:, :2] - T_mug[:2, 3], axis=1) < meta["instance"]["radius"] - 0.003
     assert near.sum() > 100 and np.isclose(np.median(a.cloud[near, 2]), meta["instance"]["height"], atol=0.002)

@@ -13,7 +13,8 @@ and the keypoint detections (``perceive_table``) and fits, each with small_gicp'
 The template's keypoints where the fit put them (``p_top``, ``p_bottom``, ``p_handle``; the fitted
 ``p_target``) stand in for the detections: the grasp is planned from the template's ``p_top``, the
 template's ``p_bottom`` is the one carried in the hand, and the carry puts it above the fitted coaster.
-At t = 0 the plan takes the template's bottom straight down onto the fitted coaster's top; it is followed
+At t = 0 the plan takes the template's bottom straight down onto the fitted coaster's top (slower over its
+last ``slow_above``, as kpam2's place agent); it is followed
 by the kinematics alone (the plan's velocity plus a pose gain), never by the wrench, and when it is over the
 agent is done and the runner releases the mug wherever it is. A mug taller than the template meets the
 coaster early and is pushed into it (the runner's force guard); a shorter one is let go above it.
@@ -40,7 +41,11 @@ class PoseIcpPlaceConfig:
     rate_hz: float = 100.0
     template: str = ""  # an entry of the templates file; "": the trial's category
     templates: str = ""  # a YAML file of templates; "": the built-in pose_templates.yaml
-    place_speed: float = 0.02  # m/s, the template's bottom down onto the fitted coaster top
+    place_speed: float = 0.02  # m/s, the template's bottom down onto the fitted coaster top...
+    # ...and slower within slow_above of it: the descent kpam2's place agent makes (policies.agents.kpam2_place),
+    # so that the two differ in what they follow (the plan here, the wrench there), not in how fast they land
+    slow_speed: float = 0.005  # m/s
+    slow_above: float = 0.02  # m
     gain: float = 5.0  # 1/s, on the tracked bottom's pose error to the plan
     hold_time: float = 0.3  # s at the plan's end before the agent is done
     # m above the detected bottom: the mug's points are above (twice the detection error), the table's below
@@ -50,11 +55,12 @@ class PoseIcpPlaceConfig:
     fit: PoseFitConfig = field(default_factory=PoseFitConfig)
 
     def __post_init__(self):
-        bad = [n for n in ("rate_hz", "place_speed", "gain", "table_reach", "spacing")
+        bad = [n for n in ("rate_hz", "place_speed", "slow_speed", "gain", "table_reach", "spacing")
                if not np.isfinite(getattr(self, n)) or getattr(self, n) <= 0]
-        bad += [n for n in ("hold_time", "segment_height") if not getattr(self, n) >= 0]
+        bad += [n for n in ("hold_time", "segment_height", "slow_above") if not getattr(self, n) >= 0]
         if bad:
-            raise AgentError(f"pose_icp: {', '.join(bad)} must be positive numbers (hold_time and segment_height >= 0)")
+            raise AgentError(f"pose_icp: {', '.join(bad)} must be positive numbers (hold_time, segment_height and "
+                             "slow_above >= 0)")
 
 
 @dataclass(frozen=True)
@@ -124,7 +130,10 @@ class PoseIcpPlaceAgent:
         return dict(self.fitted)
 
     def reset(self, obs: KeypointObservation) -> None:
-        self.plan = Plan([obs["p_bottom"].T, obs["p_target"].T], [self.config.place_speed], 1.0, 1.0 / self.config.rate_hz)
+        c, T_start, T_end = self.config, obs["p_bottom"].T, obs["p_target"].T
+        above = min(c.slow_above, max(0.0, T_start[2, 3] - T_end[2, 3]))
+        T_slow = se3.make_T(T_end[:3, :3], T_end[:3, 3] + [0.0, 0.0, above])
+        self.plan = Plan([T_start, T_slow, T_end], [c.place_speed, c.slow_speed], 1.0, 1.0 / c.rate_hz)
 
     def act(self, obs: KeypointObservation) -> AgentOutput:
         c = self.config
