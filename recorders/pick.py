@@ -2,11 +2,12 @@
 
 - **Pick** (in the task's pick world, ``SimTask.build_pick``: the object a free body, the gripper's fingers
   servoed, ``sim_dart.gripper``): from home to straight above the grasp that ``policies.planning.plan_grasp``
-  plans from the perceived top keypoint (from above, or at the top end of an object lying on its side), down to it, close until the fingers stall on the object (then, for a
-  task that asks for it, weld it in the hand if both press it: ``SimTask.grasp_weld_force``), lift. The task
-  judges the grasp on the true state (``judge_grasp``). The hand's pose when the fingers closed, from
-  the controller's kinematics, carries the object's detection on the table into the hand: that is the
-  perceived grasp, and the true one is where the object really is in the hand after the lift.
+  plans from the perceived top keypoint (from above, or at the top end of an object lying on its side), down
+  to it, close until the fingers stall on the object (then, for a task that asks for it, weld it in the hand
+  if both press it: ``SimTask.grasp_weld_force``), lift. The task judges the grasp on the true state
+  (``judge_grasp``). The hand's pose when the fingers closed, from the controller's kinematics, carries the
+  object's detection on the table into the hand: that is the perceived grasp, and the true one is where the
+  object really is in the hand after the lift.
 - **The weld.** DART's Python binding cannot re-parent a free body onto the hand at run time, so once the
   grasp holds the trial's world is built anew (``SimTask.build``) at the arm's configuration after the lift,
   the object welded in the hand at its true grasp and the fingers where they closed. Nothing moves between

@@ -213,32 +213,29 @@ def judge_held(scene, T_hand_object_closed: np.ndarray, what: str, min_force: fl
 def finger_wrench(world: dart.simulation.World, T_world_hand: np.ndarray) -> np.ndarray:
     """[f; tau] (hand frame, about its origin) of every contact force on the fingers in the last step: what a
     wrist sensor between arm and hand feels of a held free object, besides the hand's own weight."""
-    names = set(FINGER_BODIES)
     o, R = T_world_hand[:3, 3], T_world_hand[:3, :3]
-    f_total, tau_total = np.zeros(3), np.zeros(3)
-    for contact in world.getLastCollisionResult().getContacts():
-        a = contact.collisionObject1.getShapeFrame().getBodyNodePtr().getName()
-        b = contact.collisionObject2.getShapeFrame().getBodyNodePtr().getName()
-        if (a in names) == (b in names):
-            continue
-        f = np.asarray(contact.force) * (1.0 if a in names else -1.0)  # DART: contact.force acts on object 1
-        f_total += f
-        tau_total += np.cross(np.asarray(contact.point) - o, f)
-    return np.concatenate([R.T @ f_total, R.T @ tau_total])
+    f, tau = _contact_wrench(world, set(FINGER_BODIES), set(), o)
+    return np.concatenate([R.T @ f, R.T @ tau])
 
 
 def contact_wrench_on(world: dart.simulation.World, body: dart.dynamics.BodyNode, exclude: set[str],
                       about: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(f, tau) world: the last step's contact forces on ``body`` from every body not named in ``exclude``,
     the torque about the point ``about``."""
-    name = body.getName()
+    return _contact_wrench(world, {body.getName()}, exclude, about)
+
+
+def _contact_wrench(world: dart.simulation.World, on: set[str], exclude: set[str],
+                    about: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(f, tau) world: the last step's contact forces on the bodies named in ``on`` from every other body not
+    named in ``exclude``, the torque about the point ``about``."""
     f_total, tau_total = np.zeros(3), np.zeros(3)
     for contact in world.getLastCollisionResult().getContacts():
         a = contact.collisionObject1.getShapeFrame().getBodyNodePtr().getName()
         b = contact.collisionObject2.getShapeFrame().getBodyNodePtr().getName()
-        if name not in (a, b) or (b if a == name else a) in exclude:
+        if (a in on) == (b in on) or (b if a in on else a) in exclude:
             continue
-        f = np.asarray(contact.force) * (1.0 if a == name else -1.0)  # DART: contact.force acts on object 1
+        f = np.asarray(contact.force) * (1.0 if a in on else -1.0)  # DART: contact.force acts on object 1
         f_total += f
         tau_total += np.cross(np.asarray(contact.point) - about, f)
     return f_total, tau_total

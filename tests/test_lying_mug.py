@@ -1,5 +1,5 @@
-"""Mugs that start lying on their side: the rest pose against DART, the lying grasp's geometry, a real pick (welded, and the wrist reading the weld's load), and a
-whole trial from the table to upright on the coaster."""
+"""Mugs that start lying on their side: the rest pose against DART, the lying grasp's geometry, a real pick
+(welded, and the wrist reading the weld's load), and a whole trial from the table to upright on the coaster."""
 
 from __future__ import annotations
 
