@@ -8,9 +8,12 @@ Straight down, a fingertip reaches past the TCP and met the handle of mugs whose
 the rim, and the hand, turned upright with the object at the place, pointed sideways, where the Panda's
 wrist (link 6) met the table. The carry turns such an object by 90 degrees or more, and at the place the
 hand leans as far from the horizontal as it leant from the vertical at the grasp; the wrist often could
-not follow (the last joint past its limit, or the sixth below its lower one). So the planner solves the IK
-of the motion's waypoints for each lean and finger order (``limit_margin``) and takes the one that stays
-furthest from the limits.
+not follow (the last joint past its limit, or the sixth below its lower one). So the planner runs the pose
+servo of the whole pick and carry for each lean and finger order on the kinematics alone
+(``pick_and_carry_margin``: the servo's own twists through eq. (2), as ``recorders.pick`` sends them) and
+takes the one that stays furthest from the limits. An IK of the waypoints alone was not enough: the servo's
+path between them took the last joint to its limit in 3 of 20 lying held-out mugs whose waypoints all
+solved off the limits.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ import numpy as np
 
 from kpam2_data import se3
 from kpam2_data.robot import TCP_OFFSET
+from policies.controller import JointSpaceController
 
 # The hand's approach axis (its z) points down the object's axis; its y, the fingers' axis, across the object.
 R_TOP_HAND = np.diag([1.0, -1.0, -1.0])
@@ -46,8 +50,9 @@ class GraspPlanConfig:
     symmetry: int = 4  # quarter turns of the object about its axis that give the same grasp (any prism fits 80 mm)
     lying_axis_deg: float = 45.0  # an object whose top keypoint's z is further than this from up lies on its side
     # the hand's leans from straight down towards a lying object's bottom that the planner chooses from: at the
-    # place the hand leans as far from the horizontal, and one lean alone left 25 of 100 lying mugs (train)
-    # with a waypoint the IK could not reach off the joints' limits, these four 6
+    # place the hand leans as far from the horizontal. One lean alone left 25 of 100 lying train mugs with a
+    # waypoint the IK could not reach off the joints' limits, these four 6; chosen by the servo's rollout, none
+    # of 60 lying train mugs had all eight (leans x finger orders) blocked
     lying_tilts_deg: tuple = (15.0, 30.0, 45.0, 60.0)
     lying_inset: float = 0.004  # m: a lying object's TCP this far in from its perceived top along the axis...
     lying_below: float = 0.004  # m: ...and this far below it (the pads, 20 mm up from the TCP, meet its side)
@@ -64,6 +69,8 @@ class GraspPlanConfig:
     max_angular_acceleration: float = 2.0  # rad/s^2
     position_tolerance: float = 0.0005  # m: a waypoint is reached within this
     angle_tolerance: float = 0.002  # rad
+    segment_time: float = 6.0  # s: a waypoint not reached by then means the motion is blocked
+    servo_period: float = 0.01  # s between the servo's twists (the pick's 100 Hz), also in the planner's rollout
 
     def __post_init__(self):
         if self.held <= 0 or self.approach <= 0 or self.lift <= 0 or self.symmetry < 0:
@@ -79,12 +86,25 @@ def top_grasp(T_world_top: np.ndarray, R_world_hand_home: np.ndarray, config: Gr
 
 
 def lying_grasp(T_world_top: np.ndarray, R_world_hand_home: np.ndarray, config: GraspPlanConfig,
-                T_action: np.ndarray | None = None, arm=None) -> np.ndarray:
+                carry: tuple[np.ndarray, np.ndarray] | None = None, q0: np.ndarray | None = None) -> np.ndarray:
     """T_world_hand of a grasp of a lying object at its top end (module docstring). Of the leans
-    (``lying_tilts_deg``) and the two finger orders, with ``T_action`` (the carry's motion of the object, world)
-    and ``arm`` (a hand-frame ``JointSpaceController`` and the arm's configuration now) the one whose IK, from
-    the pre-grasp to the place in order, stays furthest from the joints' limits; without them the first lean's
-    order nearest the home orientation."""
+    (``lying_tilts_deg``) and the two finger orders, with ``carry`` (the perceived carried keypoint on the table
+    and where the carry puts it, world) and ``q0`` (the arm now) the one whose pick and carry stay furthest
+    from the joints' limits (``pick_and_carry_margin``); without them the first lean's order nearest the home
+    orientation."""
+    grasps = lying_grasps(T_world_top, config)
+    if carry is None or q0 is None:
+        return min(grasps[:2], key=lambda T: np.linalg.norm(se3.so3_log(T[:3, :3] @ R_world_hand_home.T)))
+    best, best_margin = grasps[0], -np.inf
+    for T in grasps:  # a rollout stops once it comes nearer a limit than the best so far
+        margin = pick_and_carry_margin(T, q0, carry, config, floor=best_margin)
+        if margin > best_margin:
+            best, best_margin = T, margin
+    return best
+
+
+def lying_grasps(T_world_top: np.ndarray, config: GraspPlanConfig) -> list[np.ndarray]:
+    """T_world_hand of the lying grasp for each lean (``lying_tilts_deg``), each in both finger orders."""
     up = np.array([0.0, 0.0, 1.0])
     axis = T_world_top[:3, 2]
     across = se3.cross(up, axis)
@@ -95,23 +115,62 @@ def lying_grasp(T_world_top: np.ndarray, R_world_hand_home: np.ndarray, config: 
         z = -np.cos(tilt) * up - np.sin(tilt) * axis
         R = np.column_stack([se3.cross(across, z), across, z])
         grasps += [se3.make_T(Rk, p_tcp - TCP_OFFSET * Rk[:, 2]) for Rk in (R, R @ se3.rot_z(np.pi))]
-    if T_action is None or arm is None:
-        return min(grasps[:2], key=lambda T: np.linalg.norm(se3.so3_log(T[:3, :3] @ R_world_hand_home.T)))
-    controller, q = arm
-    return max(grasps, key=lambda T: limit_margin(controller, q, [raised(T, config.approach), T, raised(T, config.lift),
-                                                                   raised(T_action @ T, config.transit_height), T_action @ T]))
+    return grasps
 
 
-def limit_margin(controller, q0: np.ndarray, poses: list[np.ndarray]) -> float:
-    """rad: the nearest any joint comes to a limit over IK solutions of the controller's frame at ``poses``, each
-    seeded by the last from ``q0`` (as the pose servo goes through them); -inf if one has none."""
-    q, margin = np.asarray(q0, dtype=float), np.inf
-    for T in poses:
-        q, ok = controller.ik(q, T)
-        if not ok:
-            return -np.inf
-        margin = min(margin, float(np.min(np.minimum(q - controller.q_lower, controller.q_upper - q))))
-    return margin
+def pick_legs(T_grasp: np.ndarray, config: GraspPlanConfig) -> list[tuple[np.ndarray, float]]:
+    """The pick's hand poses and speeds: above the grasp, the grasp (where the fingers close), the lift."""
+    return [(raised(T_grasp, config.approach), config.free_speed), (T_grasp, config.approach_speed),
+            (raised(T_grasp, config.lift), config.approach_speed)]
+
+
+def carry_legs(T_here: np.ndarray, T_world_start: np.ndarray, config: GraspPlanConfig) -> list[tuple[np.ndarray, float]]:
+    """The carry's poses and speeds of the carried keypoint from ``T_here``: up to the transit height, over
+    ``T_world_start`` turned to it, down onto it."""
+    height = max(T_here[2, 3], T_world_start[2, 3] + config.transit_height)
+    return [(se3.make_T(T_here[:3, :3], [*T_here[:2, 3], height]), config.approach_speed),
+            (se3.make_T(T_world_start[:3, :3], [*T_world_start[:2, 3], height]), config.free_speed),
+            (T_world_start, config.approach_speed)]
+
+
+def servo_rollout(controller: JointSpaceController, q0: np.ndarray, legs: list[tuple[np.ndarray, float]],
+                  config: GraspPlanConfig, floor: float = -np.inf) -> tuple[np.ndarray, float]:
+    """The pose servo of the controller's frame through ``legs`` (pose, speed), on the kinematics alone: every
+    ``servo_period`` the ramped ``servo_twist`` through eq. (2) with the limit weights, integrated. Returns the
+    configuration at the end and the nearest (rad) any joint came to a limit; -inf if a leg was not reached
+    within ``segment_time``, and as soon as a joint came nearer than ``floor`` (to skip a worse plan)."""
+    q, margin, dt = np.asarray(q0, dtype=float).copy(), np.inf, config.servo_period
+    for T_target, speed in legs:
+        twist = np.zeros(6)
+        for _ in range(int(round(config.segment_time / dt))):
+            controller.update(q)
+            T = controller.keypoint_in_world()
+            if reached(T, T_target, config):
+                break
+            twist = ramp(servo_twist(T, T_target, speed, config), twist, dt, config)
+            qd = controller.twist_to_joint_velocity(controller.keypoint_jacobian(), twist, q)
+            q = np.clip(q + dt * qd, controller.q_lower, controller.q_upper)
+            margin = min(margin, float(np.min(np.minimum(q - controller.q_lower, controller.q_upper - q))))
+            if margin <= floor:
+                return q, -np.inf
+        else:
+            return q, -np.inf
+    return q, margin
+
+
+def pick_and_carry_margin(T_grasp: np.ndarray, q0: np.ndarray, carry: tuple[np.ndarray, np.ndarray],
+                          config: GraspPlanConfig, floor: float = -np.inf) -> float:
+    """rad: the nearest any joint comes to a limit in the servo's rollout (``servo_rollout``) of the pick at
+    ``T_grasp`` from ``q0`` and the carry of the keypoint ``carry[0]`` (world, on the table), held as grasped,
+    to ``carry[1]``; -inf if a leg is not reached (or the rollout came nearer than ``floor``)."""
+    T_world_tool, T_world_start = carry
+    q, margin = servo_rollout(JointSpaceController(np.eye(4)), q0, pick_legs(T_grasp, config), config, floor)
+    if margin == -np.inf:
+        return margin
+    tool = JointSpaceController(se3.T_inv(T_grasp) @ T_world_tool)
+    tool.update(q)
+    _, carried = servo_rollout(tool, q, carry_legs(tool.keypoint_in_world(), T_world_start, config), config, floor)
+    return min(margin, carried)
 
 
 def lies(T_world_top: np.ndarray, config: GraspPlanConfig) -> bool:
@@ -119,10 +178,10 @@ def lies(T_world_top: np.ndarray, config: GraspPlanConfig) -> bool:
 
 
 def plan_grasp(T_world_top: np.ndarray, R_world_hand_home: np.ndarray, config: GraspPlanConfig,
-               T_action: np.ndarray | None = None, arm=None) -> np.ndarray:
+               carry: tuple[np.ndarray, np.ndarray] | None = None, q0: np.ndarray | None = None) -> np.ndarray:
     """``lying_grasp`` for an object that lies on its side, else ``top_grasp``."""
     if lies(T_world_top, config):
-        return lying_grasp(T_world_top, R_world_hand_home, config, T_action, arm)
+        return lying_grasp(T_world_top, R_world_hand_home, config, carry, q0)
     return top_grasp(T_world_top, R_world_hand_home, config)
 
 

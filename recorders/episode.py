@@ -29,7 +29,7 @@ from kpam2_data.tasks import task_names
 from kpam2_data.wrench import estimate_wrench_from_joint_torques, wrench_at_keypoint
 from policies.agents import make_agent
 from policies.controller import JointSpaceController
-from policies.planning import lies, plan_grasp
+from policies.planning import lies, lying_grasps, plan_grasp
 from recorders.actuation import make_actuation
 from recorders.pick import PickConfig, PickLog, ReleaseAndRetreat, carry, run_pick
 from sim_dart.objects import Instance
@@ -104,14 +104,35 @@ def check_reachable(config: TrialConfig, instances: list[Instance], draws: int =
     home = hand_at_home()
     for _ in range(draws):
         setup = task.sample(rng, instances, config.split, home, config.category)
-        if setup.picks:  # the grasp as planned, and the object held there
-            plan = PickConfig().plan
-            T_grasp = plan_grasp(setup.grasp_keypoint().T, home[:3, :3], plan, setup.T_action(),
-                                 (JointSpaceController(np.eye(4)), np.array(Q_HOME)))
-            if not lies(setup.grasp_keypoint().T, plan):  # a lying object's grasp is chosen by reach per trial
-                _reach(JointSpaceController(np.eye(4)), T_grasp, config.task, "grasp")
+        if not setup.picks:
+            _reach_start(task, setup, config.task)
+            continue
+        plan, T_top = PickConfig().plan, setup.grasp_keypoint().T
+        if lies(T_top, plan):  # the trial's planner chooses among these by its rollout: one of them must reach
+            _reach_any(task, setup, config.task, lying_grasps(T_top, plan))
+            continue
+        T_grasp = plan_grasp(T_top, home[:3, :3], plan)  # the grasp as planned, and the object held there
+        _reach(JointSpaceController(np.eye(4)), T_grasp, config.task, "grasp")
+        setup.grasped(np.eye(4), T_grasp, np.zeros(2))
+        _reach_start(task, setup, config.task)
+
+
+def _reach_start(task, setup, name: str) -> None:
+    _reach(JointSpaceController(setup.tool_perceived[task.spec.agent_keypoint]), setup.T_world_start, name, "start")
+
+
+def _reach_any(task, setup, name: str, grasps: list[np.ndarray]) -> None:
+    """Some grasp of ``grasps`` the arm reaches and, the object held there, its start pose too."""
+    first = None
+    for T_grasp in grasps:
+        try:
+            _reach(JointSpaceController(np.eye(4)), T_grasp, name, "grasp")
             setup.grasped(np.eye(4), T_grasp, np.zeros(2))
-        _reach(JointSpaceController(setup.tool_perceived[task.spec.agent_keypoint]), setup.T_world_start, config.task, "start")
+            _reach_start(task, setup, name)
+            return
+        except ValueError as err:
+            first = first or err
+    raise first
 
 
 def _reach(controller: JointSpaceController, T_world_target: np.ndarray, task: str, what: str) -> None:

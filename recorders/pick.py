@@ -34,7 +34,7 @@ from kpam2_data import se3
 from kpam2_data.robot import FINGER_JOINTS, Q_HOME
 from kpam2_data.state import AgentOutput, KeypointObservation
 from policies.controller import JointSpaceController
-from policies.planning import GraspPlanConfig, plan_grasp, raised, ramp, reached, servo_twist
+from policies.planning import GraspPlanConfig, carry_legs, pick_legs, plan_grasp, ramp, reached, servo_twist
 from sim_dart.driver import JointVelocityDriver
 from sim_dart.gripper import Gripper
 
@@ -42,7 +42,6 @@ from sim_dart.gripper import Gripper
 @dataclass(frozen=True)
 class PickConfig:
     plan: GraspPlanConfig = GraspPlanConfig()
-    segment_time: float = 6.0  # s: a waypoint not reached by then means the motion is blocked
     close_time: float = 3.0  # s at most for the fingers to close and stall
     stall_speed: float = 0.001  # m/s: both fingers slower than this for stall_time are stalled on the object
     stall_time: float = 1.0  # s: 0.1 and 0.3 s let wide bricks (24-32 mm across, wider than the pads) pivot out on the lift
@@ -120,7 +119,7 @@ class HandMotion:
     def move_to(self, T_target: np.ndarray, speed: float, config: PickConfig) -> bool:
         """Servo the frame onto ``T_target`` at ``speed``; False if it is not there within ``segment_time``."""
         plan, dt = config.plan, self.scene.world.getTimeStep()
-        for step in range(int(round(config.segment_time / dt))):
+        for step in range(int(round(plan.segment_time / dt))):
             if step % self.every == 0:
                 T = self.frame()
                 if reached(T, T_target, plan):
@@ -150,15 +149,14 @@ def run_pick(task, setup, every: int, config: PickConfig = PickConfig(), scene=N
     gripper = scene.gripper = Gripper(scene.robot)
     motion = HandMotion(scene, JointSpaceController(np.eye(4)), every, log)
     plan = replace(config.plan, symmetry=setup.grasp_symmetry)
-    T_grasp = plan_grasp(setup.grasp_keypoint().T, motion.frame()[:3, :3], plan, setup.T_action(),
-                         (JointSpaceController(np.eye(4)), scene.arm_positions()))
+    T_grasp = plan_grasp(setup.grasp_keypoint().T, motion.frame()[:3, :3], plan, setup.carry_poses(), scene.arm_positions())
 
     def result(outcome, T_world_hand_grasp=np.eye(4), T_hand_object=np.eye(4)):
         return PickResult(outcome, scene.arm_positions(), T_world_hand_grasp, T_hand_object, gripper.positions(),
                           scene.time, scene)
 
-    for T, speed, where in ((raised(T_grasp, plan.approach), plan.free_speed, "above the grasp"),
-                            (T_grasp, plan.approach_speed, "to the grasp")):
+    (T_above, free_speed), (_, approach_speed), (T_lift, lift_speed) = pick_legs(T_grasp, plan)
+    for T, speed, where in ((T_above, free_speed, "above the grasp"), (T_grasp, approach_speed, "to the grasp")):
         if not motion.move_to(T, speed, config):
             # the planned motion ran into something (the object where the plan did not expect it) or out of reach
             return result(("kinematic_failure", f"the hand could not move {where} (blocked or out of reach)"))
@@ -175,7 +173,7 @@ def run_pick(task, setup, every: int, config: PickConfig = PickConfig(), scene=N
         gripper.weld_if_pressed(scene.world, scene.hand, scene.tool, weld_force)
     T_world_hand_grasp = motion.frame()
     T_hand_object_closed = se3.T_inv(scene.hand_in_world()) @ scene.tool_in_world()
-    if not motion.move_to(raised(T_grasp, plan.lift), plan.approach_speed, config):
+    if not motion.move_to(T_lift, lift_speed, config):
         return result(("grasp_failed", "the hand could not lift the object"), T_world_hand_grasp)
     motion.hold(config.settle_time)
     outcome = task.judge_grasp(scene, T_hand_object_closed)
@@ -187,12 +185,7 @@ def carry(scene, controller: JointSpaceController, T_world_start: np.ndarray, ev
     """Move the controller's (perceived) tool keypoint up to the transit height, over ``T_world_start`` and
     down onto it; (reason, detail) if a leg is blocked."""
     motion = HandMotion(scene, controller, every, log)
-    plan = config.plan
-    height = max(motion.frame()[2, 3], T_world_start[2, 3] + plan.transit_height)
-    T_here = motion.frame()
-    legs = (se3.make_T(T_here[:3, :3], [*T_here[:2, 3], height]),
-            se3.make_T(T_world_start[:3, :3], [*T_world_start[:2, 3], height]), T_world_start)
-    for T, speed in zip(legs, (plan.approach_speed, plan.free_speed, plan.approach_speed)):
+    for T, speed in carry_legs(motion.frame(), T_world_start, config.plan):
         if not motion.move_to(T, speed, config):
             p = motion.frame()[:3, 3]
             return "kinematic_failure", f"the carry to the start pose stopped at ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m"

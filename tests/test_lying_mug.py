@@ -11,9 +11,10 @@ from kpam2_data.mug import handle_boxes, lying_pose, lying_roll, mug_geometry
 from kpam2_data.robot import Q_HOME, TCP_OFFSET
 from kpam2_data.trial_arrays import load_trial
 from policies.controller import JointSpaceController
-from policies.planning import GraspPlanConfig, limit_margin, lying_grasp, plan_grasp, raised, top_grasp
+from policies.planning import (GraspPlanConfig, lying_grasp, pick_and_carry_margin, pick_legs, plan_grasp, servo_rollout,
+                               top_grasp)
 from recorders.episode import hand_at_home
-from recorders.pick import HandMotion, run_pick
+from recorders.pick import HandMotion, PickConfig, run_pick
 from sim_dart.gripper import finger_wrench
 from sim_dart.objects import load_categories
 from sim_dart.perception import PerceptionConfig
@@ -73,19 +74,15 @@ def test_the_lying_grasp_leans_towards_the_bottom_with_the_fingers_across_the_ax
     assert np.allclose(plan_grasp(T_top, R_home, config), T)
     T_standing = se3.make_T(None, [0.4, -0.3, 0.06])
     assert np.allclose(plan_grasp(T_standing, R_home, config), top_grasp(T_standing, R_home, config))
-    # With the carry's T_action and the arm, the lean and finger order whose waypoints stay off the joints'
-    # limits: here the first lean's order nearest home needs a joint at its limit, the chosen one does not.
+    # With the carry (the bottom on the table, its start) and the arm, the lean and finger order whose pick and
+    # carry, as the servo runs them, stay furthest off the joints' limits: here the first lean's order nearest
+    # home takes a joint within 0.02 rad of its limit, the chosen one stays 0.5 rad off them all.
     T_bottom = lying_pose(g, (0.4, -0.3), -1.5, 1.0)
     T_top = T_bottom @ se3.make_T(None, [0.0, 0.0, g["height"]])
-    T_action = se3.make_T(se3.rot_z(0.3), [0.5, 0.07, 0.036]) @ se3.T_inv(T_bottom)
-    arm = (JointSpaceController(np.eye(4)), np.array(Q_HOME))
-
-    def margin(T):
-        return limit_margin(*arm, [raised(T, config.approach), T, raised(T, config.lift),
-                                   raised(T_action @ T, config.transit_height), T_action @ T])
-
-    assert margin(lying_grasp(T_top, R_home, config)) < 0.01
-    assert margin(lying_grasp(T_top, R_home, config, T_action, arm)) > 0.3
+    carry, q0 = (T_bottom, se3.make_T(se3.rot_z(0.3), [0.5, 0.07, 0.036])), np.array(Q_HOME)
+    assert pick_and_carry_margin(lying_grasp(T_top, R_home, config), q0, carry, config) < 0.02
+    T = lying_grasp(T_top, R_home, config, carry, q0)
+    assert pick_and_carry_margin(T, q0, carry, config) > 0.5
 
 
 def test_a_lying_mug_is_picked_at_its_rim_welded_and_the_wrist_reads_its_weight():
@@ -93,6 +90,11 @@ def test_a_lying_mug_is_picked_at_its_rim_welded_and_the_wrist_reads_its_weight(
     setup = task.sample(np.random.default_rng(11), [ESPRESSO], None, hand_at_home(), "mugs")
     picked = run_pick(task, setup, every=10)
     assert setup.lying and picked.outcome is None
+    # The planner's rollout of the servo on the kinematics alone ends where the servo on the physics did.
+    plan, q_home = PickConfig().plan, np.array(Q_HOME)
+    T_grasp = plan_grasp(setup.grasp_keypoint().T, hand_at_home()[:3, :3], plan, setup.carry_poses(), q_home)
+    q, _ = servo_rollout(JointSpaceController(np.eye(4)), q_home, pick_legs(T_grasp, plan), plan)
+    assert np.abs(q - picked.q_arm).max() < 0.005
     scene = picked.scene
     assert scene.gripper.welded
     HandMotion(scene, JointSpaceController(np.eye(4)), 10).hold(0.3)  # still, in the air

@@ -61,9 +61,9 @@ class Setup:
     def grasp_keypoint(self) -> OrientedKeypoint:
         raise TaskError("this task's object starts in the hand: there is no grasp to plan")
 
-    def T_action(self) -> np.ndarray | None:
-        """kPAM's T_action (world): the perceived agent keypoint's motion from the table to ``T_world_start``,
-        for a grasp planner that checks the arm can hold its grasp at the place; None: not used."""
+    def carry_poses(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The perceived agent keypoint on the table and ``T_world_start`` (world; kPAM's T_action is the motion
+        between them), for a grasp planner that checks the arm can carry its grasp there; None: not used."""
         return None
 
     @property
