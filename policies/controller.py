@@ -9,12 +9,13 @@ Jacobians are LOCAL_WORLD_ALIGNED: the rows give the keypoint's linear and angul
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 import pinocchio as pin
 
 from kpam2_data import se3
-from kpam2_data.robot import ARM_JOINTS, FINGER_JOINTS, FINGER_OPENING, HAND_FRAME, panda_urdf_path
+from kpam2_data.robot import ARM_JOINTS, FINGER_JOINTS, FINGER_OPENING, HAND_FRAME, example_robot_data_share, panda_urdf_path
 
 KEYPOINT_FRAME = "p_peg_end"
 
@@ -41,6 +42,21 @@ def load_arm_model() -> pin.Model:
     model = pin.buildReducedModel(full, lock, q_ref)
     assert tuple(model.names[1:]) == ARM_JOINTS, model.names
     return model
+
+
+@lru_cache(maxsize=1)
+def arm_link_spheres() -> tuple[tuple[str, np.ndarray, float], ...]:
+    """(joint, centre in the joint's frame, radius) of the end spheres of the arm links' collision capsules
+    (panda_link2..7 of the URDF, the shapes the simulator collides too): a capsule's lowest point is one of
+    its spheres'. Link 1 stands on the base (it turns about the vertical only); the hand and the fingers go to
+    the table to grasp."""
+    urdf = str(panda_urdf_path())
+    model = pin.buildModelFromUrdf(urdf)
+    geom = pin.buildGeomFromUrdf(model, urdf, pin.COLLISION, package_dirs=[str(example_robot_data_share())])
+    links = {f"panda_link{k}" for k in range(2, 8)}
+    return tuple((model.names[obj.parentJoint], np.array(obj.placement.translation), float(obj.geometry.radius))
+                 for obj in geom.geometryObjects
+                 if model.frames[obj.parentFrame].name in links and type(obj.geometry).__name__ == "Sphere")
 
 
 class JointSpaceController:
@@ -78,6 +94,12 @@ class JointSpaceController:
 
     def keypoint_jacobian(self) -> np.ndarray:
         return pin.getFrameJacobian(self.model, self.data, self.keypoint_frame, pin.LOCAL_WORLD_ALIGNED)
+
+    def lowest_link_point(self) -> float:
+        """m: the world z of the lowest point of the arm links' collision capsules (``arm_link_spheres``) at the
+        configuration of the last ``update``."""
+        return min(self.data.oMi[self.model.getJointId(joint)].act(centre)[2] - radius
+                   for joint, centre, radius in arm_link_spheres())
 
     def gravity(self, q: np.ndarray) -> np.ndarray:
         return pin.computeGeneralizedGravity(self.model, self.data, q)

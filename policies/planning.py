@@ -70,6 +70,9 @@ class GraspPlanConfig:
     position_tolerance: float = 0.0005  # m: a waypoint is reached within this
     angle_tolerance: float = 0.002  # rad
     segment_time: float = 6.0  # s: a waypoint not reached by then means the motion is blocked
+    # m above the table (world z = 0, where the arm stands) the arm's links stay in the planner's rollout: a
+    # lying mug's grasp whose place took the wrist (link 6) onto the table left the mug 3 mm above its coaster
+    table_clearance: float = 0.01
     servo_period: float = 0.01  # s between the servo's twists (the pick's 100 Hz), also in the planner's rollout
 
     def __post_init__(self):
@@ -88,10 +91,10 @@ def top_grasp(T_world_top: np.ndarray, R_world_hand_home: np.ndarray, config: Gr
 def lying_grasp(T_world_top: np.ndarray, R_world_hand_home: np.ndarray, config: GraspPlanConfig,
                 carry: tuple[np.ndarray, np.ndarray] | None = None, q0: np.ndarray | None = None) -> np.ndarray:
     """T_world_hand of a grasp of a lying object at its top end (module docstring). Of the leans
-    (``lying_tilts_deg``) and the two finger orders, with ``carry`` (the perceived carried keypoint on the table
-    and where the carry puts it, world) and ``q0`` (the arm now) the one whose pick and carry stay furthest
-    from the joints' limits (``pick_and_carry_margin``); without them the first lean's order nearest the home
-    orientation."""
+    (``lying_tilts_deg``) and the two finger orders, with ``carry`` (the perceived carried keypoint on the table,
+    where the carry puts it and where the agent then takes it, world) and ``q0`` (the arm now) the one whose
+    pick, carry and place stay furthest from the joints' limits (``pick_and_carry_margin``); without them the
+    first lean's order nearest the home orientation."""
     grasps = lying_grasps(T_world_top, config)
     if carry is None or q0 is None:
         return min(grasps[:2], key=lambda T: np.linalg.norm(se3.so3_log(T[:3, :3] @ R_world_hand_home.T)))
@@ -138,12 +141,15 @@ def servo_rollout(controller: JointSpaceController, q0: np.ndarray, legs: list[t
     """The pose servo of the controller's frame through ``legs`` (pose, speed), on the kinematics alone: every
     ``servo_period`` the ramped ``servo_twist`` through eq. (2) with the limit weights, integrated. Returns the
     configuration at the end and the nearest (rad) any joint came to a limit; -inf if a leg was not reached
-    within ``segment_time``, and as soon as a joint came nearer than ``floor`` (to skip a worse plan)."""
+    within ``segment_time``, as soon as an arm link came within ``table_clearance`` of the table, or a joint
+    nearer than ``floor`` to a limit (to skip a worse plan)."""
     q, margin, dt = np.asarray(q0, dtype=float).copy(), np.inf, config.servo_period
     for T_target, speed in legs:
         twist = np.zeros(6)
         for _ in range(int(round(config.segment_time / dt))):
             controller.update(q)
+            if controller.lowest_link_point() < config.table_clearance:
+                return q, -np.inf
             T = controller.keypoint_in_world()
             if reached(T, T_target, config):
                 break
@@ -158,18 +164,21 @@ def servo_rollout(controller: JointSpaceController, q0: np.ndarray, legs: list[t
     return q, margin
 
 
-def pick_and_carry_margin(T_grasp: np.ndarray, q0: np.ndarray, carry: tuple[np.ndarray, np.ndarray],
+def pick_and_carry_margin(T_grasp: np.ndarray, q0: np.ndarray, carry: tuple[np.ndarray, np.ndarray, np.ndarray],
                           config: GraspPlanConfig, floor: float = -np.inf) -> float:
     """rad: the nearest any joint comes to a limit in the servo's rollout (``servo_rollout``) of the pick at
-    ``T_grasp`` from ``q0`` and the carry of the keypoint ``carry[0]`` (world, on the table), held as grasped,
-    to ``carry[1]``; -inf if a leg is not reached (or the rollout came nearer than ``floor``)."""
-    T_world_tool, T_world_start = carry
+    ``T_grasp`` from ``q0``, the carry of the keypoint ``carry[0]`` (world, on the table), held as grasped, to
+    ``carry[1]`` and on to ``carry[2]`` (the agent's goal: a grasp whose arm stalled near a limit on the way
+    there left a lying mug 3 mm above its coaster); -inf if a leg is not reached (or the rollout came nearer
+    than ``floor``)."""
+    T_world_tool, T_world_start, T_world_goal = carry
     q, margin = servo_rollout(JointSpaceController(np.eye(4)), q0, pick_legs(T_grasp, config), config, floor)
     if margin == -np.inf:
         return margin
     tool = JointSpaceController(se3.T_inv(T_grasp) @ T_world_tool)
     tool.update(q)
-    _, carried = servo_rollout(tool, q, carry_legs(tool.keypoint_in_world(), T_world_start, config), config, floor)
+    legs = carry_legs(tool.keypoint_in_world(), T_world_start, config) + [(T_world_goal, config.approach_speed)]
+    _, carried = servo_rollout(tool, q, legs, config, floor)
     return min(margin, carried)
 
 

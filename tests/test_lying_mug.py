@@ -79,7 +79,8 @@ def test_the_lying_grasp_leans_towards_the_bottom_with_the_fingers_across_the_ax
     # home takes a joint within 0.02 rad of its limit, the chosen one stays 0.5 rad off them all.
     T_bottom = lying_pose(g, (0.4, -0.3), -1.5, 1.0)
     T_top = T_bottom @ se3.make_T(None, [0.0, 0.0, g["height"]])
-    carry, q0 = (T_bottom, se3.make_T(se3.rot_z(0.3), [0.5, 0.07, 0.036])), np.array(Q_HOME)
+    T_target = se3.make_T(se3.rot_z(0.3), [0.5, 0.07, 0.006])
+    carry, q0 = (T_bottom, se3.make_T(None, [0.0, 0.0, 0.03]) @ T_target, T_target), np.array(Q_HOME)
     assert pick_and_carry_margin(lying_grasp(T_top, R_home, config), q0, carry, config) < 0.02
     T = lying_grasp(T_top, R_home, config, carry, q0)
     assert pick_and_carry_margin(T, q0, carry, config) > 0.5

@@ -61,9 +61,10 @@ class Setup:
     def grasp_keypoint(self) -> OrientedKeypoint:
         raise TaskError("this task's object starts in the hand: there is no grasp to plan")
 
-    def carry_poses(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """The perceived agent keypoint on the table and ``T_world_start`` (world; kPAM's T_action is the motion
-        between them), for a grasp planner that checks the arm can carry its grasp there; None: not used."""
+    def carry_poses(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The perceived agent keypoint on the table, ``T_world_start`` (world; kPAM's T_action is the motion
+        between them) and where the agent is to take it from there (the perceived target), for a grasp planner
+        that checks the arm can carry its grasp all the way; None: not used."""
         return None
 
     @property

@@ -117,8 +117,8 @@ class PlaceSetup(Setup):
     def grasp_keypoint(self) -> OrientedKeypoint:
         return OrientedKeypoint.from_T("p_top", self.perceived("p_top"))
 
-    def carry_poses(self) -> tuple[np.ndarray, np.ndarray]:
-        return self.perceived("p_bottom"), self.T_world_start
+    def carry_poses(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self.perceived("p_bottom"), self.T_world_start, self.target_perceived.T
 
     def detections(self) -> dict[str, np.ndarray]:
         return {**{name: kp.T for name, kp in self.detected.items()}, "p_target": self.target_perceived.T}
