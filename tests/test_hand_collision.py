@@ -44,3 +44,38 @@ def test_a_dressed_hand_collides_through_the_boxes_and_the_pads_alone():
         shapes = [node.getShape() for node in robot.getBodyNode(name).getShapeNodes() if node.hasCollisionAspect()]
         assert all(s.getType() == "BoxShape" for s in shapes)
         assert len(shapes) == len(boxes) + (name != "panda_hand")  # each finger: its boxes and its pad
+
+
+def _links_on_table(q: np.ndarray) -> set[str]:
+    """The arm links DART finds touching the table with the arm at ``q`` (one step of a pick world)."""
+    from sim_dart.objects import load_categories
+    from sim_dart.tasks.place import PlaceConfig, PlaceTask
+    from recorders.episode import hand_at_home
+
+    task = PlaceTask(PlaceConfig(lying_fraction=0.0))
+    setup = task.sample(np.random.default_rng(0), load_categories(None, "place")["mugs"], "train", hand_at_home(), "mugs")
+    scene = task.build_pick(setup, q)
+    scene.world.step()
+    touching = set()
+    for c in scene.world.getLastCollisionResult().getContacts():
+        names = {c.collisionObject1.getShapeFrame().getBodyNodePtr().getName(),
+                 c.collisionObject2.getShapeFrame().getBodyNodePtr().getName()}
+        if "table" in names:
+            touching |= {n for n in names if n.startswith("panda_link")}
+    return touching
+
+
+def test_the_planners_lowest_link_point_is_where_dart_finds_the_arm_on_the_table():
+    """The configuration where a lying mug's place took the wrist (link 6) onto the table (an unseen mug,
+    seed 1100), its shoulder a little back (clear) and a little on (through the table)."""
+    from policies.controller import JointSpaceController
+
+    controller = JointSpaceController(np.eye(4))
+    q_wrist_down = np.array([1.996, 1.637, -1.046, -2.55, 0.615, 2.766, 2.323])
+    heights = []
+    for dq in (-0.1, -0.03, 0.02, 0.1):
+        q = q_wrist_down + np.array([0.0, dq, 0.0, 0.0, 0.0, 0.0, 0.0])
+        controller.update(q)
+        heights.append(controller.lowest_link_point())
+        assert _links_on_table(q) == ({"panda_link6"} if heights[-1] < 0.0 else set())
+    assert heights[0] > 0.005 and heights[-1] < -0.003  # both sides of the table are tried
