@@ -18,7 +18,7 @@ from recorders.pick import HandMotion, PickConfig, run_pick
 from sim_dart.gripper import finger_wrench
 from sim_dart.objects import load_categories
 from sim_dart.perception import PerceptionConfig
-from sim_dart.tasks.place import PlaceConfig, PlaceTask, make_mug_body
+from sim_dart.tasks.place import PlaceConfig, PlaceTask
 
 MUGS = load_categories(None, "place")["mugs"]
 ESPRESSO = next(i for i in MUGS if i.instance_id == "espresso")  # its handle ends 12.5 mm from the rim
