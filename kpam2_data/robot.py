@@ -6,6 +6,10 @@ from __future__ import annotations
 from functools import lru_cache
 from pathlib import Path
 
+import numpy as np
+
+from kpam2_data import se3
+
 ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
 FINGER_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")
 HAND_FRAME = "panda_hand"
@@ -29,6 +33,13 @@ HAND_BOXES = (((-0.0316, 0.0316), (-0.104, 0.104), (-0.026, 0.020)),
 FINGER_BOXES = (((-0.0105, 0.0105), (0.0025, 0.0264), (0.0, 0.019)),
                 ((-0.0105, 0.0105), (0.008, 0.025), (0.019, 0.036)),
                 ((-0.0087, 0.0087), (0.0005, 0.016), (0.036, 0.054)))
+
+
+def link_boxes(boxes, y_sign: float = 1.0) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(size, T_link_box) of each of ``HAND_BOXES`` or ``FINGER_BOXES``, mirrored in y for ``y_sign`` -1 (the
+    right finger)."""
+    return [(np.array([x1 - x0, y1 - y0, z1 - z0]), se3.make_T(None, [(x0 + x1) / 2, y_sign * (y0 + y1) / 2, (z0 + z1) / 2]))
+            for (x0, x1), (y0, y1), (z0, z1) in boxes]
 
 
 @lru_cache(maxsize=1)

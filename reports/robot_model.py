@@ -13,7 +13,7 @@ import numpy as np
 import pinocchio as pin
 
 from kpam2_data.robot import (ARM_JOINTS, FINGER_BOXES, FINGER_JOINTS, FINGER_OPENING, HAND_BOXES, example_robot_data_share,
-                              panda_urdf_path)
+                              link_boxes, panda_urdf_path)
 
 
 @dataclass(frozen=True)
@@ -47,9 +47,7 @@ def _primitive(geometry) -> tuple[str, tuple[float, ...]] | None:
 
 
 def _boxes(boxes, y_sign: float) -> list[Primitive]:
-    return [Primitive("box", ((x1 - x0) / 2, (y1 - y0) / 2, (z1 - z0) / 2),
-                      np.array([[1.0, 0, 0, (x0 + x1) / 2], [0, 1.0, 0, y_sign * (y0 + y1) / 2], [0, 0, 1.0, (z0 + z1) / 2], [0, 0, 0, 1.0]]))
-            for (x0, x1), (y0, y1), (z0, z1) in boxes]
+    return [Primitive("box", tuple(float(s) for s in size / 2), T) for size, T in link_boxes(boxes, y_sign)]
 
 
 @lru_cache(maxsize=2)

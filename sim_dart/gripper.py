@@ -38,7 +38,7 @@ import dartpy as dart
 import numpy as np
 
 from kpam2_data import se3
-from kpam2_data.robot import FINGER_BOXES, FINGER_JOINTS, HAND_BOXES, TCP_OFFSET
+from kpam2_data.robot import FINGER_BOXES, FINGER_JOINTS, HAND_BOXES, TCP_OFFSET, link_boxes
 from sim_dart.scene import add_shape
 
 FINGER_BODIES = ("panda_leftfinger", "panda_rightfinger")
@@ -72,12 +72,6 @@ def pad_centre_height(config: GripperConfig = GripperConfig()) -> float:
     return TCP_OFFSET - config.pad_size[2] / 2
 
 
-def _boxes(body: dart.dynamics.BodyNode, boxes, y_sign: float, friction: float) -> None:
-    for (x0, x1), (y0, y1), (z0, z1) in boxes:
-        centre = [(x0 + x1) / 2, y_sign * (y0 + y1) / 2, (z0 + z1) / 2]
-        add_shape(body, dart.dynamics.BoxShape(np.array([x1 - x0, y1 - y0, z1 - z0])), se3.make_T(None, centre), friction)
-
-
 def dress_hand(robot: dart.dynamics.Skeleton, config: GripperConfig) -> None:
     """The hand's and the fingers' collision as ``HAND_BOXES`` and ``FINGER_BOXES`` in place of the URDF's
     capsules, and the pads (``add_finger_pads``)."""
@@ -87,7 +81,8 @@ def dress_hand(robot: dart.dynamics.Skeleton, config: GripperConfig) -> None:
         for node in body.getShapeNodes():
             if node.hasCollisionAspect():
                 node.removeCollisionAspect()
-        _boxes(body, boxes, y_sign, config.body_friction)
+        for size, T in link_boxes(boxes, y_sign):
+            add_shape(body, dart.dynamics.BoxShape(size), T, config.body_friction)
     add_finger_pads(robot, config)
 
 
