@@ -168,7 +168,7 @@ def run_pick(task, setup, every: int, config: PickConfig = PickConfig(), scene=N
         still = 0 if max(abs(j.getVelocity(0)) for j in gripper.joints) >= config.stall_speed else still + 1
         if still * dt >= config.stall_time:
             break
-    weld_force = task.grasp_weld_force(setup)
+    weld_force = task.grasp_weld_force()
     if weld_force is not None:
         gripper.weld_if_pressed(scene.world, scene.hand, scene.tool, weld_force)
     T_world_hand_grasp = motion.frame()

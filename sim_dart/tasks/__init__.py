@@ -115,7 +115,7 @@ class SimTask:
     def build_pick(self, setup: Setup, q_arm: np.ndarray):
         raise TaskError(f"task '{self.name}' does not pick its object up")
 
-    def grasp_weld_force(self, setup: Setup) -> float | None:
+    def grasp_weld_force(self) -> float | None:
         """N each finger must press the object with, once the fingers stalled on it, for the pick to weld it in
         the hand (``Gripper.weld_if_pressed``); None: it is held by friction alone."""
         return None

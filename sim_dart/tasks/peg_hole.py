@@ -322,7 +322,7 @@ class PegHoleTask(SimTask):
                                        setup.T_world_peg_table, {"fixture": lambda: build_fixture(setup.instance, setup.T_world_hole)},
                                        "kpam2_pick", self._detector(setup), lambda robot: dress_hand(robot, GripperConfig()))
 
-    def grasp_weld_force(self, setup: PegHoleSetup) -> float | None:
+    def grasp_weld_force(self) -> float | None:
         return self.config.grasp_min_force if self.config.weld_grasp else None
 
     def judge_grasp(self, scene: Scene, T_hand_peg_closed: np.ndarray) -> tuple[str, str] | None:

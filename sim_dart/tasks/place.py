@@ -264,7 +264,7 @@ class PlaceTask(SimTask):
         return np.concatenate([capture_towards(scene.world, where, c.camera_offset, c.camera(), rng)
                                for where in (mug, setup.target_perceived.position)])
 
-    def grasp_weld_force(self, setup: PlaceSetup) -> float | None:
+    def grasp_weld_force(self) -> float | None:
         return self.config.grasp_min_force if self.config.weld_grasp else None
 
     def held_scene(self, pick_scene: Scene, setup: PlaceSetup) -> Scene:
