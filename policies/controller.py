@@ -45,16 +45,17 @@ def load_arm_model() -> pin.Model:
 
 
 @lru_cache(maxsize=1)
-def arm_link_spheres() -> tuple[tuple[str, np.ndarray, float], ...]:
-    """(joint, centre in the joint's frame, radius) of the end spheres of the arm links' collision capsules
-    (panda_link2..7 of the URDF, the shapes the simulator collides too): a capsule's lowest point is one of
-    its spheres'. Link 1 stands on the base (it turns about the vertical only); the hand and the fingers go to
-    the table to grasp."""
+def arm_link_spheres() -> tuple[tuple[int, np.ndarray, float], ...]:
+    """(joint id in ``load_arm_model``'s model, centre in the joint's frame, radius) of the end spheres of the
+    arm links' collision capsules (panda_link2..7 of the URDF, the shapes the simulator collides too): a
+    capsule's lowest point is one of its spheres'. Link 1 stands on the base (it turns about the vertical
+    only); the hand and the fingers go to the table to grasp."""
     urdf = str(panda_urdf_path())
     model = pin.buildModelFromUrdf(urdf)
     geom = pin.buildGeomFromUrdf(model, urdf, pin.COLLISION, package_dirs=[str(example_robot_data_share())])
     links = {f"panda_link{k}" for k in range(2, 8)}
-    return tuple((model.names[obj.parentJoint], np.array(obj.placement.translation), float(obj.geometry.radius))
+    # the arm model's joints are ARM_JOINTS in order from id 1 (load_arm_model asserts it)
+    return tuple((1 + ARM_JOINTS.index(model.names[obj.parentJoint]), np.array(obj.placement.translation), float(obj.geometry.radius))
                  for obj in geom.geometryObjects
                  if model.frames[obj.parentFrame].name in links and type(obj.geometry).__name__ == "Sphere")
 
@@ -97,9 +98,8 @@ class JointSpaceController:
 
     def lowest_link_point(self) -> float:
         """m: the world z of the lowest point of the arm links' collision capsules (``arm_link_spheres``) at the
-        configuration of the last ``update``."""
-        return min(self.data.oMi[self.model.getJointId(joint)].act(centre)[2] - radius
-                   for joint, centre, radius in arm_link_spheres())
+        configuration of the last ``update`` (the planner's rollout asks every step)."""
+        return min(self.data.oMi[joint].act(centre)[2] - radius for joint, centre, radius in arm_link_spheres())
 
     def gravity(self, q: np.ndarray) -> np.ndarray:
         return pin.computeGeneralizedGravity(self.model, self.data, q)
