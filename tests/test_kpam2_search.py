@@ -27,14 +27,15 @@ def _obs(t: float, p: np.ndarray, R: np.ndarray, fz: float = PRESS, wrench=None)
 
 
 def _searching_agent(p0: np.ndarray):
-    """A kpam2 agent past its two measurements (lowest point 6 mm along d, end centre at the keypoint),
-    its filters settled on the pressing force."""
+    """A kpam2 agent past its two measurements (lowest point 6 mm along d, end centre at the keypoint) and
+    its flush (upright as perceived), its filters settled on the pressing force."""
     agent = make_agent("kpam2")
     agent.reset(_obs(0.0, p0, agent.R_tilt))
     agent.r_contact = 0.006 * agent.d
     agent.r_back = -0.006 * agent.d
     agent.c_tip = np.zeros(3)
-    agent.z_contact = 0.0
+    agent.z_contact = agent.z_contact_back = 0.0
+    agent.flushed = True
     agent.f_filtered = np.array([0.0, 0.0, PRESS, 0.0, 0.0, 0.0])
     return agent
 
@@ -162,7 +163,8 @@ def test_each_tilt_slows_its_touch_near_its_own_last_touch_height():
     agent.R_search = agent.R_tilt_back
     agent._goto("touch", _obs(0.0, p, agent.R_tilt_back, fz=0.0))
     assert agent.act(_obs(0.01, p, agent.R_tilt_back, fz=0.0)).twist[2] == pytest.approx(-c.touch_slow_speed)
-    agent.r_back = -0.006 * agent.d  # past both: a slide's touch, 2.5 mm above the last forward touch
+    agent.r_back = -0.006 * agent.d  # past both and the flush: a slide's touch, 2.5 mm above the last forward touch
+    agent.flushed = True
     agent.R_search = agent.R_tilt
     assert agent.act(_obs(0.02, p, agent.R_tilt, fz=0.0)).twist[2] == pytest.approx(-c.touch_speed)
     p[2] = 0.001
@@ -316,3 +318,77 @@ def test_a_fast_insertion_slows_where_a_peg_off_the_axis_would_reach_the_far_wal
     assert all(vz == pytest.approx(-c.insert_fast_speed) for depth, vz in descent if depth < reach)
     assert all(vz == pytest.approx(-c.insert_deep_speed) for depth, vz in descent if depth > reach + c.insert_deep_ramp)
     assert all(-c.insert_fast_speed - 1e-9 <= vz <= -c.insert_deep_speed + 1e-9 for _, vz in descent)  # never held up
+
+
+def test_the_flush_lays_the_end_flat_and_takes_that_pose_as_upright():
+    """The grasp's tilt (a picked peg's 1-2 degrees) is invisible to the tracked keypoint. Pressed on the top,
+    the end's edge turns it with F x half its width until it lies flat; where it does, the peg stands square to
+    the top, and the search tilts about that pose. Scripted: the end lies flat at R_flat, a restoring edge
+    torque about the end's centre whenever the keypoint is turned off it."""
+    agent = make_agent("kpam2")
+    c = agent.config
+    R_flat = se3.so3_exp([0.02, -0.012, 0.0])  # 1.3 degrees off the perceived axis
+    p = np.array([0.06, 0.0, 0.0])
+    agent.reset(_obs(0.0, p, np.eye(3), fz=0.0))
+    agent.r_contact, agent.r_back, agent.c_tip = 0.008 * agent.d, -0.008 * agent.d, np.zeros(3)
+    agent.z_contact = agent.z_contact_back = 0.0012  # tilted touches: the lowest points 1.1 mm below the centre
+    assert agent._upright_touch_z() == pytest.approx(0.0012 - 0.008 * np.sin(np.deg2rad(c.tilt_deg)))
+    agent.R_search = agent.R_up
+    agent._goto("touch", _obs(0.0, p, np.eye(3), fz=0.0))
+    p[2] = 0.004  # the approach's end, 2.8 mm over the upright touch height: fast down, then slow
+    assert agent.act(_obs(0.01, p, np.eye(3), fz=0.0)).twist[2] == pytest.approx(-c.touch_speed)
+    p[2] = 0.0012
+    assert agent.act(_obs(0.02, p, np.eye(3), fz=0.0)).twist[2] == pytest.approx(-c.touch_slow_speed)
+    agent.f_filtered = np.array([0.0, 0.0, c.measure_force, 0.0, 0.0, 0.0])
+    R, t = np.eye(3), 0.03
+    agent.act(_obs(t, p, R, fz=c.measure_force))
+    assert agent.phase == "flush"
+    while agent.phase == "flush":
+        e = se3.so3_log(R @ R_flat.T)[:2]
+        torque = -c.measure_force * 0.008 * np.tanh(np.linalg.norm(e) / 1e-3) * e / max(np.linalg.norm(e), 1e-12)
+        t += DT
+        out = agent.act(_obs(t, p, R, wrench=[0.0, 0.0, c.measure_force, *torque, 0.0]))
+        R = se3.so3_exp(out.twist[3:] * DT) @ R
+    assert agent.phase == "approach" and agent.flushed
+    assert np.degrees(np.linalg.norm(se3.so3_log(agent.R_up @ R_flat.T))) < 0.05
+    np.testing.assert_allclose(agent.R_tilt, se3.so3_exp(agent.u * np.deg2rad(c.tilt_deg)) @ agent.R_up)
+    assert agent.R_search is agent.R_tilt
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_the_lock_turns_the_yaw_with_the_walls_yaw_torque(sign):
+    """A square edge wedged on the rim of the wall its corner slides along pushes back with a yaw torque of a few
+    hundredths of a N m: the lock (and the straightening after it) turn the held yaw on with it, up to
+    insert_align_max_deg, instead of yielding like a spring to a third of a degree."""
+    p = np.array([0.0, 0.0, -0.001])
+    agent = _searching_agent(p)
+    c = agent.config
+    agent.lock_start, agent.lock_low_z, agent.wall_yaw = p[:2].copy(), np.inf, 0.0
+    agent._goto("lock", _obs(0.0, p, agent.R_tilt))
+    f_corner = agent._corner_force()
+    R, yaws = agent.R_tilt.copy(), []
+    for k in range(100):  # 1 s: 0.03 N m turns it 1 degree within 0.3 s
+        out = agent.act(_obs(k * DT, p, R, wrench=[*f_corner, 0.0, 0.0, sign * 0.03]))
+        R = se3.so3_exp(out.twist[3:] * DT) @ R
+        yaws.append(agent.wall_yaw)
+    assert agent.phase in ("lock", "straighten")
+    assert sign * yaws[10] > 0.0 and abs(yaws[-1]) == pytest.approx(np.deg2rad(c.insert_align_max_deg))
+    turned = se3.so3_log(R @ agent.R_tilt.T)[2]
+    assert sign * turned > np.deg2rad(0.8)
+
+
+def test_the_lock_keeps_its_yaw_when_the_lowest_corner_alone_explains_the_torque():
+    """A USB plug's corner pushed into the port's corner: the push along d does not pass through the plug's
+    centre, so its corner reads a yaw torque about it, but none about the corner itself. Turned on with the
+    former, plugs entered their ports a degree off."""
+    p = np.array([0.0, 0.0, -0.001])
+    agent = _searching_agent(p)
+    agent.r_contact = np.array([-0.006, -0.00225, 0.0])  # a 12 x 4.5 mm plug's corner, off the line along d
+    agent.lock_start, agent.lock_low_z, agent.wall_yaw = p[:2].copy(), np.inf, 0.0
+    agent._goto("lock", _obs(0.0, p, agent.R_tilt))
+    f = agent._corner_force()
+    torque = np.cross(agent.r_contact, f)
+    assert abs(torque[2]) > 0.01
+    for k in range(100):
+        agent.act(_obs(k * DT, p, agent.R_tilt, wrench=[*f, *torque]))
+    assert abs(agent.wall_yaw) < np.deg2rad(0.05)

@@ -26,7 +26,7 @@ N_STEPS = 2500  # 25 s: the search measures twice and descends slowly near the s
 HALF_HOLE = 0.0101
 CORNERS = [np.array([sx * 0.01, sy * 0.01, 0.0]) for sx in (1, -1) for sy in (1, -1)]
 STIFFNESS, FRICTION, VISCOUS, DEPTH = 10000.0, 0.3, 200.0, 0.02  # N/m: a softer top lets a corner pushed sideways rise like one on a chamfer
-ALL_PHASES = {"approach", "touch", "measure", "slide", "sink", "lock", "straighten", "insert"}
+ALL_PHASES = {"approach", "touch", "measure", "flush", "slide", "sink", "lock", "straighten", "insert"}
 
 
 def contact_wrench_world(T_wh, T_wp, twist_w, in_hole):
@@ -124,9 +124,9 @@ def test_the_sequence_exercises_every_phase(recorded):
     sequence, twists, phases, _ = recorded
     order = [p for p, _ in itertools.groupby(phases)]
     assert set(order) == ALL_PHASES, order
-    # the lowest point measured tilted one way, then the other (the tip centre), then the search
-    assert order[:13] == ["approach", "touch", "measure"] * 2 + ["approach", "touch", "slide", "sink", "lock",
-                                                                 "straighten", "insert"], order
+    # the lowest point measured tilted one way, then the other (the tip centre), the end laid flat, then the search
+    assert order[:16] == ["approach", "touch", "measure"] * 2 + ["approach", "touch", "flush", "approach", "touch", "slide",
+                                                                 "sink", "lock", "straighten", "insert"], order
     assert max(np.linalg.norm(w[:3]) for _, _, w in sequence) > 3.0  # real contact forces in the run
     assert np.ptp(twists, axis=0).min() > 1e-4  # every twist component moves
 

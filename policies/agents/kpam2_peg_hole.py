@@ -17,6 +17,10 @@ Strategy, each step a phase:
    way (-d) and measure again: the end of a peg is centrally symmetric, so the two lowest points lie
    symmetric about its centre, and every compliance from then on acts about that centre instead of
    about the keypoint, which is off by the perception error.
+   ``flush``: lift, turn upright as perceived and press the end on the top, its tilt turning with the contact
+   torque about that centre until the end lies flat. That pose stands the peg square to the top, the hole's
+   axis, and is "upright" from then on: it absorbs the grasp's tilt, which the tracked keypoint cannot see,
+   and the hole detection's.
 4. ``slide``: drag the peg along -d through the believed centre, pressing lightly, the lowest point
    trailing (pushed ahead, a tilted peg wedges under friction). When the lowest point crosses into the
    opening the peg dips (a drop within a short window, so a slow drift of the tracked keypoint is no
@@ -30,7 +34,8 @@ Strategy, each step a phase:
    the opening's edge pushed the peg while it sank (towards the middle), then the other, while the peg sinks
    deeper; lock at the deepest step.
    ``lock``: push back along +d and down under force control: the lowest point, now below the rim,
-   settles into the hole's corner (or against a round wall). If it rises instead, it is riding up a
+   settles into the hole's corner (or against a round wall), the yaw turning with the contact's yaw torque
+   so that an edge sliding along a wall lies flat on it. If it rises instead, it is riding up a
    chamfer: from then on the push is as hard down as sideways (45 degrees), which no friction lets
    ride up a 45-degree chamfer; settled means the walls push back as asked. Pushed
    5 mm along the surface without going down, it was not the hole: ``approach`` the next line; unless the
@@ -76,6 +81,9 @@ class Kpam2Config:
     # 1/s: moves in free space above the fixture. At position_gain (4/s) a trial spent 6.8 s of its 26 s in
     # approaches, most of it in the exponential tail of each.
     approach_gain: float = 8.0
+    # 1/s, the approaches' turn: to upright for the flush and back to the tilt after it, 8 degrees each, which at
+    # rotation_gain took 0.9 s each of hovering.
+    approach_rotation_gain: float = 6.0
     # m/s, approaches only: they run in free space above the fixture, every other phase can touch and is held
     # to max_speed. At max_speed a successful trial spent about 5.8 s in its three approaches; this saves 1.4 s.
     approach_max_speed: float = 0.06
@@ -192,6 +200,10 @@ class Kpam2Config:
     rot_compliance: float = 0.15  # rad per N m of contact torque, in contact with the hole
     insert_align_rate: float = 0.5  # rad/s per N m: the insertion's held yaw turns with the contact's yaw torque
     insert_align_max_deg: float = 1.0  # the most it turns from where the insertion began (perception: 0.3 deg)
+    # rad/s per N m: the yaw's turn against the hole's walls (lock, straighten; ``_wall_yaw``), up to
+    # insert_align_max_deg. At insert_align_rate a square peg 0.7 degrees off turned 0.4 of them in the 2 s of its
+    # lock, and its edge, still wedged on the wall's rim, held it 5 mm short of the hole's corner.
+    wall_align_rate: float = 2.0
     insert_dither: float = 0.0001  # m: radius of the small circle the lateral anchor runs while inserting
     insert_dither_hz: float = 2.0
     # A peg stuck on the rim stands within a millimetre or two of the bore: search that line again from
@@ -212,6 +224,18 @@ class Kpam2Config:
     filter_time: float = 0.03  # s, low-pass on the wrench before any threshold
     measure_time: float = 0.8  # s: wrist force noise (0.1 N at ~0.15 m) is ~0.015 N m at the keypoint per reading
     measure_force: float = 5.0  # N pressed while measuring where the contact is
+    # After the measures the peg's end is pressed on the fixture's top, upright as perceived, its tilt yielding to
+    # the contact torque about the end's centre until the end lies flat: the peg then stands square to the top,
+    # the hole's axis, and that pose is "upright" from then on. It absorbs the tilt of the grasp, which tracking
+    # through the kinematics cannot see (a picked peg tilts 0.05-2 degrees in the fingers as they close), and of
+    # the hole's detection (0.3 degrees). Picked dev pegs (24-34 mm, none in the objects file, seed 2100) that
+    # began their insertion 1.0-1.9 degrees off the hole's axis wedged at 62-81 N (5 of 40); flushed, every
+    # insertion began within 0.4 degrees and none wedged.
+    flush_rate: float = 1.5  # rad/s per N m of tilt torque: an end on its edge reads F x half its width
+    flush_max_rot_speed: float = 0.1  # rad/s
+    flush_time: float = 0.8  # s pressed (a printed peg 1.3 degrees off lay flat within 0.1 s of touching)
+    flush_average_time: float = 0.4  # s at its end over which the flat pose is averaged
+    flush_max_deg: float = 5.0  # the most "upright" may differ from the perceived axis
     switch_period: float = 0.5  # s: closed-loop, then feed-forward for feedforward_time
     feedforward_time: float = 0.1  # s
     feedforward_speed: float = 0.004  # m/s down: the push that frees a peg standing on the bore's edge
@@ -232,8 +256,7 @@ class Kpam2Agent:
         self.d = np.array([np.cos(a), np.sin(a), 0.0])  # lowest-point direction
         self.n = np.array([-self.d[1], self.d[0], 0.0])  # across the search lines
         self.u = np.cross([0.0, 0.0, 1.0], self.d)  # tilt axis: rotating +tilt about it lowers the d side
-        self.R_tilt = se3.so3_exp(self.u * np.deg2rad(config.tilt_deg))
-        self.R_tilt_back = se3.so3_exp(-self.u * np.deg2rad(config.tilt_deg))  # lowest point on the -d side
+        self._set_upright(np.eye(3))  # as perceived, until the flush
 
     # --- interface --------------------------------------------------------------------------------
     def reset(self, obs: KeypointObservation) -> None:
@@ -244,7 +267,8 @@ class Kpam2Agent:
         self.r_contact = None  # lowest point relative to p_peg_end (nominal axes)
         self.r_back = None  # the lowest point with the peg tilted the other way (nominal axes)
         self.c_tip = np.zeros(3)  # centre of the peg's end relative to p_peg_end, in the keypoint frame
-        self.R_search = self.R_tilt
+        self._set_upright(np.eye(3))
+        self.flushed = False
         self.R_hold = np.eye(3)
         self.R_insert0 = np.eye(3)
         self.z_contact = None  # keypoint height at the last touch tilted towards +d (the search's tilt)
@@ -258,6 +282,7 @@ class Kpam2Agent:
         self.hopping = False
         self.hop_target = None
         self.lock_anchor = None
+        self.wall_yaw = 0.0  # rad, turned with the contact's yaw torque against the hole's walls (lock, straighten)
         self.lock_start = None
         self.dip_surface_z = 0.0
         self.line_override = None  # the start of a retried line, instead of line pass_index
@@ -318,13 +343,22 @@ class Kpam2Agent:
         self.retried = True
         self._goto("approach", obs)
 
+    def _set_upright(self, R_up: np.ndarray) -> None:
+        """The keypoint's rotation (nominal axes) at which the peg stands square to the fixture's top, and
+        the search's tilts about it."""
+        tilt = np.deg2rad(self.config.tilt_deg)
+        self.R_up = R_up
+        self.R_tilt = se3.so3_exp(self.u * tilt) @ R_up
+        self.R_tilt_back = se3.so3_exp(-self.u * tilt) @ R_up  # lowest point on the -d side
+        self.R_search = self.R_tilt
+
     def _elapsed(self, obs) -> float:
         return obs.t - self.phase_start
 
-    def _servo(self, obs, p_target, R_target, gain: float | None = None) -> np.ndarray:
+    def _servo(self, obs, p_target, R_target, gain: float | None = None, rotation_gain: float | None = None) -> np.ndarray:
         c = self.config
         v = (gain or c.position_gain) * (p_target - obs["p_peg_end"].position)
-        w = c.rotation_gain * se3.so3_log(R_target @ obs["p_peg_end"].rotation.T)
+        w = (rotation_gain or c.rotation_gain) * se3.so3_log(R_target @ obs["p_peg_end"].rotation.T)
         return np.concatenate([v, w])
 
     def _lowest_point(self, obs) -> np.ndarray:
@@ -363,12 +397,14 @@ class Kpam2Agent:
     # --- phases -----------------------------------------------------------------------------------
     def _approach(self, obs):
         c = self.config
-        if self.r_back is None:
+        if self.r_back is None or not self.flushed:
             target = c.touch_distance * self.d
         else:
             target = self._line_start() - self.r_contact
-        target = target + np.array([0.0, 0.0, c.approach_height if self.z_contact is None else self.z_contact + c.reapproach_height])
-        twist = self._servo(obs, target, self.R_search, c.approach_gain)
+        # Off the surface where the last touch was, before turning (upright from the second measure).
+        z_last = self.z_contact_back if self.r_back is not None and not self.flushed else self.z_contact
+        target = target + np.array([0.0, 0.0, c.approach_height if z_last is None else z_last + c.reapproach_height])
+        twist = self._servo(obs, target, self.R_search, c.approach_gain, c.approach_rotation_gain)
         if obs["p_peg_end"].position[2] < target[2] - 0.001:
             # Off the surface first: dragged sideways at speed, the lowest point struck edges, and a plug
             # turned towards the tilt while its end was still in the port's mouth levered on it (67 N).
@@ -376,9 +412,17 @@ class Kpam2Agent:
             twist[3:] = 0.0
         # Close (0.3 mm: the servo then moves at about 2 mm/s), or the touch starts with the approach's
         # speed and lands at 10 mm/s whatever it commands.
-        if np.linalg.norm(target - obs["p_peg_end"].position) < c.approach_tolerance and np.linalg.norm(twist[3:]) < c.rotation_gain * 0.01:
+        if np.linalg.norm(target - obs["p_peg_end"].position) < c.approach_tolerance and np.linalg.norm(twist[3:]) < c.approach_rotation_gain * 0.01:
             self._goto("touch", obs)
         return twist
+
+    def _upright_touch_z(self) -> float:
+        """Where the keypoint will be when the upright end touches where the tilted ones did: the mean of the
+        two tilted touches less the drop of their lowest points, half the end's width along d times the sine of
+        the tilt. In the mean both the keypoint's offset from the end's centre and the grasp's own tilt cancel
+        to first order."""
+        half = abs(float((self.r_contact - self.r_back) @ self.d)) / 2.0
+        return (self.z_contact + self.z_contact_back) / 2.0 - half * np.sin(np.deg2rad(self.config.tilt_deg))
 
     def _touch(self, obs):
         c = self.config
@@ -387,11 +431,14 @@ class Kpam2Agent:
         # the opposite one, and the keypoint, off the end's centre by its perception error, lands up to
         # 2 e sin(tilt) higher or lower (1.3 mm lower read as 60-76 N landings at the slide's first touch).
         back = self.r_contact is not None and self.r_back is None
-        z_last = self.z_contact_back if back else self.z_contact
+        flush = self.r_back is not None and not self.flushed
+        z_last = self._upright_touch_z() if flush else self.z_contact_back if back else self.z_contact
         # A first touch (either tilt) descends slowly all the way from its approach.
         slow_below = z_last + c.slow_above if z_last is not None else np.inf
         twist[2] = -(c.touch_slow_speed if obs["p_peg_end"].position[2] < slow_below else c.touch_speed)
-        if self.f_filtered[2] > c.touch_force:
+        if self.f_filtered[2] > c.touch_force and flush:
+            self._goto("flush", obs)
+        elif self.f_filtered[2] > c.touch_force:
             if back:
                 self.z_contact_back = float(obs["p_peg_end"].position[2])
             elif not self.hopping:
@@ -422,7 +469,25 @@ class Kpam2Agent:
             else:
                 self.r_back = r
                 self.c_tip = (self.r_contact + self.r_back) / 2.0  # upright: nominal axes = keypoint axes
-                self.R_search = self.R_tilt
+                self.R_search = self.R_up
+            self._goto("approach", obs)
+        return twist
+
+    def _flush(self, obs):
+        """Press the end on the fixture's top, sideways free, its tilt turning with the contact torque about
+        the end's centre: on an edge that torque is the press times half the end's width, and it vanishes
+        once the end lies flat. The mean rotation of the last ``flush_average_time`` is upright."""
+        c = self.config
+        twist = self._servo(obs, obs["p_peg_end"].position, self.R_up)  # holds the yaw
+        twist[:2] = c.admittance * self.f_filtered[:2]
+        twist[2] = self._press_z(c.measure_force)
+        twist[3:5] = _clip_norm(c.flush_rate * self._tip_wrench(obs)[3:5], c.flush_max_rot_speed)
+        if self._elapsed(obs) > c.flush_time - c.flush_average_time:
+            self.samples.append(se3.so3_log(obs["p_peg_end"].rotation))
+        if self._elapsed(obs) > c.flush_time:
+            w = np.mean(self.samples, axis=0) * [1.0, 1.0, 0.0]
+            self._set_upright(se3.so3_exp(_clip_norm(w, np.deg2rad(c.flush_max_deg))))
+            self.flushed = True
             self._goto("approach", obs)
         return twist
 
@@ -448,7 +513,7 @@ class Kpam2Agent:
             # Dipped into the opening, or (a narrow one) caught its far edge and tipped up over it.
             self.lock_start = obs["p_peg_end"].position[:2].copy()
             self.dip_surface_z = z + c.dip_depth if dipped else -np.inf
-            self.lock_low_z, self.on_chamfer = np.inf, False
+            self.lock_low_z, self.on_chamfer, self.wall_yaw = np.inf, False, 0.0
             self._goto("sink", obs)
         elif resisting > c.stall_force and self._elapsed(obs) > 0.2:
             # Caught on the surface itself (an edge in the fixture's top, debris): hop over it.
@@ -560,9 +625,24 @@ class Kpam2Agent:
             self._next_pass(obs)
         return True
 
+    def _wall_yaw(self, obs) -> np.ndarray:
+        """The yaw turned on, while the corner is pushed along a wall into the hole's corner and straightened
+        there, with the yaw torque about the lowest point: what its own contact does not explain. A square peg
+        yawed towards the wall its corner slides along wedges its edge on that wall's rim and stops short of
+        the corner, its far side on the top (dev squares 0.5-0.7 degrees off: on the rim three times in a row, a
+        spring yielding a third of a degree); the edge's push on the rim turns it flat on the wall. About the
+        end's centre instead, a rectangle's corner alone reads a torque (the push along d does not pass through
+        its centre), and USB plugs were turned a degree off in their ports."""
+        c = self.config
+        f = self.f_filtered
+        torque = float(f[5] - se3.cross(self.r_contact, f[:3])[2])
+        yaw = self.wall_yaw + c.wall_align_rate * torque / self.rate_hz
+        self.wall_yaw = float(np.clip(yaw, -np.deg2rad(c.insert_align_max_deg), np.deg2rad(c.insert_align_max_deg)))
+        return se3.so3_exp(np.array([0.0, 0.0, self.wall_yaw]))
+
     def _lock(self, obs):
         c = self.config
-        twist = self._compliant_servo(obs, self.R_tilt)
+        twist = self._compliant_servo(obs, self._wall_yaw(obs) @ self.R_tilt)
         twist[:3] = self._corner_push(obs)
         z = float(obs["p_peg_end"].position[2])
         self.lock_low_z = min(self.lock_low_z, z)
@@ -585,7 +665,7 @@ class Kpam2Agent:
     def _straighten(self, obs):
         c = self.config
         self.tilt = max(0.0, np.deg2rad(c.tilt_deg) - np.deg2rad(c.straighten_rate_deg) * self._elapsed(obs))
-        R_target = se3.so3_exp(self.u * self.tilt)
+        R_target = self._wall_yaw(obs) @ se3.so3_exp(self.u * self.tilt) @ self.R_up
         twist = self._compliant_servo(obs, R_target)
         # Rotate about the contact point, so the lowest point stays where it is. The push into the corner
         # descends slowly: pushed down at 4-5 mm/s while still tilted 3-5 degrees, a peg whose corner was
@@ -595,7 +675,7 @@ class Kpam2Agent:
         twist[:3] = -se3.cross(twist[3:], self.r_contact) + push
         if self._slid_off(obs):
             return twist
-        upright = np.linalg.norm(se3.so3_log(obs["p_peg_end"].rotation)[:2]) < np.deg2rad(0.3)
+        upright = np.linalg.norm(se3.so3_log(obs["p_peg_end"].rotation @ self.R_up.T)[:2]) < np.deg2rad(0.3)
         # A peg the rim keeps from turning fully upright goes on to insert, which searches again if it is stuck.
         settled_time = c.tilt_deg / c.straighten_rate_deg + c.straighten_extra_time
         if self.tilt <= 0.0 and (upright or self._elapsed(obs) > settled_time):
