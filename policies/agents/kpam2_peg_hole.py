@@ -397,12 +397,12 @@ class Kpam2Agent:
     # --- phases -----------------------------------------------------------------------------------
     def _approach(self, obs):
         c = self.config
-        if self.r_back is None or not self.flushed:
+        if not self.flushed:  # the measures' and the flush's spot
             target = c.touch_distance * self.d
         else:
             target = self._line_start() - self.r_contact
         # Off the surface where the last touch was, before turning (upright from the second measure).
-        z_last = self.z_contact_back if self.r_back is not None and not self.flushed else self.z_contact
+        z_last = self.z_contact_back if self._flush_next() else self.z_contact
         target = target + np.array([0.0, 0.0, c.approach_height if z_last is None else z_last + c.reapproach_height])
         twist = self._servo(obs, target, self.R_search, c.approach_gain, c.approach_rotation_gain)
         if obs["p_peg_end"].position[2] < target[2] - 0.001:
@@ -415,6 +415,10 @@ class Kpam2Agent:
         if np.linalg.norm(target - obs["p_peg_end"].position) < c.approach_tolerance and np.linalg.norm(twist[3:]) < c.approach_rotation_gain * 0.01:
             self._goto("touch", obs)
         return twist
+
+    def _flush_next(self) -> bool:
+        """Both measures are done and the flush is not: the next touch is the flush's."""
+        return self.r_back is not None and not self.flushed
 
     def _upright_touch_z(self) -> float:
         """Where the keypoint will be when the upright end touches where the tilted ones did: the mean of the
@@ -431,7 +435,7 @@ class Kpam2Agent:
         # the opposite one, and the keypoint, off the end's centre by its perception error, lands up to
         # 2 e sin(tilt) higher or lower (1.3 mm lower read as 60-76 N landings at the slide's first touch).
         back = self.r_contact is not None and self.r_back is None
-        flush = self.r_back is not None and not self.flushed
+        flush = self._flush_next()
         z_last = self._upright_touch_z() if flush else self.z_contact_back if back else self.z_contact
         # A first touch (either tilt) descends slowly all the way from its approach.
         slow_below = z_last + c.slow_above if z_last is not None else np.inf
@@ -545,9 +549,12 @@ class Kpam2Agent:
         """The filtered contact wrench about the measured centre of the peg's end instead of the tracked
         keypoint: about a point 5 mm off, a 6 N push alone reads as 0.03 N m and the compliance turns
         the peg by a fraction of a degree, more than a 0.05 mm clearance allows."""
+        return np.concatenate([self.f_filtered[:3], self._torque_about(obs["p_peg_end"].rotation @ self.c_tip)])
+
+    def _torque_about(self, r: np.ndarray) -> np.ndarray:
+        """The filtered contact torque about the point ``r`` from the keypoint (nominal axes)."""
         f = self.f_filtered
-        c = obs["p_peg_end"].rotation @ self.c_tip
-        return np.concatenate([f[:3], f[3:] - se3.cross(c, f[:3])])
+        return f[3:] - se3.cross(r, f[:3])
 
     def _compliant_servo(self, obs, R_nominal: np.ndarray) -> np.ndarray:
         """Hold a rotation, yielding to the contact torque like a spring (bounded: the peg cannot walk
@@ -634,9 +641,7 @@ class Kpam2Agent:
         end's centre instead, a rectangle's corner alone reads a torque (the push along d does not pass through
         its centre), and USB plugs were turned a degree off in their ports."""
         c = self.config
-        f = self.f_filtered
-        torque = float(f[5] - se3.cross(self.r_contact, f[:3])[2])
-        yaw = self.wall_yaw + c.wall_align_rate * torque / self.rate_hz
+        yaw = self.wall_yaw + c.wall_align_rate * float(self._torque_about(self.r_contact)[2]) / self.rate_hz
         self.wall_yaw = float(np.clip(yaw, -np.deg2rad(c.insert_align_max_deg), np.deg2rad(c.insert_align_max_deg)))
         return se3.so3_exp(np.array([0.0, 0.0, self.wall_yaw]))
 
