@@ -249,6 +249,28 @@ TASK_TOPICS: dict[str, tuple[str, str, str]] = {
         "pick trials, before t = 0, beside /pick/joint_states: world -> panda_hand and world -> "
         "<tool keypoint>_pick (the true object, standing on the table, then in the fingers)",
     ),
+    "/action/executed_twist": (
+        TWIST_STAMPED,
+        "nominal",
+        "trials with perturbed execution (recorders.corrective): the twist the controller executed, the agent's "
+        "command on /action/keypoint_twist plus the perturbation, frame nominal: linear (m/s), angular (rad/s)",
+    ),
+    "/shadow/keypoint_twist": (
+        TWIST_STAMPED,
+        "nominal",
+        "trials with a shadow agent (recorders.corrective): the twist it would have commanded on the same "
+        "observation, never executed (the expert's label), frame nominal: linear (m/s), angular (rad/s)",
+    ),
+    "/shadow/keypoint_wrench": (
+        WRENCH_STAMPED,
+        "nominal",
+        "wrench-action tasks with a shadow agent: the wrench it would have commanded, frame nominal",
+    ),
+    "/shadow/phase": (
+        PHASE,
+        "",
+        "trials with a shadow agent: its phase, written when it changes",
+    ),
     "/camera/points": (
         POINT_CLOUD,
         "world",
@@ -469,7 +491,7 @@ class TrialWriter:
         except BaseException:
             self._stream.close()
             raise
-        self._last_phase: str | None = None
+        self._last_phase: dict[str, str] = {}  # topic -> the last phase written on it
 
     # -- helpers -----------------------------------------------------------------------------------
 
@@ -592,16 +614,17 @@ class TrialWriter:
             is_dense=True)
         self._write(topic, ns, msg)
 
-    def phase(self, t: float, phase: str, detail: str = "") -> None:
-        """``/agent/phase``: written only when ``phase`` differs from the last phase written (so it
-        can be called every step; ``detail`` goes with the change)."""
+    def phase(self, t: float, phase: str, detail: str = "", topic: str = "/agent/phase") -> None:
+        """``/agent/phase`` (or ``/shadow/phase``): written only when ``phase`` differs from the last phase
+        written on that topic (so it can be called every step; ``detail`` goes with the change)."""
         self._check_open()
+        self._check_topic(topic, PHASE)
         phase = str(phase)
-        if phase == self._last_phase:
+        if phase == self._last_phase.get(topic):
             return
         ns = _ns(t, self.t_start)
-        self._write("/agent/phase", ns, self._Phase(header=self._header(ns, ""), phase=phase, detail=str(detail)))
-        self._last_phase = phase
+        self._write(topic, ns, self._Phase(header=self._header(ns, ""), phase=phase, detail=str(detail)))
+        self._last_phase[topic] = phase
 
     def finish(self, outcome: dict) -> Path:
         """Write ``/trial/outcome`` at ``t = outcome['duration']`` and the ``kpam2.outcome`` metadata,

@@ -69,3 +69,14 @@ class AgentOutput:
 
     def action_vector(self) -> np.ndarray:
         return self.twist if self.wrench is None else np.concatenate([self.twist, self.wrench])
+
+
+def observation_from_state(t: float, keypoints, values) -> KeypointObservation:
+    """The observation a ``state_vector`` was made of (``keypoints``: their names, in order), rebuilt from a
+    log: what an agent is given to label a recorded state again. Rotations come back through the 6D code."""
+    values = np.asarray(values, dtype=float)
+    kps = {}
+    for i, name in enumerate(keypoints):
+        row = values[9 * i:9 * i + 9]
+        kps[name] = OrientedKeypoint(name, row[:3].copy(), se3.rot_from_6d(row[3:9]), "nominal")
+    return KeypointObservation(float(t), kps, values[9 * len(kps):9 * len(kps) + 6].copy())

@@ -22,7 +22,8 @@ from kpam2_data.mcap_format import (KEYPOINT_STATE, TASK_TOPICS, TOPICS, TWIST_S
 TICK_TOPICS = ("/joint_states", "/joint_torque_external", "/wrist_wrench", "/keypoint_wrench",
                "/wrench_estimate", "/action/keypoint_twist", "/agent/state", "/tf")
 #: per-tick topics of some tasks only (``kpam2_data.mcap_format.TASK_TOPICS``): on the same clock where present.
-TASK_TICK_TOPICS = ("/action/keypoint_wrench", "/task/truth", "/gripper/joint_states")
+TASK_TICK_TOPICS = ("/action/keypoint_wrench", "/task/truth", "/gripper/joint_states", "/action/executed_twist",
+                    "/shadow/keypoint_twist", "/shadow/keypoint_wrench")
 
 
 @dataclass
@@ -153,7 +154,7 @@ def load_trial(path: str | os.PathLike, *, pick_only: bool = False) -> TrialArra
             value = np.asarray(msg.effort, dtype=float)
         elif topic.endswith("wrench") or topic == "/wrench_estimate":
             value = np.array(_vec3(msg.wrench.force) + _vec3(msg.wrench.torque))
-        elif topic == "/action/keypoint_twist":
+        elif topic.endswith("_twist"):  # the command, the executed one, the shadow's
             value = np.array(_vec3(msg.twist.linear) + _vec3(msg.twist.angular))
         elif topic == "/agent/state":
             state_names = state_names or list(msg.names)
@@ -235,7 +236,8 @@ def point_cloud_xyz(msg) -> np.ndarray:
 
 #: fixed-layout topics whose values are the payload's trailing float64s: 6 for a twist or wrench, the
 #: state's length for a KeypointState (``kpam2_data.mcap_format.CUSTOM_MSGDEFS``: its values come last).
-_VECTOR_TOPICS = {"/action/keypoint_twist": 6, "/action/keypoint_wrench": 6, "/keypoint_wrench": 6}
+_VECTOR_TOPICS = {"/action/keypoint_twist": 6, "/action/keypoint_wrench": 6, "/keypoint_wrench": 6,
+                  "/action/executed_twist": 6, "/shadow/keypoint_twist": 6, "/shadow/keypoint_wrench": 6}
 
 
 def load_vectors(path: str | os.PathLike, topics: tuple[str, ...]) -> tuple[TrialInfo, np.ndarray, dict[str, np.ndarray], list[str]]:

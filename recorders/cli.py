@@ -56,6 +56,15 @@ def _parser() -> argparse.ArgumentParser:
                         "sweep: trial i gets the (i mod length)-th value")
     p.add_argument("--two-step", action="store_true", help="second, closer look: detection error --two-step-error")
     p.add_argument("--two-step-error", type=float, default=2.0, metavar="MM", help="error of the second look (default 2)")
+    p.add_argument("--perturb", default=None, metavar="on|KEY=VALUE,...",
+                   help="corrective data: execute the agent's twist plus a piecewise-constant perturbation, log the "
+                        "clean command as the label (recorders.corrective.PerturbConfig: linear_xy, linear_z, "
+                        "angular, hold, duty; 'on' for the defaults)")
+    p.add_argument("--shadow", default=None, metavar="AGENT",
+                   help="corrective data: run AGENT (e.g. kpam2) in shadow of --agent on the same observations and "
+                        "log its command as the label; it is never executed")
+    p.add_argument("--shadow-option", action="append", default=[], metavar="KEY=VALUE",
+                   help="set a field of the shadow agent's config (repeatable)")
     p.add_argument("--no-sensor-noise", action="store_true", help="noise-free sensors (for debugging only)")
     p.add_argument("--time-limit", type=float, default=40.0, metavar="S", help="sim seconds per trial (default 40)")
     p.add_argument("--workers", type=int, default=1,
@@ -82,6 +91,34 @@ def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9]+", "-", text).strip("-") or "agent"
 
 
+def agent_slug(agent: str) -> str:
+    """The agent's part of a trial file name. A checkpoint ``lerobot:RUN/checkpoints/STEP/pretrained_model``
+    is ``lerobot-RUN-STEP-<hash of its resolved path>``: short, and two checkpoints never share a name."""
+    if not agent.startswith("lerobot:"):
+        return _slug(agent)
+    import hashlib
+
+    path = Path(agent.split(":", 1)[1]).expanduser()
+    parts = path.parts
+    if len(parts) >= 3 and parts[-1] == "pretrained_model" and "checkpoints" in parts[:-2]:
+        k = len(parts) - 1 - parts[::-1].index("checkpoints")
+        name = f"{parts[k - 1] if k > 0 else 'run'}-{parts[k + 1]}"
+    else:
+        name = path.name or "checkpoint"
+    digest = hashlib.sha1(str(path.resolve()).encode()).hexdigest()[:6]
+    return f"lerobot-{_slug(name)}-{digest}"
+
+
+def trial_slug(config) -> str:
+    """Agent, and the corrective data's marks: ``-perturbed``, ``-shadow-<agent>``."""
+    slug = agent_slug(config.agent)
+    if config.perturb is not None:
+        slug += "-perturbed"
+    if config.shadow:
+        slug += f"-shadow-{_slug(config.shadow)}"
+    return slug
+
+
 def build_config(args):
     """Validate the command line; every problem is a UsageError with one line."""
     from policies.agents import AgentError, make_agent
@@ -105,6 +142,7 @@ def build_config(args):
         make_agent(args.agent, options, args.task, args.category)
     except (AgentError, TypeError) as err:
         raise UsageError(str(err)) from None
+    perturb, shadow_options = corrective_options(args)
     for name, value, lo in (("--trials", args.trials, 1), ("--workers", args.workers, 1)):
         if value < lo:
             raise UsageError(f"{name} must be at least {lo}")
@@ -124,12 +162,37 @@ def build_config(args):
         perception=PerceptionConfig(error=errors_mm[0] / 1000.0, two_step=args.two_step,
                                     two_step_error=args.two_step_error / 1000.0),
         sensor_noise=SensorNoise.off() if args.no_sensor_noise else SensorNoise(),
-        split=args.split, time_limit=args.time_limit, task_config=task_config(args))
+        split=args.split, time_limit=args.time_limit, task_config=task_config(args),
+        perturb=perturb, shadow=args.shadow, shadow_options=shadow_options)
     try:
         check_reachable(config, instances)
     except ValueError as err:
         raise UsageError(str(err)) from None
     return config, instances, errors_mm
+
+
+def corrective_options(args):
+    """``--perturb`` and ``--shadow`` (with its options), checked: ``(PerturbConfig | None, shadow options)``."""
+    from policies.agents import AgentError, make_agent
+    from recorders.corrective import parse_perturb
+
+    perturb = None
+    if args.perturb is not None:
+        try:
+            perturb = parse_perturb(args.perturb)
+        except ValueError as err:
+            raise UsageError(str(err)) from None
+    options = dict(_parse_option(o, "--shadow-option") for o in args.shadow_option)
+    if options and not args.shadow:
+        raise UsageError("--shadow-option needs --shadow")
+    if args.shadow:
+        if args.shadow == args.agent:
+            raise UsageError("--shadow: the shadow agent is the driving agent itself")
+        try:
+            make_agent(args.shadow, options, args.task, args.category)
+        except (AgentError, TypeError) as err:
+            raise UsageError(f"--shadow: {err}") from None
+    return perturb, options
 
 
 def task_config(args):
@@ -205,7 +268,7 @@ def trial_path(out: Path, config, seed: int, index: int) -> Path:
     # The split is part of the name: the same seed on train and held-out instances is a different trial.
     split = f"_{config.split}" if config.split else ""
     pick = "_pick" if getattr(config.task_config, "pick", False) else ""
-    return out / f"{config.task}_{config.category}{pick}{split}_{_slug(config.agent)}_s{seed}_{index:04d}.mcap"
+    return out / f"{config.task}_{config.category}{pick}{split}_{trial_slug(config)}_s{seed}_{index:04d}.mcap"
 
 
 def _exit_with_parent(parent_pid: int, poll_s: float = 0.5) -> None:

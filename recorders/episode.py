@@ -31,6 +31,7 @@ from policies.agents import make_agent
 from policies.controller import JointSpaceController
 from policies.planning import lies, lying_grasps, plan_grasp
 from recorders.actuation import make_actuation
+from recorders.corrective import PerturbConfig, TwistPerturbation
 from recorders.pick import PickConfig, PickLog, ReleaseAndRetreat, carry, run_pick
 from sim_dart.objects import Instance
 from sim_dart.perception import PerceptionConfig
@@ -57,11 +58,19 @@ class TrialConfig:
     relinearize_every: int = 10
     settle_steps: int = 300  # physics steps holding still before t = 0; the F/T is tared over the second half
     task_config: object = None  # the simulated task's config dataclass (None: its defaults)
+    # Corrective data (``recorders.corrective``): the executed twist perturbed, the logged one clean; and an
+    # agent run in shadow of the driver, its command logged as the label of what the driver saw.
+    perturb: PerturbConfig | None = None
+    shadow: str | None = None
+    shadow_options: dict = field(default_factory=dict)
 
     def as_metadata(self) -> dict:
-        """Flat: the generic fields and the task config's side by side."""
+        """Flat: the generic fields and the task config's side by side (the corrective ones only where set)."""
         d = asdict(self)
         d.pop("task_config")
+        for key in ("perturb", "shadow", "shadow_options"):
+            if not d[key]:
+                d.pop(key)
         d["perception"] = self.perception.as_metadata()
         task_config = self.task_config if self.task_config is not None else make_sim_task(self.task).config
         d.update(asdict(task_config))
@@ -170,6 +179,8 @@ class Episode:
     failure_phase: str = "pick"
     table_cloud: np.ndarray | None = None  # world: the camera's capture before the pick, for agents that fit poses
     pick_log: PickLog | None = None  # the pick and the carry, sampled (tasks that pick their object up)
+    shadow: object = None  # an agent given every observation, its command logged, never executed
+    perturbation: TwistPerturbation | None = None  # the executed twist's perturbation
 
     def observe(self, t: float, reading, tare: np.ndarray) -> KeypointObservation:
         """Tool keypoints tracked through the kinematics, targets as perceived, and the virtual sensor
@@ -278,6 +289,8 @@ def start_agent(ep: Episode, obs: KeypointObservation, recorder: Recorder, rng: 
         recorder.point_cloud(obs.t, cloud)
         obs = replace(obs, cloud=se3.transform_points(ep.nominal.T_nominal_world, cloud))
     ep.agent.reset(obs)
+    if ep.shadow is not None:
+        ep.shadow.reset(obs)
     fitted = getattr(ep.agent, "fitted_frames", None)
     if fitted is not None:
         recorder.static_frames(obs.t, ep.fitted_in_world(fitted()))
@@ -289,9 +302,12 @@ def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: 
     recorder = recorder or Recorder()
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(index)]))
     ep = set_up(config, instances, rng)
+    ep.shadow = make_shadow(config, ep.agent)
     trial_meta = _trial_metadata(config, ep, seed, index)
     if ep.failure is not None:
         return _end_before_start(ep, trial_meta, recorder)
+    if config.perturb is not None:
+        ep.perturbation = TwistPerturbation(config.perturb, rng)
     scene = ep.scene
     # The pick's samples end where the carry did: settle_steps before t = 0.
     pick = _pick_samples(ep, config.settle_steps * scene.world.getTimeStep())
@@ -338,6 +354,10 @@ def _trial_metadata(config: TrialConfig, ep: Episode, seed: int, index: int) -> 
     meta = {"task": config.task, "category": config.category, "seed": int(seed), "index": int(index),
             "agent": config.agent, "agent_config": ep.agent.config_dict(), "config": config.as_metadata(),
             **ep.setup.metadata(), "q_start": None if ep.setup.q_start is None else ep.setup.q_start.tolist()}
+    if ep.shadow is not None:
+        meta["shadow"] = {"agent": config.shadow, "config": ep.shadow.config_dict()}
+    if config.perturb is not None:
+        meta["perturbed"] = True
     if getattr(ep.agent, "needs_cloud", False) or ep.table_cloud is not None:
         meta["point_cloud"] = True
     if ep.scene is not None and ep.scene.gripper is not None:  # the fingers are servoed all trial: recorded
@@ -361,15 +381,32 @@ def _agent_tick(ep: Episode, actor, config: TrialConfig, t: float, tare, q_limit
     out = actor.act(obs)
     if not np.all(np.isfinite(out.action_vector())):
         return obs, None, None, ("sim_fault", "agent returned a non-finite action")
-    ep.actuation.command(out, ep.nominal, ep.task.spec)
+    driving = actor is ep.agent  # not the runner's own release and retreat
+    shadow = ep.shadow.act(obs) if ep.shadow is not None and driving else None
+    executed = ep.perturbation(obs.t, out) if ep.perturbation is not None and driving else out
+    ep.actuation.command(executed, ep.nominal, ep.task.spec)
     evaluation = ep.task.evaluate(scene, ep.setup)
     recorder.agent_tick({
         "t": obs.t, "reading": reading, "obs": obs, "action": out, "wrench_keypoint": obs.wrench,
+        "executed": executed if ep.perturbation is not None else None, "shadow": shadow,
         "wrench_estimate": estimate_wrench_from_joint_torques(controller.keypoint_jacobian(), reading.tau_ext),
         "T_world_hand": scene.hand_in_world(), "truth": evaluation.truth,
         "fingers": scene.gripper.positions() if scene.gripper is not None else None,
     })
     return obs, out, evaluation, evaluation.outcome or guard(config, reading, tare, *q_limits)
+
+
+def make_shadow(config: TrialConfig, driver):
+    """The shadow agent (``config.shadow``), ticking at the driver's rate: it sees the observations the
+    driver sees, when the driver sees them."""
+    if not config.shadow:
+        return None
+    options = dict(config.shadow_options)
+    probe = make_agent(config.shadow, options, config.task, config.category)
+    if "rate_hz" in probe.config_dict() and "rate_hz" not in options:
+        options["rate_hz"] = float(driver.rate_hz)
+        return make_agent(config.shadow, options, config.task, config.category)
+    return probe
 
 
 def _pick_samples(ep: Episode, t_end: float) -> tuple[np.ndarray, list] | None:

@@ -70,7 +70,11 @@ class McapRecorder(Recorder):
     def start(self, trial_meta: dict, static_frames, pick=None) -> None:
         self.meta = trial_meta
         self.spec = task_spec(trial_meta["task"])
+        wrench_task = self.spec.action == "wrench_twist"
         topics = (*self.spec.extra_topics, *(("/camera/points",) if trial_meta.get("point_cloud") else ()),
+                  *(("/action/executed_twist",) if trial_meta.get("perturbed") else ()),
+                  *(("/shadow/keypoint_twist", "/shadow/phase") if trial_meta.get("shadow") else ()),
+                  *(("/shadow/keypoint_wrench",) if trial_meta.get("shadow") and wrench_task else ()),
                   *(("/gripper/joint_states",) if trial_meta.get("gripper") else ()),
                   *(("/pick/joint_states", "/pick/tf") if pick is not None else ()))
         t_start = float(pick[0][0]) if pick is not None else 0.0
@@ -97,6 +101,14 @@ class McapRecorder(Recorder):
         if self.spec.action == "wrench_twist":
             wrench = tick["action"].wrench
             w.wrench("/action/keypoint_wrench", t, "nominal", np.zeros(6) if wrench is None else wrench)
+        if tick.get("executed") is not None:
+            w.twist("/action/executed_twist", t, "nominal", tick["executed"].twist)
+        shadow = tick.get("shadow")
+        if shadow is not None:
+            w.twist("/shadow/keypoint_twist", t, "nominal", shadow.twist)
+            if self.spec.action == "wrench_twist":
+                w.wrench("/shadow/keypoint_wrench", t, "nominal", np.zeros(6) if shadow.wrench is None else shadow.wrench)
+            w.phase(t, shadow.phase, topic="/shadow/phase")
         w.keypoint_state(t, self.spec.state_names, tick["obs"].state_vector())
         w.tf(t, [("world", "panda_hand", tick["T_world_hand"])])
         w.phase(t, tick["action"].phase)
