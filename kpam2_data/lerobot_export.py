@@ -11,9 +11,17 @@ named from the task's spec (``kpam2_data.tasks``):
 
 - ``observation.state``: the task's oriented keypoints in the nominal frame (position, m, and the first
   two columns of the rotation matrix), ``spec.pose_names`` (peg-hole: ``p_peg_end``, ``p_hole_top``);
-- ``observation.environment_state``: the virtual-sensor wrench at the agent keypoint (N, N m), nominal axes;
+- ``observation.environment_state``: the virtual-sensor wrench at the agent keypoint (N, N m), nominal axes,
+  then the history and clock features of ``--history`` / ``--elapsed`` (``kpam2_data.imitation_features``,
+  the same code the learned agent runs; the config is ``meta/kpam2_features.json``);
 - ``action``: ``spec.action_names``: the commanded twist of the agent keypoint (m/s, rad/s), then for
   wrench-action tasks (wiping) the commanded keypoint wrench (N, N m), nominal axes.
+
+The label is the agent's own command, or where a trial ran another agent in shadow (``kpam2-record
+--shadow``, dataset aggregation) the shadow's (``/shadow/keypoint_twist``). ``--labeler NAME`` selects the
+trials NAME labelled: those it drove and succeeded in (perturbed ones included: their logged command is
+the clean one) and those it shadowed, whatever their outcome (the shadow's label of a state is good
+whether the driver went on to fail or not); incomplete and damaged files never.
 
 The episode's task text is the spec's ``instruction``. Provenance of every episode (source file,
 instance, split, seed, trial index, category, agent, perception error) is ``meta/kpam2_episodes.parquet``
@@ -27,14 +35,15 @@ import argparse
 import os
 import shutil
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
+from kpam2_data.imitation_features import (FeatureConfig, env_names, episode_features, phase_action_names,
+                                           phase_one_hot, read_feature_config, write_feature_config)
 from kpam2_data.lerobot_env import offline_quiet_lerobot
-from kpam2_data.mcap_format import TrialFileError, TrialInfo, find_trial_files, read_trial_info
-from kpam2_data.state import WRENCH_NAMES
+from kpam2_data.mcap_format import TrialFileError, TrialInfo, find_trial_files, read_messages, read_trial_info
 from kpam2_data.tasks import LEGACY_TASK, TaskError, TaskSpec, task_of, task_spec
 from kpam2_data.trial_arrays import load_vectors
 
@@ -47,13 +56,19 @@ class ExportError(Exception):
     """One-line reason why the export cannot go on."""
 
 
-def features(spec: TaskSpec | None = None) -> dict:
+def features(spec: TaskSpec | None = None, config: FeatureConfig = FeatureConfig()) -> dict:
     spec = spec or task_spec(LEGACY_TASK)
 
     def vector(names):
         return {"dtype": "float32", "shape": (len(names),), "names": list(names)}
 
-    return {STATE_KEY: vector(spec.pose_names), ENV_KEY: vector(WRENCH_NAMES), ACTION_KEY: vector(spec.action_names)}
+    return {STATE_KEY: vector(spec.pose_names), ENV_KEY: vector(env_names(config)),
+            ACTION_KEY: vector(spec.action_names + phase_action_names(config))}
+
+
+def labeler_of(trial: dict) -> str | None:
+    """Whose commands label a trial: its shadow agent's, else its own agent's."""
+    return (trial.get("shadow") or {}).get("agent") or trial.get("agent")
 
 
 def task_text(trial: dict) -> str:
@@ -75,8 +90,9 @@ class Selected:
     damaged: list[str] = field(default_factory=list)  # "path: reason" of each unreadable or damaged file
 
 
-def select_trials(files: list[Path], task=None, category=None, agent=None, split=None) -> Selected:
-    """Successful trials that pass the filters, from metadata only."""
+def select_trials(files: list[Path], task=None, category=None, agent=None, split=None, labeler=None) -> Selected:
+    """The trials that pass the filters, from metadata only: successful ones, and with ``labeler`` also the
+    finished trials that agent shadowed."""
     infos, skipped = [], {}
 
     def skip(why):
@@ -91,8 +107,11 @@ def select_trials(files: list[Path], task=None, category=None, agent=None, split
             damaged.append(str(err))
             continue
         t = info.trial
-        if info.status != "success":
+        shadowed = bool(t.get("shadow")) and info.status != "incomplete"
+        if info.status != "success" and not (labeler and shadowed):
             skip(info.status)
+        elif labeler and labeler_of(t) != labeler:
+            skip("filtered out")
         elif (task and task_of(t) != task) or (category and t.get("category") != category) \
                 or (agent and t.get("agent") != agent):
             skip("filtered out")
@@ -124,19 +143,58 @@ def resample(t: np.ndarray, values: np.ndarray, fps: float, path) -> np.ndarray:
     return values[idx]
 
 
-def episode_frames(path: Path, fps: float, spec: TaskSpec | None = None) -> tuple[dict, TrialInfo]:
+def label_topics(trial: dict, spec: TaskSpec) -> tuple[str, ...]:
+    """The topics of a trial's action labels: its shadow's commands where it had one, else its own."""
+    prefix = "/shadow" if trial.get("shadow") else "/action"
+    return (f"{prefix}/keypoint_twist",) + ((f"{prefix}/keypoint_wrench",) if spec.action == "wrench_twist" else ())
+
+
+def frame_phases(path: Path, topic: str, n_frames: int, fps: float) -> list[str]:
+    """A phase log's phase at each frame of the grid. A learned agent logs ``<policy>:<phase>``: its mode."""
+    changes = [(t, msg.phase.split(":", 1)[-1]) for _, t, msg in read_messages(path, [topic])]
+    if not changes:
+        raise ExportError(f"{path}: no {topic} messages to label the phases with")
+    times = np.array([t for t, _ in changes])
+    idx = np.searchsorted(times, np.arange(n_frames) / fps + 1e-9, side="right") - 1
+    return [changes[max(i, 0)][1] for i in idx]
+
+
+def episode_frames(path: Path, fps: float, spec: TaskSpec | None = None,
+                   config: FeatureConfig = FeatureConfig()) -> tuple[dict, TrialInfo]:
     spec = spec or task_spec(LEGACY_TASK)
     # Only the topics the dataset holds, decoded in bulk (``load_vectors``).
-    topics = ("/agent/state", "/action/keypoint_twist") + (("/action/keypoint_wrench",) if spec.action == "wrench_twist" else ())
+    trial = read_trial_info(path).trial
+    labels = label_topics(trial, spec)
+    topics = ("/agent/state",) + labels
     info, t, values, state_names = load_vectors(path, topics)
     if state_names != list(spec.state_names):
         raise ExportError(f"{path}: /agent/state names differ from this version's {spec.name} layout")
     if any(v is None for v in values.values()):
-        raise ExportError(f"{path}: a {spec.name} trial without /action/keypoint_wrench")
-    both = resample(t, np.hstack([values[k] for k in topics]), fps, path).astype(np.float32)
+        raise ExportError(f"{path}: a {spec.name} trial without {', '.join(labels)}")
+    both = resample(t, np.hstack([values[k] for k in topics]), fps, path)
     n_pose, n_state = len(spec.pose_names), len(spec.state_names)
-    frames = {STATE_KEY: both[:, :n_pose], ENV_KEY: both[:, n_pose:n_state], ACTION_KEY: both[:, n_state:]}
+    grid = np.arange(len(both)) / fps
+    # A learned mode: the label is the labelling agent's phase; the memory in the observation is what the
+    # driver itself had (its own predictions, for a learned agent run with a shadow).
+    memory = labelled = None
+    if config.phases:
+        labelled = frame_phases(path, "/shadow/phase" if trial.get("shadow") else "/agent/phase", len(grid), fps)
+        memory = frame_phases(path, "/agent/phase", len(grid), fps) if trial.get("shadow") else labelled
+    state, env = episode_features(grid, both[:, :n_pose], both[:, n_pose:n_state], config, fps, memory)
+    action = both[:, n_state:].astype(np.float32)
+    if labelled is not None:
+        action = np.hstack([action, phase_one_hot(config, labelled)])
+    frames = {STATE_KEY: state, ENV_KEY: env, ACTION_KEY: action}
     return frames, info
+
+
+def phase_vocabulary(infos: list[TrialInfo]) -> tuple[str, ...]:
+    """Every phase the labelling agents of these trials went through, sorted."""
+    names: set[str] = set()
+    for info in infos:
+        topic = "/shadow/phase" if info.trial.get("shadow") else "/agent/phase"
+        names.update(msg.phase for _, _, msg in read_messages(info.path, [topic]))
+    return tuple(sorted(names))
 
 
 def dataset_task(selected: Selected, task: str | None) -> TaskSpec:
@@ -162,11 +220,14 @@ def provenance_row(episode_index: int, info: TrialInfo, n_frames: int) -> dict:
         "category": t.get("category"), "agent": t.get("agent"), "instance_id": inst.get("instance_id"),
         "instance_split": inst.get("split"), "seed": t.get("seed"), "trial_index": t.get("index"),
         "perception_error_m": (t.get("config") or {}).get("perception", {}).get("error"),
+        "labels": labeler_of(t), "labels_from": "shadow" if t.get("shadow") else "driver",
+        "perturbed": bool(t.get("perturbed")), "outcome": info.status,
         "duration_s": info.duration, "n_frames": n_frames,
     }
 
 
-def export(files: list[Path], out: Path, repo_id: str, fps: int, progress: bool = True, **filters) -> dict:
+def export(files: list[Path], out: Path, repo_id: str, fps: int, progress: bool = True,
+           feature_config: FeatureConfig = FeatureConfig(), **filters) -> dict:
     """Write the dataset; returns a summary. Every trial is resampled before anything is written, so
     a refusal leaves no half dataset behind."""
     import pandas as pd
@@ -182,10 +243,12 @@ def export(files: list[Path], out: Path, repo_id: str, fps: int, progress: bool 
         why = ", ".join(f"{v} {k}" for k, v in sorted(selected.skipped.items())) or "no trial files"
         raise ExportError(f"no successful trial to export ({why})")
     spec = dataset_task(selected, filters.get("task"))
+    if feature_config.phases == ("*",):  # --phases: the vocabulary of the selected trials
+        feature_config = replace(feature_config, phases=phase_vocabulary(selected.infos))
     episodes = []
     for info in tqdm(selected.infos, desc="resample", unit="trial", disable=not progress):
         try:
-            episodes.append(episode_frames(info.path, fps, spec))
+            episodes.append(episode_frames(info.path, fps, spec, feature_config))
         except TrialFileError as err:  # damaged in its messages (a chunk's CRC, a torn record): never exported
             selected.skipped["damaged"] = selected.skipped.get("damaged", 0) + 1
             selected.damaged.append(str(err))
@@ -195,7 +258,8 @@ def export(files: list[Path], out: Path, repo_id: str, fps: int, progress: bool 
     offline_quiet_lerobot()
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    ds = LeRobotDataset.create(repo_id, fps, features(spec), root=out, robot_type="franka_panda", use_videos=False)
+    ds = LeRobotDataset.create(repo_id, fps, features(spec, feature_config), root=out, robot_type="franka_panda",
+                               use_videos=False)
     rows = []
     try:
         for ep, (frames, info) in enumerate(tqdm(episodes, desc="write", unit="episode", disable=not progress)):
@@ -207,10 +271,12 @@ def export(files: list[Path], out: Path, repo_id: str, fps: int, progress: bool 
             rows.append(provenance_row(ep, info, n))
         ds.finalize()
         pd.DataFrame(rows).to_parquet(out / PROVENANCE_FILE, index=False)
+        write_feature_config(out, feature_config)
     except BaseException:  # no half-written dataset is left to be mistaken for a whole one
         shutil.rmtree(out, ignore_errors=True)
         raise
     return {"episodes": len(rows), "frames": sum(r["n_frames"] for r in rows), "skipped": selected.skipped,
+            "feature_config": feature_config,
             "damaged": selected.damaged}
 
 
@@ -231,10 +297,35 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--task", help="only trials of this task (default: the one task of the selected trials; "
                                   "a dataset holds one task)")
     p.add_argument("--category", help="only trials of this object category")
-    p.add_argument("--agent", help="only trials of this agent (e.g. kpam2)")
+    p.add_argument("--agent", help="only trials driven by this agent (e.g. kpam2)")
+    p.add_argument("--labeler", help="the trials this agent labelled: its own successes and the trials it shadowed "
+                                     "(kpam2-record --shadow), whatever their outcome")
+    p.add_argument("--history", default="", metavar="S[,S...]",
+                   help="add the wrench and the keypoint's displacement this many seconds back, e.g. 0.1,0.3")
+    p.add_argument("--elapsed", action="store_true", help="add the time since the closed loop began")
+    p.add_argument("--phases", action="store_true",
+                   help="a learned mode: the labelling agent's phase as extra action dimensions and the policy's "
+                        "memory of its own phases in the observation (kpam2_data.imitation_features)")
+    p.add_argument("--features-like", metavar="DATASET",
+                   help="the features of this kpam2 dataset (its history, clock and phase vocabulary), e.g. to export "
+                        "held-out episodes for kpam2-train --eval; instead of --history, --elapsed and --phases")
     p.add_argument("--split", choices=("train", "heldout"), help="only trials on instances of this split")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     return p
+
+
+def parse_features(history: str, elapsed: bool, phases: bool = False, like: str | None = None) -> FeatureConfig:
+    if like is not None:
+        if history or elapsed or phases:
+            raise ExportError("--features-like takes the features from that dataset: drop --history, --elapsed, --phases")
+        if not (Path(like) / "meta" / "info.json").is_file():
+            raise ExportError(f"--features-like {like}: not a LeRobot dataset (no meta/info.json)")
+        return read_feature_config(Path(like))
+    try:
+        lags = tuple(float(h) for h in history.split(",") if h.strip())
+        return FeatureConfig(history=lags, elapsed=elapsed, phases=("*",) if phases else ())
+    except ValueError:
+        raise ExportError(f"--history '{history}': expected positive seconds, e.g. 0.1,0.3") from None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -246,9 +337,11 @@ def main(argv: list[str] | None = None) -> int:
             raise ExportError("--fps must be positive")
         if out.exists():
             raise ExportError(f"{out} already exists: choose a new --out (LeRobot never writes into an existing dataset)")
+        feature_config = parse_features(args.history, args.elapsed, args.phases, args.features_like)
         files = trial_files(args.runs)
-        summary = export(files, out, args.repo_id, args.fps, progress=not args.quiet, task=args.task,
-                         category=args.category, agent=args.agent, split=args.split)
+        summary = export(files, out, args.repo_id, args.fps, progress=not args.quiet, feature_config=feature_config,
+                         task=args.task, category=args.category, agent=args.agent, split=args.split,
+                         labeler=args.labeler)
     except ExportError as err:
         print(f"kpam2-export: error: {err}", file=sys.stderr)
         return EXIT_USAGE

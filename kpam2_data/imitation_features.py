@@ -1,0 +1,154 @@
+"""What a learned agent sees: the exported observation features, built the same way offline and at run time.
+
+``observation.state`` is the task's oriented keypoints in the nominal frame (``spec.pose_names``).
+``observation.environment_state`` is the virtual-sensor wrench at the agent keypoint, then, per
+``FeatureConfig``:
+
+- for each lag of ``history`` (s): the wrench that long ago (``wrench.fx@-0.1s`` ...) and how far the agent
+  keypoint has moved since (``dp.x@-0.1s`` ..., m, nominal axes): a short memory of contact and motion;
+- with ``elapsed``: the time since the closed loop began (``elapsed``, s), the clock a real runner has;
+- with ``phases`` (a vocabulary of the labelling agent's phase names): a learned mode. The action gains
+  one dimension per phase (``phase.<name>``: the policy predicts the expert's phase, one-hot), and the
+  observation holds the policy's memory of its own predictions: the phase of the previous frame
+  (``phase_now.<name>``, one-hot), how often each phase has been entered (``phase_count.<name>``) and how
+  long the current one has lasted (``phase_time``, s). In training that memory is built from the expert's
+  logged phases, at run time from the policy's own predictions (teacher forcing): a state machine's hidden
+  state, learned, from nothing a robot lacks.
+
+Everything comes from the observations a robot has (tracked keypoints, the wrist sensor, its clock),
+nothing from the simulator's truth. A lag before the episode's first frame takes the first frame (as
+LeRobot pads windows). ``FeatureBuilder`` is the one implementation: ``kpam2-export`` feeds it the frames
+of the fps grid, the learned agent its own observations at that same rate, so the two agree bit for bit
+(``tests/test_imitation.py`` checks it on a recorded trial). A dataset's config is ``meta/kpam2_features.json``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from kpam2_data.state import WRENCH_NAMES
+
+FEATURES_FILE = "meta/kpam2_features.json"
+
+
+@dataclass(frozen=True)
+class FeatureConfig:
+    history: tuple[float, ...] = ()  # s back: the wrench then and the agent keypoint's displacement since
+    elapsed: bool = False  # the time since t = 0 as a feature
+    phases: tuple[str, ...] = ()  # the phase vocabulary of a learned mode (empty: none)
+
+    def __post_init__(self):
+        if any(not np.isfinite(h) or h <= 0 for h in self.history):
+            raise ValueError("history lags must be positive seconds")
+
+    def as_dict(self) -> dict:
+        return {**asdict(self), "history": list(self.history), "phases": list(self.phases)}
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> FeatureConfig:
+        d = d or {}
+        return cls(history=tuple(float(h) for h in d.get("history", ())), elapsed=bool(d.get("elapsed", False)),
+                   phases=tuple(str(p) for p in d.get("phases", ())))
+
+
+def env_names(config: FeatureConfig) -> tuple[str, ...]:
+    names = list(WRENCH_NAMES)
+    for h in config.history:
+        names += [f"{n}@-{h:g}s" for n in WRENCH_NAMES] + [f"dp.{a}@-{h:g}s" for a in "xyz"]
+    if config.elapsed:
+        names.append("elapsed")
+    if config.phases:
+        names += [f"phase_now.{p}" for p in config.phases] + [f"phase_count.{p}" for p in config.phases]
+        names.append("phase_time")
+    return tuple(names)
+
+
+def phase_action_names(config: FeatureConfig) -> tuple[str, ...]:
+    """The action's phase dimensions, after the task's own action."""
+    return tuple(f"phase.{p}" for p in config.phases)
+
+
+def phase_one_hot(config: FeatureConfig, phases) -> np.ndarray:
+    """(N, len(vocabulary)) one-hot rows of phase names (a name outside the vocabulary: all zero)."""
+    index = {p: i for i, p in enumerate(config.phases)}
+    out = np.zeros((len(phases), len(config.phases)), dtype=np.float32)
+    for k, p in enumerate(phases):
+        if p in index:
+            out[k, index[p]] = 1.0
+    return out
+
+
+def predicted_phase(config: FeatureConfig, action_phase: np.ndarray) -> str:
+    """The phase a policy's phase dimensions predict: the largest."""
+    return config.phases[int(np.argmax(action_phase))]
+
+
+class FeatureBuilder:
+    """Streaming: ``step`` once per frame (at ``fps``) with the pose vector and the wrench; returns
+    ``(observation.state, observation.environment_state)`` as float32."""
+
+    def __init__(self, config: FeatureConfig, fps: float):
+        self.config, self.fps = config, float(fps)
+        self.lags = [max(1, int(round(h * fps))) for h in config.history]
+        self.reset()
+
+    def reset(self) -> None:
+        self.positions: list[np.ndarray] = []
+        self.wrenches: list[np.ndarray] = []
+        self.phase, self.phase_start, self.last_t = None, 0.0, 0.0
+        self.counts = np.zeros(len(self.config.phases), dtype=np.float32)
+
+    def _mode(self, t: float, previous: str | None) -> list[np.ndarray]:
+        """The memory of the phases up to the previous frame (``previous``: that frame's phase)."""
+        if previous is not None and previous != self.phase:
+            self.phase, self.phase_start = previous, self.last_t
+            if previous in self.config.phases:
+                self.counts[self.config.phases.index(previous)] += 1
+        self.last_t = t
+        now = phase_one_hot(self.config, [self.phase])[0]
+        return [now, self.counts.copy(), np.array([t - self.phase_start if self.phase else 0.0], dtype=np.float32)]
+
+    def step(self, t: float, pose: np.ndarray, wrench: np.ndarray,
+             previous_phase: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+        t = round(t * self.fps) / self.fps  # the frame's grid time: a tick's clock is off it by float noise
+        pose = np.asarray(pose, dtype=np.float32)
+        wrench = np.asarray(wrench, dtype=np.float32)
+        p = pose[:3]  # the agent keypoint comes first
+        self.positions.append(p)
+        self.wrenches.append(wrench)
+        keep = max(self.lags, default=0) + 1
+        if len(self.positions) > keep:
+            del self.positions[0], self.wrenches[0]
+        parts = [wrench]
+        for lag in self.lags:
+            k = max(0, len(self.positions) - 1 - lag)
+            parts += [self.wrenches[k], p - self.positions[k]]
+        if self.config.elapsed:
+            parts.append(np.array([t], dtype=np.float32))
+        if self.config.phases:
+            parts += self._mode(t, previous_phase)
+        return pose, np.concatenate(parts).astype(np.float32)
+
+
+def episode_features(t: np.ndarray, pose: np.ndarray, wrench: np.ndarray, config: FeatureConfig,
+                     fps: float, phases: list[str] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The features of every frame of one episode (frames on the fps grid); ``phases``: the label phase of
+    each frame, where the config has a mode."""
+    builder = FeatureBuilder(config, fps)
+    previous = [None] + list(phases[:-1]) if phases is not None else [None] * len(t)
+    rows = [builder.step(float(tk), pk, wk, ph) for tk, pk, wk, ph in zip(t, pose, wrench, previous)]
+    return np.stack([r[0] for r in rows]), np.stack([r[1] for r in rows])
+
+
+def write_feature_config(root: Path, config: FeatureConfig) -> None:
+    (Path(root) / FEATURES_FILE).write_text(json.dumps(config.as_dict(), indent=2))
+
+
+def read_feature_config(root: Path) -> FeatureConfig:
+    """A dataset's feature config; a dataset from before feature configs holds the plain features."""
+    path = Path(root) / FEATURES_FILE
+    return FeatureConfig.from_dict(json.loads(path.read_text())) if path.is_file() else FeatureConfig()
