@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from kpam2_data.imitation_features import read_feature_config
 from kpam2_data.lerobot_env import offline_quiet_lerobot
 from kpam2_data.options import parse_key_value
 from policies.agents.lerobot_agent import AGENT_INFO
@@ -53,6 +54,36 @@ DEFAULT_OPTIONS = {
 
 class TrainError(Exception):
     pass
+
+
+# The smallest standard deviation each kind of dimension is normalized by, in its SI unit: a dimension that
+# barely moves in the data (the perceived hole top, a rotation column near 1) would otherwise be divided by
+# ~1e-8 and its float noise blown up to order one.
+STD_FLOORS = (("phase.", 0.1), ("phase_now.", 0.1), ("phase_count.", 0.5), ("phase_time", 0.5), ("dp.", 1e-4),
+              ("wrench_cmd.f", 0.5), ("wrench_cmd.t", 0.02), ("wrench.f", 0.5), ("wrench.t", 0.02),
+              ("twist.v", 1e-3), ("twist.w", 0.01), ("elapsed", 1.0))
+ROTATION_FLOOR, POSITION_FLOOR = 0.01, 1e-3
+
+
+def std_floor(name: str) -> float:
+    """The floor for a named dimension (``kpam2_data`` names: ``p_peg_end.x``, ``p_peg_end.r01``, ``wrench.fx@-0.1s``)."""
+    for prefix, floor in STD_FLOORS:
+        if name.startswith(prefix):
+            return floor
+    return ROTATION_FLOOR if name.rsplit(".", 1)[-1].startswith("r") else POSITION_FLOOR
+
+
+def floored_stats(stats: dict, features: dict) -> dict:
+    """The dataset's stats with every float vector's std raised to its dimension's floor."""
+    out = {}
+    for key, s in stats.items():
+        names = (features.get(key) or {}).get("names")
+        if not isinstance(s, dict) or "std" not in s or not names or len(names) != len(np.ravel(s["std"])):
+            out[key] = s
+            continue
+        floor = np.array([std_floor(n) for n in names], dtype=np.asarray(s["std"]).dtype)
+        out[key] = {**s, "std": np.maximum(np.asarray(s["std"]), floor)}
+    return out
 
 
 def policy_config(policy_type: str, device: str, options: dict):
@@ -143,14 +174,40 @@ def _as_tensors(batch: dict[str, np.ndarray]) -> dict:
     return {k: torch.from_numpy(v) for k, v in batch.items()}
 
 
-def window_loader(sampler: WindowSampler, batch_size: int, n_batches: int, seed: int):
-    """A DataLoader of ``n_batches`` batches of windows around frames drawn at random (with replacement).
-    ``accelerator.prepare`` shards its batches across processes, as ``lerobot-train``'s loader."""
-    import torch
-    from torch.utils.data import BatchSampler, DataLoader, RandomSampler
+def transition_weights(action: np.ndarray, action_names: list[str], episode_index: np.ndarray,
+                       weight: float, span: int = 5) -> np.ndarray | None:
+    """Per-frame sampling weights of a learned mode's dataset: ``weight`` for the ``span`` frames before and
+    after each change of the labelled phase (``phase.*`` action dimensions), 1 elsewhere. A phase ends on a
+    single frame (the touch's force passing its threshold), so in uniform batches the policy hardly ever
+    sees the frames that teach it to switch. None where the dataset has no phase dimensions."""
+    cols = [i for i, n in enumerate(action_names) if n.startswith("phase.")]
+    if not cols or weight == 1.0:
+        return None
+    label = np.argmax(action[:, cols], axis=1)
+    change = np.flatnonzero((np.diff(label) != 0) & (np.diff(episode_index) == 0)) + 1
+    near = np.zeros(len(label), dtype=bool)
+    for k in change:
+        lo, hi = max(0, k - span), min(len(label), k + span)
+        same = episode_index[lo:hi] == episode_index[k]
+        near[lo:hi] |= same
+    return np.where(near, weight, 1.0)
 
-    frames = RandomSampler(range(len(sampler)), replacement=True, num_samples=n_batches * batch_size,
-                           generator=torch.Generator().manual_seed(seed))
+
+def window_loader(sampler: WindowSampler, batch_size: int, n_batches: int, seed: int,
+                  weights: np.ndarray | None = None):
+    """A DataLoader of ``n_batches`` batches of windows around frames drawn at random (with replacement,
+    by ``weights`` where given). ``accelerator.prepare`` shards its batches across processes, as
+    ``lerobot-train``'s loader."""
+    import torch
+    from torch.utils.data import BatchSampler, DataLoader, RandomSampler, WeightedRandomSampler
+
+    generator = torch.Generator().manual_seed(seed)
+    if weights is None:
+        frames = RandomSampler(range(len(sampler)), replacement=True, num_samples=n_batches * batch_size,
+                               generator=generator)
+    else:
+        frames = WeightedRandomSampler(torch.as_tensor(weights, dtype=torch.double), n_batches * batch_size,
+                                       replacement=True, generator=generator)
     return DataLoader(_Windows(sampler), batch_sampler=BatchSampler(frames, batch_size, drop_last=True),
                       collate_fn=_as_tensors)
 
@@ -199,7 +256,7 @@ def optimizer_step(policy, preprocessor, optimizer, batch: dict, grad_clip: floa
 
 def train(dataset_dir: Path, policy_type: str, steps: int, out: Path, batch_size: int = 64, seed: int = 0,
           device: str = "cpu", options: dict | None = None, save_every: int = 0, progress: bool = True,
-          accelerator=None) -> Path:
+          accelerator=None, transition_weight: float = 1.0) -> Path:
     offline_quiet_lerobot()
     import torch
     from lerobot.configs.default import DatasetConfig
@@ -222,12 +279,13 @@ def train(dataset_dir: Path, policy_type: str, steps: int, out: Path, batch_size
     cfg.scheduler = pcfg.get_scheduler_preset()
 
     policy = make_policy(pcfg, ds_meta=meta)
-    preprocessor, postprocessor = make_pre_post_processors(pcfg, dataset_stats=meta.stats)
+    preprocessor, postprocessor = make_pre_post_processors(pcfg, dataset_stats=floored_stats(meta.stats, meta.features))
     optimizer, scheduler = make_optimizer_and_scheduler(cfg, policy)
     sampler = WindowSampler(columns, episode_index, {
         **{k: pcfg.observation_delta_indices for k in columns if k.startswith("observation.")},
         "action": pcfg.action_delta_indices}, seed)
-    loader = window_loader(sampler, batch_size, steps * accelerator.num_processes, seed)
+    weights = transition_weights(columns["action"], meta.features["action"]["names"], episode_index, transition_weight)
+    loader = window_loader(sampler, batch_size, steps * accelerator.num_processes, seed, weights)
     policy, optimizer, loader = accelerator.prepare(policy, optimizer, loader)
     if scheduler is not None:
         scheduler = accelerator.prepare(scheduler)
@@ -236,7 +294,8 @@ def train(dataset_dir: Path, policy_type: str, steps: int, out: Path, batch_size
     model_dir = last_dir / "pretrained_model"
     if accelerator.is_main_process:
         note = {"fps": meta.fps, "dataset": str(dataset_dir.resolve()), "policy": policy_type, "steps": steps,
-                "features": {k: meta.features[k]["names"] for k in columns}}
+                "features": {k: meta.features[k]["names"] for k in columns},
+                "feature_config": read_feature_config(dataset_dir).as_dict(), "transition_weight": transition_weight}
         (model_dir / AGENT_INFO).write_text(json.dumps(note, indent=2))
     accelerator.wait_for_everyone()
     accelerator.end_training()
@@ -308,6 +367,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                    help="set a field of the policy config, e.g. chunk_size=20 (repeatable)")
     p.add_argument("--save-every", type=int, default=0, help="also checkpoint every N steps")
+    p.add_argument("--eval", default=None, metavar="DATASET",
+                   help="after training, the action error on this dataset's episodes (held-out expert trials, exported "
+                        "with the same features), teacher-forced; written beside the checkpoint and into the trial "
+                        "metadata of the learned agent")
+    p.add_argument("--transition-weight", type=float, default=1.0, metavar="W",
+                   help="a learned mode's dataset (kpam2-export --phases): draw the frames around each change of "
+                        "phase W times as often (default 1: uniform)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
@@ -328,12 +394,17 @@ def main(argv: list[str] | None = None) -> int:
             raise TrainError(f"{out} already exists: choose a new --out")
         if args.steps < 1 or args.batch_size < 1:
             raise TrainError("--steps and --batch-size must be at least 1")
+        if not math.isfinite(args.transition_weight) or args.transition_weight <= 0:
+            raise TrainError("--transition-weight must be a positive number")
         if args.device not in ("auto", "cpu", "cuda"):
             raise TrainError(f"--device {args.device}: expected auto, cpu or cuda")
         options = dict(_parse_option(o) for o in args.option)
+        if args.eval and not (Path(args.eval) / "meta" / "info.json").is_file():
+            raise TrainError(f"--eval {args.eval}: not a LeRobot dataset (no meta/info.json)")
         accelerator = make_accelerator(args.device)
         model_dir = train(dataset, args.policy, args.steps, out, args.batch_size, args.seed, args.device, options,
-                          args.save_every, progress=not args.quiet, accelerator=accelerator)
+                          args.save_every, progress=not args.quiet, accelerator=accelerator,
+                          transition_weight=args.transition_weight)
     except TrainError as err:
         if _main_process():
             print(f"kpam2-train: error: {err}", file=sys.stderr)
@@ -341,6 +412,18 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("kpam2-train: interrupted", file=sys.stderr)
         return 130
+    if accelerator.is_main_process and args.eval:
+        from policies.offline_eval import EvalError, offline_action_error, write_offline_eval
+
+        try:
+            result = offline_action_error(model_dir, Path(args.eval))
+        except EvalError as err:
+            print(f"kpam2-train: error: {err}", file=sys.stderr)
+            return EXIT_USAGE
+        write_offline_eval(model_dir, result)
+        print(f"kpam2-train: offline action error on {result['episodes']} episode(s) of {args.eval}: linear "
+              f"{result['linear_error_mm_s_median']:.1f} mm/s median, {result['linear_error_mm_s_mean']:.1f} mean "
+              f"(labels {result['label_speed_mm_s_mean']:.1f} mm/s), cosine {result['linear_cosine_mean']:.2f}")
     if accelerator.is_main_process:
         n = accelerator.num_processes
         print(f"kpam2-train: {args.policy} trained {args.steps} steps on {accelerator.device.type}"

@@ -5,7 +5,8 @@
 The checkpoint is a stock LeRobot ``pretrained_model/`` folder (``kpam2-train`` writes one; so does
 ``lerobot-train`` on a kpam2 dataset). Each tick the observation is laid out as the dataset was
 (``observation.state`` = the oriented keypoints, ``observation.environment_state`` = the keypoint
-wrench), goes through the checkpoint's own preprocessor, ``select_action`` (which keeps the action
+wrench and the history and clock features the dataset was exported with, built by the same
+``kpam2_data.imitation_features.FeatureBuilder``), goes through the checkpoint's own preprocessor, ``select_action`` (which keeps the action
 chunk / observation history and hands out one action per call) and its postprocessor. The agent
 runs at the dataset's fps; for a wrench-action task (wiping) its action is the twist and then the wrench.
 Weights load from safetensors only.
@@ -21,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from kpam2_data.imitation_features import FeatureBuilder, FeatureConfig, predicted_phase, read_feature_config
 from kpam2_data.lerobot_env import offline_quiet_lerobot
 from kpam2_data.state import AgentOutput, KeypointObservation
 from policies.agents.base import AgentError, register_agent
@@ -37,18 +39,35 @@ class LeRobotAgentConfig:
     max_force: float = 30.0  # N: a commanded wrench's force is clipped to this (wrench-action tasks)
 
 
+def _training_dataset(path: Path) -> Path | None:
+    """The dataset named in LeRobot's train_config.json, where it is still there."""
+    train_config = path / "train_config.json"
+    if train_config.is_file():
+        root = (json.loads(train_config.read_text()).get("dataset") or {}).get("root")
+        if root and (Path(root) / "meta" / "info.json").is_file():
+            return Path(root)
+    return None
+
+
 def checkpoint_fps(path: Path) -> float:
     """The control rate the policy was trained at: from kpam2-train's note, else from the training
     dataset named in LeRobot's train_config.json."""
     info = path / AGENT_INFO
     if info.is_file():
         return float(json.loads(info.read_text())["fps"])
-    train_config = path / "train_config.json"
-    if train_config.is_file():
-        root = (json.loads(train_config.read_text()).get("dataset") or {}).get("root")
-        if root and (Path(root) / "meta" / "info.json").is_file():
-            return float(json.loads((Path(root) / "meta" / "info.json").read_text())["fps"])
+    root = _training_dataset(path)
+    if root is not None:
+        return float(json.loads((root / "meta" / "info.json").read_text())["fps"])
     raise AgentError(f"{path}: cannot tell the policy's control rate (no {AGENT_INFO}, no readable training dataset)")
+
+
+def checkpoint_features(path: Path) -> FeatureConfig:
+    """The observation features the policy was trained on: kpam2-train's note, else its training dataset's."""
+    info = path / AGENT_INFO
+    if info.is_file():
+        return FeatureConfig.from_dict(json.loads(info.read_text()).get("feature_config"))
+    root = _training_dataset(path)
+    return read_feature_config(root) if root is not None else FeatureConfig()
 
 
 class LeRobotAgent:
@@ -64,6 +83,7 @@ class LeRobotAgent:
             raise AgentError(f"{path}: not a LeRobot pretrained_model folder (needs config.json and model.safetensors)")
         torch.set_num_threads(config.threads)
         self.rate_hz = checkpoint_fps(path)
+        self.features = FeatureBuilder(checkpoint_features(path), self.rate_hz)
         try:
             pcfg = PreTrainedConfig.from_pretrained(path)
             pcfg.device = config.device
@@ -88,7 +108,7 @@ class LeRobotAgent:
         spec = task_spec(task)
         want = {"observation.state": list(spec.pose_names), "action": list(spec.action_names)}
         for key, names in want.items():
-            if key in features and list(features[key]) != names:
+            if key in features and list(features[key])[:len(names)] != names:
                 raise AgentError(f"{self.path}: trained on another task's layout ({key} has {len(features[key])} "
                                  f"values, task '{task}' has {len(names)})")
 
@@ -96,26 +116,43 @@ class LeRobotAgent:
         self.policy.reset()
         self.pre.reset()
         self.post.reset()
+        self.features.reset()
+        self.phase = None  # the phase the policy predicted last (a learned mode's memory)
+
+    def observation_frame(self, obs: KeypointObservation) -> dict[str, np.ndarray]:
+        """The observation as the dataset laid it out (call once per tick: it keeps the history)."""
+        state, env = self.features.step(obs.t, obs.pose_vector(), obs.wrench, self.phase)
+        return {"observation.state": state, "observation.environment_state": env}
 
     def act(self, obs: KeypointObservation) -> AgentOutput:
         from lerobot.policies.utils import prepare_observation_for_inference
 
-        frame = {"observation.state": obs.pose_vector().astype(np.float32),
-                 "observation.environment_state": np.asarray(obs.wrench, dtype=np.float32)}
+        frame = self.observation_frame(obs)
         with self._torch.inference_mode():
             batch = prepare_observation_for_inference(frame, self._torch.device(self.config.device))
             action = self.post(self.policy.select_action(self.pre(batch)))
         action = action.squeeze(0).cpu().numpy().astype(float)
+        modes = self.features.config.phases
+        if modes:  # the trailing dimensions predict the expert's phase: the policy's own mode from now on
+            self.phase = predicted_phase(self.features.config, action[len(action) - len(modes):])
+            action = action[:len(action) - len(modes)]
         c = self.config
         for part, limit in ((slice(0, 3), c.max_speed), (slice(3, 6), c.max_angular_speed), (slice(6, 9), c.max_force)):
             n = np.linalg.norm(action[part])
             if n > limit:
                 action[part] *= limit / n
         # A wrench-action task's dataset holds the twist, then the wrench (kpam2_data.tasks action_names).
-        return AgentOutput(action[:6], self.policy_type, wrench=action[6:12] if len(action) >= 12 else None)
+        phase = f"{self.policy_type}:{self.phase}" if self.phase else self.policy_type
+        return AgentOutput(action[:6], phase, wrench=action[6:12] if len(action) >= 12 else None)
 
     def config_dict(self) -> dict:
-        return {"checkpoint": str(self.path), "policy_type": self.policy_type, "rate_hz": self.rate_hz, **asdict(self.config)}
+        d = {"checkpoint": str(self.path), "policy_type": self.policy_type, "rate_hz": self.rate_hz,
+             "features": self.features.config.as_dict(), **asdict(self.config)}
+        info = self.path / AGENT_INFO
+        offline = json.loads(info.read_text()).get("offline_eval") if info.is_file() else None
+        if offline:  # the checkpoint's action error on held-out expert episodes (kpam2-train --eval)
+            d["offline_eval"] = offline
+        return d
 
 
 @register_agent("lerobot", LeRobotAgentConfig)
