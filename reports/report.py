@@ -17,6 +17,7 @@ from kpam2_data.mcap_format import TrialInfo
 from kpam2_data.tasks import LEGACY_TASK
 from reports import plots, summary
 from reports.collect import Unreadable, find_trial_files, read_infos
+from reports.learned import learned_vs_expert
 from reports.metrics import metrics_for
 from reports.render import Section, write_html, write_markdown
 from reports.tasks import ReportTask, report_task_or_generic
@@ -109,6 +110,15 @@ def report_sections(df: pd.DataFrame, infos: list[TrialInfo], unreadable: list[U
             tables=[("", sweep[[*summary.GROUP, "perception_error_mm", "#failure/#trial (rate)", "95% interval"]]
                      .rename(columns={"perception_error_mm": "perception error (mm)"}))],
             figures=[("failure_vs_perception_error", plots.failure_rate_vs_error(sweep))]))
+    learned = learned_vs_expert(df)
+    if learned is not None:
+        sections.append(Section(
+            "Learned agents vs the expert",
+            "Each learned agent (lerobot:RUN/STEP) beside kpam2 on the trials of the same seed, index and split: the "
+            "same instance, grasp, target and detection errors. The offline action error is the checkpoint's, "
+            "teacher-forced on held-out expert episodes (kpam2-train --eval): small there and large failures "
+            "here means a policy that fits and drifts.",
+            tables=[("", learned[0]), ("Per instance", learned[1])]))
     sections.append(failures_section(df))
     sections.extend(contact_sections(df, infos, metrics))
     sections.append(problems_section(df, unreadable))

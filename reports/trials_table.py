@@ -52,6 +52,11 @@ def agent_label(trial: dict) -> str:
     options = (trial.get("config") or {}).get("agent_options") or {}
     if options:
         spec += " (" + ", ".join(f"{k}={v}" for k, v in sorted(options.items())) + ")"
+    # Corrective data is another pipeline: perturbed execution, or another agent run in shadow.
+    if trial.get("perturbed"):
+        spec += " [perturbed]"
+    if trial.get("shadow"):
+        spec += f" [shadow {trial['shadow'].get('agent')}]"
     return spec
 
 

@@ -1,0 +1,65 @@
+"""Learned agents beside the expert they imitate, on the same seeds and instances.
+
+A trial's instance, grasp, target and detection errors come from its generator (seed, index) before the
+agent acts, so two agents' trials of one (seed, index, split) are the same draw: the comparison is made
+over the draws both ran. The learned agent's offline action error (``kpam2-train --eval``: teacher-forced
+on held-out expert episodes, from its trial metadata) stands beside its closed-loop failure rate, so a
+model that cannot fit reads apart from one that fits and drifts.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from reports.columns import number
+from reports.summary import finished, ratio_text
+
+DRAW = ["seed", "index", "instance.split"]
+EXPERT = "kpam2"
+OFFLINE = "agent_config.offline_eval.linear_error_mm_s_median"
+
+
+def _median(values: pd.Series) -> str:
+    values = values.dropna()
+    return f"{np.median(values):.1f}" if len(values) else "-"
+
+
+def _row(group: pd.DataFrame) -> dict:
+    ok = group[group["success"] == True]  # noqa: E712 - True/False objects
+    peak = number(ok, "metrics.peak_contact_force_n")
+    offline = number(group, OFFLINE).dropna()
+    return {"#failure/#trial": ratio_text(int((group["success"] != True).sum()), len(group)),  # noqa: E712
+            "median time to insert (s)": _median(number(ok, "time_to_insert_s")),
+            "median / max peak force of successes (N)": f"{_median(peak)} / {peak.max():.1f}" if peak.notna().any() else "-",
+            "offline action error (mm/s, median)": f"{offline.iloc[0]:.1f}" if len(offline) else "-"}
+
+
+def _pairs(done: pd.DataFrame):
+    """(task, category, learned agent, its trials, the expert's trials) on the draws both ran."""
+    if "agent_spec" not in done or not all(c in done for c in DRAW):
+        return
+    learned = done[done["agent_spec"].astype(str).str.startswith("lerobot:")]
+    expert = done[done["agent"] == EXPERT]
+    for (task, category, agent), mine in learned.groupby(["task", "category", "agent"], sort=True):
+        theirs = expert[(expert["task"] == task) & (expert["category"] == category)]
+        common = mine[DRAW].merge(theirs[DRAW]).drop_duplicates()
+        if len(common):
+            yield task, category, agent, mine.merge(common), theirs.merge(common)
+
+
+def learned_vs_expert(df: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame] | None:
+    """Table I rows of each learned agent and kpam2 on their common draws, and the same per instance; None
+    where no learned agent shares a draw with kpam2."""
+    rows, per_instance = [], []
+    for task, category, agent, mine, theirs in _pairs(finished(df)):
+        for name, group in ((agent, mine), (EXPERT, theirs)):
+            rows.append({"task": task, "category": category, "learned agent": agent, "agent": name, **_row(group)})
+            for inst, g in group.groupby("instance.instance_id", sort=True):
+                per_instance.append({"task": task, "category": category, "instance": inst, "learned agent": agent,
+                                     "agent": name, "#failure/#trial": ratio_text(int((g["success"] != True).sum()), len(g))})  # noqa: E712
+    if not rows:
+        return None
+    inst = pd.DataFrame(per_instance).pivot_table(index=["task", "category", "instance", "learned agent"],
+                                                  columns="agent", values="#failure/#trial", aggfunc="first")
+    return pd.DataFrame(rows), inst.reset_index()
