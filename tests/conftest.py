@@ -7,7 +7,10 @@ retuning an agent never breaks a test that is not about the agent.
 
 from __future__ import annotations
 
+import os
 import shutil
+import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
@@ -37,6 +40,37 @@ def _record_first(out: Path, status: str, args: list[str], seeds=range(40)) -> P
 def record_first():
     """``record_first(out, status, args, seeds=range(40)) -> Path`` (see ``_record_first``)."""
     return _record_first
+
+
+def _stock_lerobot_train(repo_id: str, root: Path, out: Path) -> Path:
+    """Two steps of a small ACT with LeRobot's own ``lerobot-train`` on a dataset; the checkpoint's folder."""
+    exe = Path(sys.executable).with_name("lerobot-train")
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_DATASETS_OFFLINE": "1"}
+    cmd = [str(exe), f"--dataset.repo_id={repo_id}", f"--dataset.root={root}", "--policy.type=act",
+           "--policy.device=cpu", "--policy.push_to_hub=false", "--wandb.enable=false", "--steps=2", "--batch_size=4",
+           "--num_workers=0", "--policy.dim_model=64", "--policy.n_encoder_layers=1", "--policy.chunk_size=10",
+           "--policy.n_action_steps=10", "--save_freq=2", f"--output_dir={out}"]
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    model = out / "checkpoints" / "last" / "pretrained_model"
+    assert (model / "model.safetensors").is_file()
+    return model
+
+
+@pytest.fixture
+def stock_lerobot_train():
+    """``stock_lerobot_train(repo_id, root, out) -> pretrained_model folder`` (see ``_stock_lerobot_train``)."""
+    return _stock_lerobot_train
+
+
+@pytest.fixture(scope="session")
+def printed_successes(tmp_path_factory, record_first) -> list[Path]:
+    """Three different successful kpam2 trials on printed training instances (recorded once, shared by
+    the imitation tests: copy them before changing anything)."""
+    out = tmp_path_factory.mktemp("printed_successes")
+    args = ["--category", "printed", "--agent", "kpam2", "--split", "train"]
+    seeds = iter(range(60))  # whichever seeds the judge passes
+    return [record_first(out, "success", args, seeds=seeds) for _ in range(3)]
 
 
 @pytest.fixture(scope="session")

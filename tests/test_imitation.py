@@ -27,13 +27,11 @@ pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory, record_first):
+def runs(tmp_path_factory, printed_successes):
     """Three successful kpam2 trials, one failed open-loop trial and one killed (incomplete) trial."""
     out = tmp_path_factory.mktemp("runs")
-    kpam2 = ["--category", "printed", "--agent", "kpam2", "--split", "train", "--time-limit", "40"]
-    seeds = iter(range(60))  # three different successful trials, whichever seeds the judge passes
-    for _ in range(3):
-        record_first(out, "success", kpam2, seeds=seeds)
+    for path in printed_successes:
+        shutil.copy(path, out / path.name)
     assert record_main(["--category", "printed", "--agent", "open_loop", "--trials", "1", "--seed", "7",
                         "--time-limit", "1.0", "--quiet", "--no-table", "--out", str(out)]) == 0
     whole = sorted(out.glob("*kpam2*.mcap"))[0].read_bytes()
@@ -205,16 +203,8 @@ def test_bad_training_input_is_one_line(tmp_path, capsys):
     assert "not a LeRobot pretrained_model folder" in capsys.readouterr().err
 
 
-def test_stock_lerobot_train_runs_on_the_export(dataset, tmp_path):
-    exe = Path(sys.executable).with_name("lerobot-train")
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_DATASETS_OFFLINE": "1"}
-    cmd = [str(exe), f"--dataset.repo_id={REPO}", f"--dataset.root={dataset}", "--policy.type=act",
-           "--policy.device=cpu", "--policy.push_to_hub=false", "--wandb.enable=false", "--steps=2", "--batch_size=4",
-           "--num_workers=0", "--policy.dim_model=64", "--policy.n_encoder_layers=1", "--policy.chunk_size=10",
-           "--policy.n_action_steps=10", "--save_freq=2", f"--output_dir={tmp_path / 'stock'}"]
-    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
-    assert done.returncode == 0, done.stderr[-2000:]
-    assert (tmp_path / "stock" / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file()
+def test_stock_lerobot_train_runs_on_the_export(dataset, tmp_path, stock_lerobot_train):
+    stock_lerobot_train(REPO, dataset, tmp_path / "stock")
     shutil.rmtree(tmp_path / "stock")
 
 

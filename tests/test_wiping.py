@@ -35,8 +35,10 @@ def kpam2_wipe(tmp_path_factory, record_first) -> Path:
 def test_a_wiping_file_holds_the_wrench_action_and_the_judges_truth(kpam2_wipe):
     info = read_trial_info(kpam2_wipe)
     spec = task_spec("wiping")
-    # every task topic but the depth camera's (pose_icp's), the servoed fingers' (place's) and the pick's
-    others = {"/camera/points", "/gripper/joint_states", "/pick/joint_states", "/pick/tf"}
+    # every task topic but the depth camera's (pose_icp's), the servoed fingers' (place's), the pick's and the
+    # corrective data's (--perturb, --shadow)
+    others = {"/camera/points", "/gripper/joint_states", "/pick/joint_states", "/pick/tf", "/action/executed_twist",
+              "/shadow/keypoint_twist", "/shadow/keypoint_wrench", "/shadow/phase"}
     assert set(info.message_counts) == set(TOPICS) | set(spec.extra_topics) == set(TOPICS) | (set(TASK_TOPICS) - others)
     assert info.outcome["erased_fraction"] > 0.9 and "wiped" in info.outcome["detail"]
     a = load_trial(kpam2_wipe)

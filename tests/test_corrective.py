@@ -1,0 +1,195 @@
+"""Corrective data and what a learned agent sees, with real parts: DART trials, the kpam2 agent, LeRobot
+datasets, ACT training, and the learned agent in a closed-loop trial.
+
+- perturbed execution (``kpam2-record --perturb``) is deterministic and logs the expert's clean command;
+- a shadow expert (``--shadow kpam2``) labels a learned agent's trial with what kpam2 commands on the same
+  observations, and ``kpam2-export --labeler kpam2`` aggregates those trials with the expert's own;
+- the observation the learned agent builds at run time is the exported frame of that trial, bit for bit,
+  history, clock and learned mode included.
+"""
+
+from __future__ import annotations
+
+import filecmp
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from kpam2_data.imitation_features import read_feature_config
+from kpam2_data.lerobot_env import offline_quiet_lerobot
+from kpam2_data.lerobot_export import main as export_main, read_provenance
+from kpam2_data.state import KEYPOINT_NAMES, observation_from_state
+from kpam2_data.trial_arrays import load_vectors
+from recorders.cli import main as record_main
+
+offline_quiet_lerobot()
+pytestmark = pytest.mark.slow
+FPS = 50
+FEATURES = ["--history", "0.1,0.3", "--elapsed", "--phases"]
+
+
+def _record(out: Path, *args: str) -> Path:
+    assert record_main(["--category", "printed", "--trials", "1", "--quiet", "--no-table", "--out", str(out), *args]) == 0
+    (path,) = out.glob("*.mcap")
+    return path
+
+
+def _relabel(path: Path, label_topic: str, options: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """kpam2's commands on the observations logged in ``path``, next to the logged labels."""
+    from policies.agents import make_agent
+
+    _, t, values, _ = load_vectors(path, ("/agent/state", label_topic))
+    agent = make_agent("kpam2", options or {})
+    ours = []
+    for k, (tk, row) in enumerate(zip(t, values["/agent/state"])):
+        obs = observation_from_state(tk, KEYPOINT_NAMES, row)
+        if k == 0:
+            agent.reset(obs)
+        ours.append(agent.act(obs).twist)
+    return np.array(ours), values[label_topic]
+
+
+def test_perturbed_execution_is_deterministic_and_logs_the_clean_command(tmp_path):
+    args = ["--agent", "kpam2", "--seed", "3", "--time-limit", "3", "--perturb", "linear_xy=0.004,hold=0.2"]
+    a, b = _record(tmp_path / "a", *args), _record(tmp_path / "b", *args)
+    assert a.name == "peg_hole_printed_kpam2-perturbed_s3_0000.mcap" and filecmp.cmp(a, b, shallow=False)
+    _, t, v, _ = load_vectors(a, ("/action/keypoint_twist", "/action/executed_twist"))
+    offset = v["/action/executed_twist"] - v["/action/keypoint_twist"]
+    perturbed = np.linalg.norm(offset, axis=1) > 0
+    assert 0.1 < perturbed.mean() < 0.9  # duty 0.5 of 15 holds: some clean, some perturbed
+    holds = np.floor(t / 0.2 + 1e-6).astype(int)
+    for h in np.unique(holds):  # piecewise constant: one draw per hold
+        assert np.allclose(offset[holds == h], offset[holds == h][0], atol=1e-12)
+    ours, logged = _relabel(a, "/action/keypoint_twist")
+    assert np.allclose(ours, logged, atol=1e-9)  # the label is kpam2's own command on what it saw
+    clean = _record(tmp_path / "c", "--agent", "kpam2", "--seed", "3", "--time-limit", "3")
+    _, _, vc, _ = load_vectors(clean, ("/agent/state",))
+    assert not np.allclose(vc["/agent/state"][-1], load_vectors(a, ("/agent/state",))[2]["/agent/state"][-1])
+
+
+@pytest.fixture(scope="module")
+def expert(tmp_path_factory, printed_successes):
+    out = tmp_path_factory.mktemp("expert")
+    shutil.copy(printed_successes[0], out / printed_successes[0].name)
+    return out
+
+
+@pytest.fixture(scope="module")
+def policy(expert, tmp_path_factory):
+    """A briefly trained ACT on the expert's trial, exported with history, clock and a learned mode."""
+    from policies.imitation import main as train_main
+
+    root = tmp_path_factory.mktemp("ds") / "expert_ds"
+    assert export_main([str(expert), "--out", str(root), "--repo-id", "local/e", "--fps", str(FPS), "--quiet", *FEATURES]) == 0
+    run = tmp_path_factory.mktemp("train") / "act"
+    assert train_main([str(root), "--steps", "20", "--batch-size", "16", "--out", str(run), "--quiet", "--eval", str(root),
+                       "--transition-weight", "10"]) == 0
+    return run / "checkpoints" / "last" / "pretrained_model"
+
+
+def test_shadow_expert_labels_a_learned_trial_and_the_runtime_observation_is_the_exported_frame(
+        expert, policy, tmp_path, monkeypatch, stock_lerobot_train):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from policies.agents.lerobot_agent import LeRobotAgent
+
+    seen = []
+    frame_of = LeRobotAgent.observation_frame
+
+    def spy(self, obs):  # the frames the learned agent builds at run time, as it builds them
+        frame = frame_of(self, obs)
+        seen.append({k: v.copy() for k, v in frame.items()})
+        return frame
+
+    monkeypatch.setattr(LeRobotAgent, "observation_frame", spy)
+    learned = _record(tmp_path / "dagger", "--agent", f"lerobot:{policy}", "--shadow", "kpam2", "--split", "heldout",
+                      "--seed", "11", "--time-limit", "2")
+    assert learned.name.startswith("peg_hole_printed_heldout_lerobot-act-last-") and "-shadow-kpam2_s11" in learned.name
+    from kpam2_data.mcap_format import read_trial_info
+
+    info = read_trial_info(learned)
+    assert info.trial["shadow"]["config"]["rate_hz"] == FPS and info.trial["agent_config"]["offline_eval"]["frames"] > 0
+    ours, logged = _relabel(learned, "/shadow/keypoint_twist", {"rate_hz": float(FPS)})
+    assert np.allclose(ours, logged, atol=1e-9)  # the shadow's label: kpam2 on the learner's observations
+
+    root = tmp_path / "aggregated"
+    assert export_main([str(expert), str(learned.parent), "--out", str(root), "--repo-id", "local/agg", "--fps", str(FPS),
+                        "--labeler", "kpam2", "--quiet", *FEATURES]) == 0
+    prov = read_provenance(root)
+    assert sorted(prov.labels_from) == ["driver", "shadow"] and set(prov.labels) == {"kpam2"}
+    ep = int(prov.index[prov.labels_from == "shadow"][0])
+    ds = LeRobotDataset("local/agg", root=root)
+    table = ds.hf_dataset.with_format("numpy")
+    rows = np.flatnonzero(np.asarray(table["episode_index"]) == ep)
+    assert len(rows) == len(seen) == len(logged)
+    for key in ("observation.state", "observation.environment_state"):
+        exported = np.asarray(table[key])[rows]
+        assert np.array_equal(exported, np.stack([f[key] for f in seen])), key
+    assert np.allclose(np.asarray(table["action"])[rows][:, :6], logged, atol=1e-6)
+    names = ds.meta.features["action"]["names"]
+    like = tmp_path / "like"  # held-out episodes for --eval: the training dataset's features, vocabulary included
+    assert export_main([str(learned.parent), "--out", str(like), "--repo-id", "local/like", "--fps", str(FPS),
+                        "--labeler", "kpam2", "--quiet", "--features-like", str(root)]) == 0
+    assert read_feature_config(like) == read_feature_config(root) and read_feature_config(root).phases
+    assert names[:6] == [f"twist.{a}" for a in ("vx", "vy", "vz", "wx", "wy", "wz")] and names[6].startswith("phase.")
+
+    stock_lerobot_train("local/agg", root, tmp_path / "stock")  # the aggregated dataset trains with stock LeRobot
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--perturb", "linear_xy=fast"], "--perturb linear_xy: 'fast' is not a number"),
+    (["--perturb", "speed=1"], "expected KEY=VALUE with KEY one of"),
+    (["--perturb", "duty=2"], "duty must be between 0 and 1"),
+    (["--shadow", "nobody"], "--shadow: unknown agent 'nobody'"),
+    (["--shadow-option", "tilt_deg=5"], "--shadow-option needs --shadow"),
+    (["--shadow", "kpam2"], "the shadow agent is the driving agent itself"),
+])
+def test_bad_corrective_options_are_one_line(args, message, tmp_path, capsys):
+    assert record_main(["--agent", "kpam2", "--out", str(tmp_path / "x"), *args]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and "\n" not in err and not (tmp_path / "x").exists()
+
+
+def test_bad_export_features_are_one_line(expert, tmp_path, capsys):
+    assert export_main([str(expert), "--out", str(tmp_path / "d"), "--repo-id", "local/d", "--history", "0.1,-2"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--history '0.1,-2'" in err and "\n" not in err and not (tmp_path / "d").exists()
+    assert export_main([str(expert), "--out", str(tmp_path / "d"), "--repo-id", "local/d", "--features-like",
+                        str(expert)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "not a LeRobot dataset" in err and "\n" not in err and not (tmp_path / "d").exists()
+
+
+def test_transition_weights_mark_the_frames_around_each_change_of_the_labelled_phase():
+    from policies.imitation import transition_weights
+
+    names = ["twist.vx", "phase.approach", "phase.touch"]
+    labels = [0, 0, 0, 1, 1, 1, 1, 0, 0, 0]  # approach -> touch at 3; a new episode starts at 7 (no change counted)
+    action = np.zeros((10, 3), dtype=np.float32)
+    action[np.arange(10), 1 + np.array(labels)] = 1.0
+    episode = np.array([0] * 7 + [1] * 3)
+    w = transition_weights(action, names, episode, 8.0, span=2)
+    assert w.tolist() == [1, 8, 8, 8, 8, 1, 1, 1, 1, 1]
+    assert transition_weights(action, names, episode, 1.0) is None
+    assert transition_weights(action[:, :1], names[:1], episode, 8.0) is None
+
+
+def test_the_report_sets_a_learned_agent_beside_kpam2_on_the_same_draws(policy, tmp_path):
+    from reports.cli import main as report_main
+
+    runs = tmp_path / "runs"
+    common = ["--category", "printed", "--split", "heldout", "--seed", "21", "--trials", "2", "--time-limit", "1",
+              "--quiet", "--no-table", "--out", str(runs)]
+    assert record_main(["--agent", f"lerobot:{policy}", *common]) == 0
+    assert record_main(["--agent", "kpam2", *common]) == 0
+    assert record_main(["--agent", "kpam2", *common[:5], "22", *common[6:]]) == 0  # a draw the learner never ran
+    assert report_main([str(runs), "--out", str(tmp_path / "report"), "--quiet"]) == 0
+    md = (tmp_path / "report" / "report.md").read_text()
+    section = md[md.index("Learned agents vs the expert"):]
+    section = section[:section.index("\n## ", 1)] if "\n## " in section[1:] else section
+    rows = [line for line in section.splitlines() if line.startswith("|") and "2/2" in line]
+    assert len(rows) == 2 and any("| kpam2 |" in r for r in rows)  # both on the 2 common draws, not kpam2's third
+    offline = json.loads((policy / "kpam2_agent.json").read_text())["offline_eval"]["linear_error_mm_s_median"]
+    assert f"{offline:.1f}" in rows[0] + rows[1]
