@@ -74,7 +74,8 @@ case "$cmd" in
     done
     echo "== 5/5 report"
     .venv/bin/kpam2-report "$out/eval" --out "$out/report"
-    echo "report: $(pwd)/$out/report/index.html"
+    case "$out" in /*) report="$out/report/index.html" ;; *) report="$(pwd)/$out/report/index.html" ;; esac
+    echo "report: $report"
     ;;
   test)
     setup
