@@ -13,6 +13,7 @@ from typing import Callable
 
 import numpy as np
 
+from kpam2_data.registry import register
 from kpam2_data.tasks import task_of
 
 #: bump when the metrics change: every cache is recomputed and outcome metrics of another version are ignored.
@@ -36,7 +37,7 @@ _TASK_METRICS: dict[str, Callable] = {}
 
 def register_task_metrics(task: str):
     def wrap(fn):
-        _TASK_METRICS[task] = fn
+        register(_TASK_METRICS, task, fn, "metrics of task")
         return fn
 
     return wrap

@@ -12,7 +12,7 @@ from kpam2_data.tasks import task_names, task_spec
 from policies.agents import agent_names, agent_tasks
 from reports.replay import entities
 from reports.tasks import keypoint_frames, report_task, report_task_names
-from sim_dart.tasks import sim_task_names
+from sim_dart.tasks import sim_task_class, sim_task_names
 
 
 @pytest.mark.parametrize("task", task_names())
@@ -66,3 +66,42 @@ def test_a_peg_still_going_in_when_time_runs_out_is_no_jam():
     stuck = [(39.0 + 0.01 * i, 0.0243 + 0.000002 * i) for i in range(101)]  # 0.2 mm in its last second
     assert _peg_hole_end(stuck) == ("jammed", "stuck 24.5 mm deep")
     assert _peg_hole_end([(40.0, 0.001)])[0] == "timeout"  # not in the hole: a plain timeout
+
+
+def test_every_registry_refuses_a_second_entry_under_a_taken_name():
+    from dataclasses import replace
+
+    from kpam2_data.registry import RegistryError
+    from kpam2_data.tasks import register_task_spec
+    from kpam2_data.trial_metrics import register_task_metrics
+    from policies.agents.base import register_agent
+    from reports.tasks import ReportTask, register_report_task
+    from sim_dart.objects import register_category_parser
+    from sim_dart.tasks import SimTask, register_sim_task
+
+    def another(*args):  # an entry defined here, not where the built-in one was
+        return None
+
+    class AnotherSim(SimTask):
+        pass
+
+    class AnotherReport(ReportTask):
+        pass
+
+    spec = task_spec("wiping")
+    attempts = [
+        (lambda: register_task_spec(replace(spec, truth_names=())), "task spec 'wiping'"),  # a value: no origin
+        (lambda: register_task_metrics("wiping")(another), "metrics of task 'wiping'"),
+        (lambda: register_category_parser("peg_hole")(another), "category parser of task 'peg_hole'"),
+        (lambda: register_sim_task("place")(AnotherSim), "simulated task 'place'"),
+        (lambda: register_agent("kpam2", dict, tasks=("peg_hole",))(another), "agent 'kpam2' for task 'peg_hole'"),
+        (lambda: register_report_task("peg_hole")(AnotherReport), "report task 'peg_hole'"),
+    ]
+    for attempt, what in attempts:
+        how = "with two different kpam2_data.tasks.TaskSpec values" if what.startswith("task spec") else \
+            "by .+ and by .*test_tasks"
+        with pytest.raises(RegistryError, match=f"{what} is registered twice: {how}"):
+            attempt()
+    assert register_task_spec(spec) is spec  # the same entry again is no conflict
+    assert task_spec("wiping") is spec and report_task("peg_hole").__class__.__name__ != "AnotherReport"
+    assert "AnotherSim" not in str([sim_task_class(n) for n in sim_task_names()])

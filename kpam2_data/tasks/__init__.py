@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from kpam2_data.registry import register
 from kpam2_data.state import ACTION_NAMES, WRENCH_ACTION_NAMES, WRENCH_NAMES, pose_names
 
 #: failure reasons every task can end with; a task's own come first in its ``reasons``.
@@ -85,7 +86,7 @@ _SPECS: dict[str, TaskSpec] = {}
 
 
 def register_task_spec(spec: TaskSpec) -> TaskSpec:
-    _SPECS[spec.name] = spec
+    register(_SPECS, spec.name, spec, "task spec")
     return spec
 
 

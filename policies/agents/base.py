@@ -17,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 from typing import Callable, Protocol
 
+from kpam2_data.registry import register
 from kpam2_data.state import AgentOutput, KeypointObservation
 
 
@@ -42,7 +43,7 @@ _REGISTRY: dict[str, dict[str, tuple[type, Callable]]] = {}  # name -> task -> (
 def register_agent(name: str, config_cls: type, tasks: tuple[str, ...] = (ANY_TASK,)):
     def wrap(factory):
         for task in tasks:
-            _REGISTRY.setdefault(name, {})[task] = (config_cls, factory)
+            register(_REGISTRY.setdefault(name, {}), task, (config_cls, factory), f"agent '{name}' for task")
         return factory
 
     return wrap

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from kpam2_data.registry import register
 from kpam2_data.tasks import TaskError, TaskSpec, task_spec
 from kpam2_data.trial_arrays import TrialArrays
 from kpam2_data.trial_metrics import CONTACT_FORCE_N
@@ -140,7 +141,7 @@ def register_report_task(name: str):
     """Class decorator: register one instance of a ``ReportTask`` subclass for ``name``."""
     def wrap(cls):
         cls.name = name
-        _REGISTRY[name] = cls()
+        register(_REGISTRY, name, cls(), "report task")
         return cls
 
     return wrap

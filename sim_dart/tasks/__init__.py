@@ -32,6 +32,7 @@ import numpy as np
 
 from kpam2_data import se3
 from kpam2_data.keypoints import OrientedKeypoint
+from kpam2_data.registry import register
 from kpam2_data.tasks import TaskError, TaskSpec, task_spec
 from sim_dart.gripper import pad_centre_height
 from sim_dart.perception import PerceptionConfig, centred_in_fingers
@@ -150,8 +151,8 @@ _REGISTRY: dict[str, type] = {}
 
 def register_sim_task(name: str):
     def wrap(cls):
+        register(_REGISTRY, name, cls, "simulated task")
         cls.name = name
-        _REGISTRY[name] = cls
         return cls
 
     return wrap
