@@ -96,7 +96,8 @@ def main() -> None:
           f"importing LeRobot once, before both: {import_s:.2f} s")
 
     from lerobot.policies.factory import make_policy, make_pre_post_processors
-    from policies.imitation import WindowSampler, load_columns, policy_config
+    from policies.dataset import load_columns
+    from policies.imitation import WindowSampler, policy_config
 
     meta, columns, episode_index = load_columns(tmp / "ds", "local/bench")
     cfg = policy_config("act", "cpu", {})

@@ -32,7 +32,7 @@ def main() -> None:
     from kpam2_data import se3
     from recorders.mcap_recorder import McapRecorder
     from recorders.episode import TrialConfig, run_trial
-    from sim_dart.objects import load_categories
+    from sim_dart.catalog import load_categories
     from sim_dart.tasks.peg_hole import build_world
 
     instances = load_categories()[args.category]

@@ -36,6 +36,7 @@ import numpy as np
 from kpam2_data.imitation_features import read_feature_config
 from kpam2_data.lerobot_env import offline_quiet_lerobot
 from kpam2_data.options import parse_key_value
+from policies.dataset import DatasetError, load_columns
 from policies.agents.lerobot_agent import AGENT_INFO
 
 EXIT_USAGE = 2
@@ -138,21 +139,6 @@ class WindowSampler:
             out[key] = values[np.clip(query, lo, hi)]
             out[f"{key}_is_pad"] = (query < lo) | (query > hi)
         return out
-
-
-def load_columns(dataset_dir: Path, repo_id: str):
-    """The dataset's metadata and its float columns as numpy arrays, read once."""
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
-    try:
-        ds = LeRobotDataset(repo_id, root=dataset_dir)
-    except Exception as err:  # noqa: BLE001 - LeRobot raises many kinds for a folder that is not a dataset
-        raise TrainError(f"{dataset_dir}: not a readable LeRobot dataset ({type(err).__name__}: {err})".splitlines()[0]) from None
-    table = ds.hf_dataset.with_format("numpy")
-    keys = [k for k, ft in ds.meta.features.items() if ft["dtype"] == "float32" and len(ft["shape"]) == 1
-            and k not in ("timestamp",)]
-    columns = {k: np.asarray(table[k], dtype=np.float32) for k in keys}
-    return ds.meta, columns, np.asarray(table["episode_index"])
 
 
 class _Windows:
@@ -405,7 +391,7 @@ def main(argv: list[str] | None = None) -> int:
         model_dir = train(dataset, args.policy, args.steps, out, args.batch_size, args.seed, args.device, options,
                           args.save_every, progress=not args.quiet, accelerator=accelerator,
                           transition_weight=args.transition_weight)
-    except TrainError as err:
+    except (TrainError, DatasetError) as err:
         if _main_process():
             print(f"kpam2-train: error: {err}", file=sys.stderr)
         return EXIT_USAGE

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from kpam2_data.imitation_features import read_feature_config
+from policies.dataset import DatasetError, load_columns
 
 
 class EvalError(Exception):
@@ -22,11 +23,9 @@ class EvalError(Exception):
 
 
 def _episodes(dataset_dir: Path):
-    from policies.imitation import TrainError, load_columns
-
     try:
         meta, columns, episode_index = load_columns(dataset_dir, f"local/{dataset_dir.name}")
-    except TrainError as err:
+    except DatasetError as err:
         raise EvalError(str(err)) from None
     starts = np.r_[0, np.flatnonzero(np.diff(episode_index)) + 1]
     ends = np.r_[starts[1:], len(episode_index)]

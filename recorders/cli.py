@@ -23,6 +23,8 @@ import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
+from recorders.trial_file import run_one
+
 EXIT_USAGE = 2
 DEFAULT_CATEGORY = {"peg_hole": "printed", "wiping": "erasers", "place": "mugs"}
 
@@ -123,7 +125,8 @@ def build_config(args):
     """Validate the command line; every problem is a UsageError with one line."""
     from policies.agents import AgentError, make_agent
     from recorders.episode import TASKS, TrialConfig, check_reachable
-    from sim_dart.objects import ObjectsError, load_categories
+    from sim_dart.catalog import load_categories
+    from sim_dart.objects import ObjectsError
     from sim_dart.perception import PerceptionConfig
     from sim_dart.sensors import SensorNoise
 
@@ -280,26 +283,6 @@ def _exit_with_parent(parent_pid: int, poll_s: float = 0.5) -> None:
         os._exit(1)
 
     threading.Thread(target=watch, name="kpam2-parent-watch", daemon=True).start()
-
-
-def run_one(config, instances, seed: int, index: int, path: str) -> dict:
-    """One trial into one file. Never raises: a broken trial is reported and its file marked."""
-    from kpam2_data import __version__
-    from kpam2_data.tasks import task_spec
-    from recorders.mcap_recorder import McapRecorder
-    from recorders.episode import run_trial
-
-    recorder = McapRecorder(Path(path), {"package_version": __version__})
-    try:
-        result = run_trial(config, instances, seed, index, recorder)
-    except Exception as err:  # a trial that breaks must not take the batch with it
-        detail = f"{type(err).__name__}: {err}".splitlines()[0]
-        if recorder.writer is not None:
-            recorder.finish({"success": False, "reason": "sim_fault", task_spec(config.task).progress: 0.0,
-                             "duration": 0.0, "detail": detail})
-            return {"index": index, "success": False, "reason": "sim_fault", "detail": detail}
-        return {"index": index, "success": False, "reason": "setup_error", "detail": detail}
-    return {"index": index, **result}
 
 
 def summarize(out: Path) -> str:

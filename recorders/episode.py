@@ -33,6 +33,7 @@ from policies.planning import lies, lying_grasps, plan_grasp
 from recorders.actuation import make_actuation
 from recorders.corrective import PerturbConfig, TwistPerturbation
 from recorders.pick import PickConfig, PickLog, ReleaseAndRetreat, carry, run_pick
+from recorders.recorder import Recorder
 from sim_dart.objects import Instance
 from sim_dart.perception import PerceptionConfig
 from sim_dart.sensors import SensorNoise, Sensors
@@ -75,26 +76,6 @@ class TrialConfig:
         task_config = self.task_config if self.task_config is not None else make_sim_task(self.task).config
         d.update(asdict(task_config))
         return d
-
-
-class Recorder:
-    """What the trial loop tells whoever records it. The base class records nothing."""
-
-    def start(self, trial_meta: dict, static_frames: list[tuple[str, str, np.ndarray]],
-              pick: tuple[np.ndarray, list] | None = None) -> None:
-        """Called once before t = 0 with the metadata and the frames that never move
-        (parent, child, T_parent_child); for a trial that picked its object up, ``pick``: the trial times
-        (s, negative) and the ``recorders.pick.PickSample``s of the pick and the carry."""
-
-    def agent_tick(self, tick: dict) -> None: ...
-
-    def point_cloud(self, t: float, points_world: np.ndarray) -> None:
-        """The depth camera's capture (N, 3, world frame), for agents that asked for one."""
-
-    def static_frames(self, t: float, frames: list[tuple[str, str, np.ndarray]]) -> None:
-        """More frames that never move, known only at ``t`` (an agent's fitted keypoints)."""
-
-    def finish(self, outcome: dict) -> None: ...
 
 
 def hand_at_home() -> np.ndarray:

@@ -24,7 +24,7 @@ from kpam2_data.robot import ARM_JOINTS, FINGER_JOINTS
 from kpam2_data.tasks import task_spec
 from kpam2_data.trial_arrays import TrialArrays
 from kpam2_data.trial_metrics import METRICS_VERSION, trial_metrics
-from recorders.episode import Recorder
+from recorders.recorder import Recorder
 
 
 def as_logged(T: np.ndarray) -> np.ndarray:

@@ -97,7 +97,7 @@ def connect(config: RayConfig) -> bool:
 def record_trial(config, instances, seed: int, index: int, name: str) -> tuple[dict, bytes | None]:
     """The Ray task: one trial into a temporary file on the worker's node; its result and the finished
     file's bytes (None when the trial never started, as the local pool then leaves no file)."""
-    from recorders.cli import run_one
+    from recorders.trial_file import run_one
 
     with tempfile.TemporaryDirectory(prefix="kpam2-ray-") as tmp:
         path = Path(tmp) / name

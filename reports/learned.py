@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 
 from reports.columns import number
-from reports.summary import finished, ratio_text
+from reports.rates import finished, ratio_text
 
 DRAW = ["seed", "index", "instance.split"]
 EXPERT = "kpam2"

@@ -2,49 +2,12 @@
 
 from __future__ import annotations
 
-import math
-
 import pandas as pd
 
 from kpam2_data.tasks import LEGACY_TASK, TaskError, task_spec
 from reports.columns import GROUP
+from reports.rates import failure_rates, finished, ratio_text, wilson_interval  # noqa: F401  (the tables' names)
 from reports.tasks import report_task_or_generic
-
-
-def wilson_interval(failures: int, trials: int, z: float = 1.96) -> tuple[float, float]:
-    """95% Wilson score interval of a failure rate ``failures / trials`` (z = 1.96)."""
-    if trials == 0:
-        return (math.nan, math.nan)
-    p = failures / trials
-    denom = 1.0 + z * z / trials
-    centre = (p + z * z / (2 * trials)) / denom
-    half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / denom
-    # exact at the ends: rounding would put 0/n's low end a hair below 0 and n/n's high end below 1
-    return (0.0 if failures == 0 else max(0.0, centre - half), 1.0 if failures == trials else min(1.0, centre + half))
-
-
-def finished(df: pd.DataFrame) -> pd.DataFrame:
-    """Trials with an outcome (an incomplete trial is neither a success nor a failure)."""
-    return df[df["status"] != "incomplete"]
-
-
-def ratio_text(k: int, n: int) -> str:
-    return f"{k}/{n} ({k / n:.0%})" if n else "0/0"
-
-
-def failure_rates(df: pd.DataFrame, by: list[str]) -> pd.DataFrame:
-    """#failure/#trial (rate) with its Wilson interval per group of finished trials."""
-    rows = []
-    done = finished(df)
-    for key, group in done.groupby(by, dropna=False, sort=True):
-        n = len(group)
-        k = int((group["success"] != True).sum())  # noqa: E712 - the column holds True/False objects
-        lo, hi = wilson_interval(k, n)
-        rows.append({**dict(zip(by, key)), "failures": k, "trials": n, "failure_rate": k / n,
-                     "wilson_low": lo, "wilson_high": hi, "#failure/#trial (rate)": ratio_text(k, n),
-                     "95% interval": f"{lo:.0%} - {hi:.0%}"})
-    return pd.DataFrame(rows, columns=[*by, "failures", "trials", "failure_rate", "wilson_low", "wilson_high",
-                                       "#failure/#trial (rate)", "95% interval"])
 
 
 def table_one(df: pd.DataFrame) -> pd.DataFrame:

@@ -2,8 +2,8 @@
 
 The built-in file is ``sim_dart/objects.yaml``; ``--objects FILE`` replaces it with a user's own in
 the same format. A category's ``task`` (default ``peg_hole``) says which simulated task
-(``sim_dart.tasks``) reads its instances; that task parses and validates them. Files are read with
-``yaml.safe_load`` and every category is validated, whatever task runs; any problem is an
+(``sim_dart.tasks``) reads its instances; that task parses and validates them. ``sim_dart.catalog`` reads a
+file, with ``yaml.safe_load``, and validates every category, whatever task runs; any problem is an
 ``ObjectsError`` with a one-line message.
 """
 
@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-import yaml
+from kpam2_data.registry import register
 
 BUILTIN_OBJECTS = Path(__file__).with_name("objects.yaml")
 SPLITS = ("train", "heldout")
@@ -71,39 +71,7 @@ PARSERS: dict[str, CategoryParser] = {}
 
 def register_category_parser(task: str):
     def wrap(parse: CategoryParser) -> CategoryParser:
-        PARSERS[task] = parse
+        register(PARSERS, task, parse, "category parser of task")
         return parse
 
     return wrap
-
-
-def load_all_categories(path: str | Path | None = None) -> dict[str, dict[str, list[Instance]]]:
-    """Every category of the file, validated: task -> category -> instances."""
-    import sim_dart.tasks  # noqa: F401  (registers the tasks' parsers)
-
-    path = Path(path) if path is not None else BUILTIN_OBJECTS
-    try:
-        text = path.read_text()
-    except OSError as err:
-        raise ObjectsError(f"cannot read objects file {path}: {err.strerror or err}") from None
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        raise ObjectsError(f"objects file {path} is not valid YAML: {str(err).splitlines()[0]}") from None
-    if not isinstance(doc, dict) or not isinstance(doc.get("categories"), dict) or not doc["categories"]:
-        raise ObjectsError(f"objects file {path} needs a non-empty 'categories' mapping")
-    by_task: dict[str, dict[str, list[Instance]]] = {}
-    for name, cat in doc["categories"].items():
-        where = f"{path.name}: category '{name}'"
-        if not isinstance(cat, dict) or not isinstance(cat.get("instances"), list) or not cat["instances"]:
-            raise ObjectsError(f"{where} needs a non-empty 'instances' list")
-        task = cat.get("task", DEFAULT_TASK)
-        if task not in PARSERS:
-            raise ObjectsError(f"{where}: unknown task {task!r} (known: {', '.join(sorted(PARSERS))})")
-        by_task.setdefault(task, {})[name] = PARSERS[task](where, name, cat)
-    return by_task
-
-
-def load_categories(path: str | Path | None = None, task: str = DEFAULT_TASK) -> dict[str, list[Instance]]:
-    """The categories of one task (all categories of the file are validated)."""
-    return load_all_categories(path).get(task, {})

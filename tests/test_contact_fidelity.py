@@ -29,7 +29,7 @@ import pytest
 
 from kpam2_data import se3
 from kpam2_data.fixture import ROUND_SEGMENTS
-from sim_dart.objects import load_categories
+from sim_dart.catalog import load_categories
 from sim_dart.scene import iso as _iso, make_world
 from sim_dart.tasks.peg_hole import build_fixture, make_peg_body
 

@@ -48,7 +48,7 @@ def test_a_dressed_hand_collides_through_the_boxes_and_the_pads_alone():
 
 def _links_on_table(q: np.ndarray) -> set[str]:
     """The arm links DART finds touching the table with the arm at ``q`` (one step of a pick world)."""
-    from sim_dart.objects import load_categories
+    from sim_dart.catalog import load_categories
     from sim_dart.tasks.place import PlaceConfig, PlaceTask
     from recorders.episode import hand_at_home
 

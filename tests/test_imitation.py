@@ -102,7 +102,8 @@ def test_window_sampler_matches_lerobot_delta_timestamps(dataset):
     """Our in-memory windows equal what LeRobotDataset returns with delta_timestamps, padding included."""
     import torch
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
-    from policies.imitation import WindowSampler, load_columns
+    from policies.dataset import load_columns
+    from policies.imitation import WindowSampler
 
     obs_d, act_d = [-1, 0], list(range(-1, 15))
     ds = LeRobotDataset(REPO, root=dataset, delta_timestamps={

@@ -11,7 +11,7 @@ import pytest
 from kpam2_data import se3
 from kpam2_data.robot import ARM_JOINTS, Q_HOME
 from policies.controller import ControllerConfig, JointSpaceController
-from sim_dart.objects import load_categories
+from sim_dart.catalog import load_categories
 from sim_dart.scene import TINY_MASS
 from sim_dart.tasks.peg_hole import build_world
 

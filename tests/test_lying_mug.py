@@ -15,8 +15,8 @@ from policies.planning import (GraspPlanConfig, lying_grasp, pick_and_carry_marg
                                top_grasp)
 from recorders.episode import hand_at_home
 from recorders.pick import HandMotion, PickConfig, run_pick
+from sim_dart.catalog import load_categories
 from sim_dart.gripper import finger_wrench
-from sim_dart.objects import load_categories
 from sim_dart.perception import PerceptionConfig
 from sim_dart.tasks.place import PlaceConfig, PlaceTask
 

@@ -15,8 +15,8 @@ from policies.planning import GraspPlanConfig, top_grasp
 from recorders.cli import main as record_main
 from recorders.episode import hand_at_home
 from recorders.pick import run_pick
+from sim_dart.catalog import load_categories
 from sim_dart.gripper import GripperConfig
-from sim_dart.objects import load_categories
 from sim_dart.perception import PerceptionConfig
 from sim_dart.tasks.peg_hole import PegHoleConfig, PegHoleTask
 

@@ -11,7 +11,7 @@ from kpam2_data.mcap_format import read_trial_info
 from kpam2_data.mug import handle_boxes, mug_geometry, mug_keypoints, upright_angle
 from kpam2_data.trial_arrays import load_trial
 from recorders.cli import main as record_main
-from sim_dart.objects import load_categories
+from sim_dart.catalog import load_categories
 from sim_dart.tasks import Evaluation
 from sim_dart.tasks.place import PlaceConfig, PlaceSetup, PlaceTask
 

@@ -13,7 +13,7 @@ import pytest
 from kpam2_data import se3
 from policies.pose_fit import PoseFitConfig, fit_pose, template_points
 from sim_dart.camera import DepthCameraConfig, capture, look_at
-from sim_dart.objects import load_categories
+from sim_dart.catalog import load_categories
 from sim_dart.scene import add_shape, static_skeleton
 from sim_dart.tasks.peg_hole import make_peg_body
 

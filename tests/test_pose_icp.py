@@ -19,11 +19,12 @@ from policies.agents import make_agent
 from policies.agents.pose_icp import Plan
 from policies.planning import aligned_rotation
 from recorders.cli import main as record_main
-from recorders.episode import Recorder, TrialConfig, set_up, settle_and_tare, start_agent
+from recorders.episode import TrialConfig, set_up, settle_and_tare, start_agent
+from recorders.recorder import Recorder
 from reports.replay import replay_trial
 from reports.summary import table_two
 from rrd_helpers import rrd_chunks, verify
-from sim_dart.objects import load_categories
+from sim_dart.catalog import load_categories
 
 # The printed template (square_20) with 2 mm of play: wide enough that the fits' errors (measured: under
 # 1 mm across, a few mm along the axis) let the peg in, so the plan's depth decides.

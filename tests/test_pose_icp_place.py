@@ -18,7 +18,7 @@ from policies.agents.pose_icp_place import load_mug_template
 from recorders.cli import main as record_main
 from recorders.episode import hand_at_home
 from recorders.pick import run_pick
-from sim_dart.objects import load_categories
+from sim_dart.catalog import load_categories
 from sim_dart.tasks import make_sim_task
 from sim_dart.tasks.place import PlaceConfig
 

@@ -106,7 +106,8 @@ def test_bad_objects_file_and_unwritable_out(tmp_path):
 
 
 def test_user_objects_file_extends_categories(tmp_path):
-    from sim_dart.objects import BUILTIN_OBJECTS, load_categories
+    from sim_dart.catalog import load_categories
+    from sim_dart.objects import BUILTIN_OBJECTS
 
     mine = tmp_path / "objects.yaml"
     mine.write_text(BUILTIN_OBJECTS.read_text() + """
@@ -165,7 +166,7 @@ def test_every_plate_covers_the_square_of_its_fixture_size():
     import numpy as np
 
     from kpam2_data.fixture import hole_fixture_boxes, inside_opening
-    from sim_dart.objects import load_categories
+    from sim_dart.catalog import load_categories
 
     for instances in load_categories().values():
         for inst in instances:

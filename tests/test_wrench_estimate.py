@@ -28,7 +28,7 @@ from kpam2_data.robot import Q_HOME
 from kpam2_data.wrench import estimate_wrench_from_joint_torques, wrench_at_keypoint
 from policies.controller import JointSpaceController
 from sim_dart.driver import JointVelocityDriver
-from sim_dart.objects import load_categories
+from sim_dart.catalog import load_categories
 from sim_dart.sensors import SensorNoise, Sensors
 from sim_dart.tasks.peg_hole import build_world
 

@@ -11,10 +11,10 @@ import pandas as pd
 from kpam2_data import se3
 from kpam2_data.mcap_format import TrialFileError
 from kpam2_data.trial_arrays import TrialArrays
-from kpam2_data.wiping import board_box, eraser_boxes, erase, ink_cells
-from reports import summary
-from reports.columns import number, per_group, present, stat
 from kpam2_data.trial_metrics import FORCE_WINDOW_S
+from kpam2_data.wiping import board_box, eraser_boxes, erase, ink_cells
+from reports.columns import GROUP, number, per_group, present, stat
+from reports.rates import failure_rates
 from reports.tasks import Curve, ReportTask, Solids, register_report_task
 
 #: board tilt bins (deg) of the failure-by-tilt table: level-ish, moderate, steep within the 10-degree range.
@@ -168,8 +168,8 @@ class WipingReport(ReportTask):
             return []
         labels = [f"{lo:g}-{hi:g}" for lo, hi in zip(TILT_BINS_DEG[:-1], TILT_BINS_DEG[1:])]
         bins = pd.cut(number(done, "board_tilt_deg"), TILT_BINS_DEG, labels=labels, include_lowest=True).astype(str)
-        rates = summary.failure_rates(done.assign(**{"board tilt (deg)": bins}), [*summary.GROUP, "board tilt (deg)"])
-        return [("Failure rate by board tilt", rates[[*summary.GROUP, "board tilt (deg)", "#failure/#trial (rate)",
+        rates = failure_rates(done.assign(**{"board tilt (deg)": bins}), [*GROUP, "board tilt (deg)"])
+        return [("Failure rate by board tilt", rates[[*GROUP, "board tilt (deg)", "#failure/#trial (rate)",
                                                       "95% interval"]])]
 
     def failure_text(self) -> str:

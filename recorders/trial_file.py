@@ -1,0 +1,27 @@
+"""One trial into one MCAP file, whatever runs it: the local batch (``recorders.cli``, in this process or a
+pool's) and the Ray backend's tasks (``recorders.ray_backend``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def run_one(config, instances, seed: int, index: int, path: str) -> dict:
+    """One trial into one file. Never raises: a broken trial is reported and its file marked."""
+    from kpam2_data import __version__
+    from kpam2_data.tasks import task_spec
+    from recorders.mcap_recorder import McapRecorder
+    from recorders.episode import run_trial
+
+    recorder = McapRecorder(Path(path), {"package_version": __version__})
+    try:
+        result = run_trial(config, instances, seed, index, recorder)
+    except Exception as err:  # a trial that breaks must not take the batch with it
+        detail = f"{type(err).__name__}: {err}".splitlines()[0]
+        if recorder.writer is not None:
+            recorder.finish({"success": False, "reason": "sim_fault", task_spec(config.task).progress: 0.0,
+                             "duration": 0.0, "detail": detail})
+            return {"index": index, "success": False, "reason": "sim_fault", "detail": detail}
+        return {"index": index, "success": False, "reason": "setup_error", "detail": detail}
+    return {"index": index, **result}
