@@ -22,18 +22,8 @@ from pathlib import Path
 from mcap.records import Channel, Header, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
-from kpam2_data.mcap_format import (
-    CHUNK_SIZE,
-    OUTCOME_METADATA,
-    TRIAL_METADATA,
-    TrialFileError,
-    _encode_metadata,
-    _open_checked,
-    _record_origin_ns,
-    _stream_records,
-    _summary_or_none,
-    trial_stem,
-)
+from kpam2_data.mcap_reader import _open_checked, _record_origin_ns, _stream_records, _summary_or_none, trial_stem
+from kpam2_data.mcap_schema import CHUNK_SIZE, OUTCOME_METADATA, TRIAL_METADATA, TrialFileError, _encode_metadata
 
 RECOVERED_METADATA = "kpam2.recovered"
 
