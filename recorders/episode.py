@@ -201,7 +201,7 @@ def set_up(config: TrialConfig, instances: list[Instance], rng: np.random.Genera
     agent = make_agent(config.agent, config.agent_options, config.task, config.category)
     if setup.picks:
         pick_scene, cloud = task.build_pick(setup, np.array(Q_HOME)), None
-        if getattr(agent, "needs_table_cloud", False):  # its own poses stand in for the detections
+        if agent.needs_table_cloud:  # its own poses stand in for the detections
             cloud = task.capture_cloud(pick_scene, setup, rng)
             estimates = agent.perceive_table(cloud, setup.detections())
             if not estimates:
@@ -265,16 +265,16 @@ def guard(config: TrialConfig, reading, tare: np.ndarray, q_lo: np.ndarray, q_hi
 def start_agent(ep: Episode, obs: KeypointObservation, recorder: Recorder, rng: np.random.Generator) -> KeypointObservation:
     """Reset the agent with its first observation and return that observation. An agent that fits templates
     gets the depth camera's capture with it (recorded), and the keypoints it fitted are recorded."""
-    if getattr(ep.agent, "needs_cloud", False):
+    if ep.agent.needs_cloud:
         cloud = ep.task.capture_cloud(ep.scene, ep.setup, rng)
         recorder.point_cloud(obs.t, cloud)
         obs = replace(obs, cloud=se3.transform_points(ep.nominal.T_nominal_world, cloud))
     ep.agent.reset(obs)
     if ep.shadow is not None:
         ep.shadow.reset(obs)
-    fitted = getattr(ep.agent, "fitted_frames", None)
+    fitted = ep.agent.fitted_frames()
     if fitted is not None:
-        recorder.static_frames(obs.t, ep.fitted_in_world(fitted()))
+        recorder.static_frames(obs.t, ep.fitted_in_world(fitted))
     return obs
 
 
@@ -339,7 +339,7 @@ def _trial_metadata(config: TrialConfig, ep: Episode, seed: int, index: int) -> 
         meta["shadow"] = {"agent": config.shadow, "config": ep.shadow.config_dict()}
     if config.perturb is not None:
         meta["perturbed"] = True
-    if getattr(ep.agent, "needs_cloud", False) or ep.table_cloud is not None:
+    if ep.agent.needs_cloud or ep.table_cloud is not None:
         meta["point_cloud"] = True
     if ep.scene is not None and ep.scene.gripper is not None:  # the fingers are servoed all trial: recorded
         meta["gripper"] = True

@@ -25,6 +25,22 @@ def test_every_task_has_a_spec_a_simulation_an_agent_and_a_report(task):
     assert task in report_task_names(), f"no report task '{task}' (reports.tasks)"
 
 
+@pytest.mark.parametrize("task", task_names())
+def test_every_agent_declares_its_abilities_through_the_base(task):
+    """The trial loop reads an agent's abilities as attributes (no probing): each agent gets them, with
+    their defaults, from AgentBase."""
+    from policies.agents.base import AgentBase, make_agent
+
+    category = {"peg_hole": "printed", "wiping": "erasers", "place": "mugs"}[task]
+    for name in (n for n in agent_names(task) if task in agent_tasks(n)):
+        agent = make_agent(name, {}, task, category)
+        assert isinstance(agent, AgentBase), f"{name} for {task} is not an AgentBase"
+        assert agent.rate_hz > 0 and agent.config_dict()
+        assert isinstance(agent.needs_cloud, bool) and isinstance(agent.needs_table_cloud, bool)
+        fitted = agent.fitted_frames()
+        assert fitted is None or isinstance(fitted, dict)
+
+
 @pytest.mark.parametrize("task", report_task_names())
 def test_report_parts_follow_the_spec(task):
     spec, parts = task_spec(task), report_task(task)

@@ -6,15 +6,15 @@ they serve (``kpam2_data.tasks``) and built by ``make_agent(name, overrides, tas
 ``open_loop`` have one implementation per task; ``lerobot:PATH`` serves any task its checkpoint was
 trained on.
 
-Optional, for agents with prior knowledge or perception of their own (the 6-DoF-pose baseline ``pose_icp``):
-``for_category(category)`` (called by ``make_agent``: pick the category's template), ``needs_cloud = True``
-(the first observation carries the depth camera's cloud) and ``fitted_frames()`` (the keypoints it estimated
-itself, recorded after ``reset``).
+An agent's abilities beyond the interface are declared, not probed: ``AgentBase`` holds every one with its
+default (nothing needed, nothing fitted), and the trial loop reads them as attributes. Agents with prior
+knowledge or perception of their own (the 6-DoF-pose baselines ``pose_icp``) override ``for_category``,
+``needs_cloud`` / ``needs_table_cloud`` with ``perceive_table``, and ``fitted_frames``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import asdict, dataclass, fields
 from typing import Callable, Protocol
 
 from kpam2_data.registry import register
@@ -22,6 +22,9 @@ from kpam2_data.state import AgentOutput, KeypointObservation
 
 
 class Agent(Protocol):
+    """What the trial loop calls every trial and tick. The optional abilities, with their defaults, are
+    ``AgentBase``'s, which every agent subclasses."""
+
     name: str
     rate_hz: float
 
@@ -34,6 +37,42 @@ class Agent(Protocol):
 
 class AgentError(ValueError):
     pass
+
+
+class AgentBase:
+    """What every agent has, and the optional abilities with their defaults. A subclass built from a config
+    dataclass with a ``rate_hz`` field needs no ``__init__`` of its own beyond its state."""
+
+    name: str = ""
+    #: the first observation carries the depth camera's cloud (nominal frame)
+    needs_cloud: bool = False
+    #: before the pick, ``perceive_table`` is given the camera's capture of the table and the detections
+    needs_table_cloud: bool = False
+
+    def __init__(self, config):
+        self.config = config
+        self.rate_hz = config.rate_hz
+        self.fit_error = ""  # why its own perception failed, for the trial's failure detail
+
+    def config_dict(self) -> dict:
+        """The trial metadata's ``agent_config``."""
+        return asdict(self.config)
+
+    def check_task(self, task: str) -> None:
+        """Refuse a task the agent was not made for (``AgentError``); an agent serving any task may still
+        have been made for one (a checkpoint's layout)."""
+
+    def for_category(self, category: str) -> None:
+        """Pick the object category's prior knowledge (a template), before any trial."""
+
+    def perceive_table(self, cloud, detections: dict) -> dict:
+        """With ``needs_table_cloud``: the keypoints' estimates that stand in for ``detections`` (empty:
+        the fit failed, ``fit_error`` says why)."""
+        raise NotImplementedError(f"{type(self).__name__} declares needs_table_cloud without perceive_table")
+
+    def fitted_frames(self) -> dict | None:
+        """The keypoints it estimated itself (nominal frame), recorded after ``reset``; None: none."""
+        return None
 
 
 ANY_TASK = "*"
@@ -61,7 +100,7 @@ def agent_tasks(name: str) -> list[str]:
     return sorted(_REGISTRY.get(name, {}))
 
 
-def make_agent(spec: str, overrides: dict | None = None, task: str = "peg_hole", category: str = "") -> Agent:
+def make_agent(spec: str, overrides: dict | None = None, task: str = "peg_hole", category: str = "") -> AgentBase:
     """Build the agent registered as ``spec``'s name for ``task``; ``overrides`` set fields of its config
     dataclass. An agent with prior knowledge per object category (a template) is told the ``category``."""
     from policies import agents  # noqa: F401  (registers the built-in agents)
@@ -79,12 +118,9 @@ def make_agent(spec: str, overrides: dict | None = None, task: str = "peg_hole",
     if unknown:
         raise AgentError(f"agent '{name}' has no option(s) {', '.join(sorted(unknown))} (known: {', '.join(sorted(known))})")
     agent = factory(config_cls(**overrides), spec)
-    check = getattr(agent, "check_task", None)
-    if check is not None:  # an agent serving any task may still have been made for one (a checkpoint)
-        check(task)
-    bind = getattr(agent, "for_category", None)
-    if bind is not None and category:
-        bind(category)
+    agent.check_task(task)
+    if category:
+        agent.for_category(category)
     return agent
 
 

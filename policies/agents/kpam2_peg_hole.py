@@ -57,13 +57,13 @@ joint servo, its reference run ahead while pressed, would spring after it and la
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 
 from kpam2_data import se3
 from kpam2_data.state import AgentOutput, KeypointObservation
-from policies.agents.base import register_agent
+from policies.agents.base import AgentBase, register_agent
 
 
 @dataclass(frozen=True)
@@ -246,12 +246,11 @@ def _clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
     return v if n <= limit else v * (limit / n)
 
 
-class Kpam2Agent:
+class Kpam2Agent(AgentBase):
     name = "kpam2"
 
     def __init__(self, config: Kpam2Config):
-        self.config = config
-        self.rate_hz = config.rate_hz
+        super().__init__(config)
         a = np.deg2rad(config.corner_direction_deg)
         self.d = np.array([np.cos(a), np.sin(a), 0.0])  # lowest-point direction
         self.n = np.array([-self.d[1], self.d[0], 0.0])  # across the search lines
@@ -303,9 +302,6 @@ class Kpam2Agent:
         self.probe_start = None
         self.probe_walls: list[float] = []  # positions along d where the walls stopped the peg (+d, then -d)
         self.probe_hit_t = None
-
-    def config_dict(self) -> dict:
-        return asdict(self.config)
 
     def act(self, obs: KeypointObservation) -> AgentOutput:
         c = self.config

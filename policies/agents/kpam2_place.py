@@ -11,13 +11,13 @@ its keypoints say, or a coaster perceived too high or too low, is put down all t
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 
 from kpam2_data import se3
 from kpam2_data.state import AgentOutput, KeypointObservation
-from policies.agents.base import register_agent
+from policies.agents.base import AgentBase, register_agent
 
 
 @dataclass(frozen=True)
@@ -36,12 +36,8 @@ class Kpam2PlaceConfig:
     max_descent: float = 0.08  # m below the start: nothing was felt, give up (the runner releases it there)
 
 
-class Kpam2PlaceAgent:
+class Kpam2PlaceAgent(AgentBase):
     name = "kpam2"
-
-    def __init__(self, config: Kpam2PlaceConfig):
-        self.config = config
-        self.rate_hz = config.rate_hz
 
     def reset(self, obs: KeypointObservation) -> None:
         self.z_start = obs["p_bottom"].position[2]
@@ -63,9 +59,6 @@ class Kpam2PlaceAgent:
         w = c.gain * se3.so3_log(target.rotation @ bottom.rotation.T)
         speed = c.slow_speed if bottom.position[2] - target.position[2] < c.slow_above else c.speed
         return AgentOutput(np.array([v[0], v[1], -speed, *w]), "descend")
-
-    def config_dict(self) -> dict:
-        return asdict(self.config)
 
 
 @register_agent("kpam2", Kpam2PlaceConfig, tasks=("place",))

@@ -17,13 +17,13 @@ its error.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 
 from kpam2_data import se3
 from kpam2_data.state import AgentOutput, KeypointObservation
-from policies.agents.base import register_agent
+from policies.agents.base import AgentBase, register_agent
 
 
 @dataclass(frozen=True)
@@ -53,12 +53,8 @@ class Kpam2WipingConfig:
     max_rot_speed: float = 0.5  # rad/s
 
 
-class Kpam2WipingAgent:
+class Kpam2WipingAgent(AgentBase):
     name = "kpam2"
-
-    def __init__(self, config: Kpam2WipingConfig):
-        self.config = config
-        self.rate_hz = config.rate_hz
 
     def reset(self, obs: KeypointObservation) -> None:
         self.phase, self.phase_start = "touch", obs.t
@@ -140,9 +136,6 @@ class Kpam2WipingAgent:
         w = c.rotation_gain * se3.so3_log(self.R_target @ R.T)
         n = float(np.linalg.norm(w))
         return w if n <= c.max_rot_speed else w * (c.max_rot_speed / n)
-
-    def config_dict(self) -> dict:
-        return asdict(self.config)
 
 
 @register_agent("kpam2", Kpam2WipingConfig, tasks=("wiping",))

@@ -25,7 +25,7 @@ import numpy as np
 from kpam2_data.imitation_features import FeatureBuilder, FeatureConfig, predicted_phase, read_feature_config
 from kpam2_data.lerobot_env import offline_quiet_lerobot
 from kpam2_data.state import AgentOutput, KeypointObservation
-from policies.agents.base import AgentError, register_agent
+from policies.agents.base import AgentBase, AgentError, register_agent
 
 AGENT_INFO = "kpam2_agent.json"  # written beside the checkpoint by kpam2-train: fps and feature names
 
@@ -70,7 +70,7 @@ def checkpoint_features(path: Path) -> FeatureConfig:
     return read_feature_config(root) if root is not None else FeatureConfig()
 
 
-class LeRobotAgent:
+class LeRobotAgent(AgentBase):
     def __init__(self, config: LeRobotAgentConfig, path: Path):
         offline_quiet_lerobot()
         import torch

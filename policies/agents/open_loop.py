@@ -4,13 +4,13 @@ trajectory of the eraser."""
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 
 from kpam2_data import se3
 from kpam2_data.state import AgentOutput, KeypointObservation
-from policies.agents.base import register_agent
+from policies.agents.base import AgentBase, register_agent
 
 
 @dataclass(frozen=True)
@@ -19,21 +19,14 @@ class OpenLoopConfig:
     speed: float = 0.01  # m/s, downward along the nominal z
 
 
-class OpenLoopAgent:
+class OpenLoopAgent(AgentBase):
     name = "open_loop"
-
-    def __init__(self, config: OpenLoopConfig):
-        self.config = config
-        self.rate_hz = config.rate_hz
 
     def reset(self, obs: KeypointObservation) -> None:
         pass
 
     def act(self, obs: KeypointObservation) -> AgentOutput:
         return AgentOutput(np.array([0.0, 0.0, -self.config.speed, 0.0, 0.0, 0.0]), "descend")
-
-    def config_dict(self) -> dict:
-        return asdict(self.config)
 
 
 @register_agent("open_loop", OpenLoopConfig, tasks=("peg_hole",))
@@ -52,7 +45,7 @@ class OpenLoopWipingConfig:
     strokes: int = 1
 
 
-class OpenLoopWipingAgent:
+class OpenLoopWipingAgent(AgentBase):
     """The open-loop wiping baseline of paper Sec. V-C: it replays a ``p_center`` trajectory planned once,
     at the start, and never looks at the sensors again. The plan uses the board's keypoint as kPAM (1.0)
     does, as a point with a heading: strokes along the perceived edge's heading, ``press_depth`` below its
@@ -60,10 +53,6 @@ class OpenLoopWipingAgent:
     impedance's reference runs the plan exactly; it commands no wrench (pure impedance)."""
 
     name = "open_loop"
-
-    def __init__(self, config: OpenLoopWipingConfig):
-        self.config = config
-        self.rate_hz = config.rate_hz
 
     def reset(self, obs: KeypointObservation) -> None:
         c = self.config
@@ -95,9 +84,6 @@ class OpenLoopWipingAgent:
         vx = c.stroke_length / 2 * c.stroke_rate * np.cos(c.stroke_rate * s)
         return AgentOutput(np.array([vx, 0.0, 0.0, 0.0, 0.0, 0.0]), "wipe")
 
-    def config_dict(self) -> dict:
-        return asdict(self.config)
-
 
 @register_agent("open_loop", OpenLoopWipingConfig, tasks=("wiping",))
 def _make_wiping(config: OpenLoopWipingConfig, spec: str) -> OpenLoopWipingAgent:
@@ -110,15 +96,11 @@ class OpenLoopPlaceConfig:
     place_time: float = 1.5  # s from the start pose onto the perceived target
 
 
-class OpenLoopPlaceAgent:
+class OpenLoopPlaceAgent(AgentBase):
     """kPAM's own place (1.0, kinematic): ``p_bottom`` moved onto the perceived ``p_target`` in a straight
     line planned once at the start, then released wherever that is, whatever the sensors say."""
 
     name = "open_loop"
-
-    def __init__(self, config: OpenLoopPlaceConfig):
-        self.config = config
-        self.rate_hz = config.rate_hz
 
     def reset(self, obs: KeypointObservation) -> None:
         bottom, target = obs["p_bottom"], obs["p_target"]
@@ -130,9 +112,6 @@ class OpenLoopPlaceAgent:
         if obs.t >= self.config.place_time:
             return AgentOutput(np.zeros(6), "placed", done=True)
         return AgentOutput(self.twist, "place")
-
-    def config_dict(self) -> dict:
-        return asdict(self.config)
 
 
 @register_agent("open_loop", OpenLoopPlaceConfig, tasks=("place",))

@@ -29,7 +29,7 @@ import yaml
 from kpam2_data import se3
 from kpam2_data.fixture import peg_hole_geometry
 from kpam2_data.state import AgentOutput, KeypointObservation
-from policies.agents.base import AgentError, register_agent
+from policies.agents.base import AgentBase, AgentError, register_agent
 from policies.planning import aligned_rotation
 from policies.pose_fit import PoseFitConfig, fit_pose, fixture_template_points, template_points
 
@@ -145,13 +145,12 @@ class Plan:
 PHASES = ("approach", "insert", "hold")
 
 
-class PoseIcpAgent:
+class PoseIcpAgent(AgentBase):
     name = "pose_icp"
     needs_cloud = True  # the episode passes the depth camera's capture with the first observation
 
     def __init__(self, config: PoseIcpConfig):
-        self.config = config
-        self.rate_hz = config.rate_hz
+        super().__init__(config)
         self.template: Template | None = None
         self.plan: Plan | None = None
 

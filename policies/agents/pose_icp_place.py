@@ -29,7 +29,7 @@ import numpy as np
 from kpam2_data import se3
 from kpam2_data.mug import mug_geometry, mug_keypoints
 from kpam2_data.state import AgentOutput, KeypointObservation
-from policies.agents.base import AgentError, register_agent
+from policies.agents.base import AgentBase, AgentError, register_agent
 from policies.agents.pose_icp import Plan, entry_number, read_templates
 from policies.pose_fit import PoseFitConfig, coaster_template_points, fit_pose, mug_template_points
 
@@ -96,16 +96,14 @@ def load_mug_template(name: str, path: str = "", config: PoseIcpPlaceConfig | No
                        coaster_template_points(size, c.spacing, c.table_reach))
 
 
-class PoseIcpPlaceAgent:
+class PoseIcpPlaceAgent(AgentBase):
     name = "pose_icp"
     needs_table_cloud = True  # the episode passes the camera's capture of the table before the pick
 
     def __init__(self, config: PoseIcpPlaceConfig):
-        self.config = config
-        self.rate_hz = config.rate_hz
+        super().__init__(config)
         self.template: MugTemplate | None = None
         self.fitted: dict[str, np.ndarray] = {}
-        self.fit_error = ""
         self.plan: Plan | None = None
 
     def for_category(self, category: str) -> None:
