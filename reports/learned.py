@@ -57,9 +57,11 @@ def learned_vs_expert(df: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame] | N
             rows.append({"task": task, "category": category, "learned agent": agent, "agent": name, **_row(group)})
             for inst, g in group.groupby("instance.instance_id", sort=True):
                 per_instance.append({"task": task, "category": category, "instance": inst, "learned agent": agent,
-                                     "agent": name, "#failure/#trial": ratio_text(int((g["success"] != True).sum()), len(g))})  # noqa: E712
+                                     "agent": EXPERT if name == EXPERT else "learned",
+                                     "#failure/#trial": ratio_text(int((g["success"] != True).sum()), len(g))})  # noqa: E712
     if not rows:
         return None
     inst = pd.DataFrame(per_instance).pivot_table(index=["task", "category", "instance", "learned agent"],
                                                   columns="agent", values="#failure/#trial", aggfunc="first")
-    return pd.DataFrame(rows), inst.reset_index()
+    inst = inst.reset_index()[["task", "category", "instance", "learned agent", "learned", EXPERT]]
+    return pd.DataFrame(rows), inst.rename(columns={"learned": "learned: #failure/#trial", EXPERT: f"{EXPERT}: #failure/#trial"})

@@ -189,7 +189,9 @@ def test_the_report_sets_a_learned_agent_beside_kpam2_on_the_same_draws(policy, 
     md = (tmp_path / "report" / "report.md").read_text()
     section = md[md.index("Learned agents vs the expert"):]
     section = section[:section.index("\n## ", 1)] if "\n## " in section[1:] else section
-    rows = [line for line in section.splitlines() if line.startswith("|") and "2/2" in line]
+    table, per_instance = section.split("**Per instance**")
+    rows = [line for line in table.splitlines() if line.startswith("|") and "2/2" in line]
+    assert "| learned: #failure/#trial | kpam2: #failure/#trial |" in per_instance
     assert len(rows) == 2 and any("| kpam2 |" in r for r in rows)  # both on the 2 common draws, not kpam2's third
     offline = json.loads((policy / "kpam2_agent.json").read_text())["offline_eval"]["linear_error_mm_s_median"]
     assert f"{offline:.1f}" in rows[0] + rows[1]
