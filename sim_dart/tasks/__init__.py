@@ -88,6 +88,10 @@ class Evaluation:
 
 
 class SimTask:
+    """One simulated task (the module docstring lists what each method owns). A subclass sets
+    ``config_cls``, implements ``sample``, ``build``, ``evaluate`` and ``end``, and, where its trials use them,
+    the camera (``capture_cloud``), the pick (``build_pick``, ``judge_grasp``) and the release."""
+
     name: str = ""
     config_cls: type = object
     releases: bool = False  # the object is let go of when the agent is done (``release``), then the judge waits
@@ -99,21 +103,31 @@ class SimTask:
 
     def sample(self, rng: np.random.Generator, instances: list, split: str | None,
                T_world_hand_home: np.ndarray, category: str = "") -> Setup:
+        """One trial's setup, every draw from ``rng`` (the trial's one generator): an instance of ``split``
+        (None: any), the grasp, the target's pose, the one-shot perception of every keypoint."""
         raise NotImplementedError
 
     def build(self, setup: Setup, q_arm: np.ndarray):
+        """The trial's DART scene (``sim_dart.scene.Scene``): the arm at ``q_arm``, the tool in the hand,
+        the target where ``setup`` put it."""
         raise NotImplementedError
 
     def evaluate(self, scene, setup: Setup) -> Evaluation:
+        """The judge, once per agent tick, on the true geometry (never the perceived): the progress metric,
+        the outcome once the trial is decided, the ground truth it used."""
         raise NotImplementedError
 
     def end(self, setup: Setup, last: Evaluation | None, agent_done: bool, time_limit: float) -> tuple[str, str]:
+        """``(reason, detail)`` of a trial the loop ends undecided: time ran out, or the agent said it was
+        done (``agent_done``); ``last`` is the last tick's evaluation (None: no tick ran)."""
         raise NotImplementedError
 
     def capture_cloud(self, scene, setup: Setup, rng: np.random.Generator) -> np.ndarray:
+        """The depth camera's one capture (N x 3, world frame), noise from ``rng``."""
         raise TaskError(f"task '{self.name}' has no depth camera (agents that need a point cloud cannot run it)")
 
     def build_pick(self, setup: Setup, q_arm: np.ndarray):
+        """The pick's world: the object free on the table, the fingers open and servoed."""
         raise TaskError(f"task '{self.name}' does not pick its object up")
 
     def grasp_weld_force(self) -> float | None:
@@ -122,6 +136,7 @@ class SimTask:
         return None
 
     def judge_grasp(self, scene, T_hand_object_closed: np.ndarray) -> tuple[str, str] | None:
+        """After the lift: ``(reason, detail)`` of a grasp that failed, None for one that held."""
         raise TaskError(f"task '{self.name}' does not pick its object up")
 
     def grasped(self, setup: Setup, T_hand_object: np.ndarray, T_world_hand_grasp: np.ndarray,
@@ -143,6 +158,7 @@ class SimTask:
         return self.build(setup, pick_scene.arm_positions())
 
     def release(self, scene, setup: Setup) -> None:
+        """Let go of the object (``releases`` tasks), once the agent is done; the judge then waits."""
         raise TaskError(f"task '{self.name}' does not release its object")
 
 
