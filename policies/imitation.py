@@ -37,7 +37,6 @@ from kpam2_data.imitation_features import read_feature_config
 from kpam2_data.lerobot_env import offline_quiet_lerobot
 from kpam2_data.options import parse_key_value
 from policies.dataset import DatasetError, load_columns
-from policies.agents.lerobot_agent import AGENT_INFO
 
 EXIT_USAGE = 2
 POLICIES = ("act", "diffusion")
@@ -282,6 +281,8 @@ def train(dataset_dir: Path, policy_type: str, steps: int, out: Path, batch_size
         note = {"fps": meta.fps, "dataset": str(dataset_dir.resolve()), "policy": policy_type, "steps": steps,
                 "features": {k: meta.features[k]["names"] for k in columns},
                 "feature_config": read_feature_config(dataset_dir).as_dict(), "transition_weight": transition_weight}
+        from policies.agents.lerobot_agent import AGENT_INFO
+
         (model_dir / AGENT_INFO).write_text(json.dumps(note, indent=2))
     accelerator.wait_for_everyone()
     accelerator.end_training()
@@ -360,6 +361,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--transition-weight", type=float, default=1.0, metavar="W",
                    help="a learned mode's dataset (kpam2-export --phases): draw the frames around each change of "
                         "phase W times as often (default 1: uniform)")
+    p.add_argument("--threads", type=int, default=None, metavar="N",
+                   help="torch's CPU threads (default: one per core)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
@@ -371,8 +374,14 @@ def _main_process() -> bool:
 
 def main(argv: list[str] | None = None) -> int:
     offline_quiet_lerobot()
+    # torch's OpenMP workers spin while they wait for work: beside another busy process on few cores they
+    # spin against each other and a step takes many times longer. Waiting passively costs nothing alone. It
+    # is read when an OpenMP runtime loads, so before anything imports torch or the agents (small_gicp).
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     args = _parser().parse_args(argv)
     try:
+        if args.threads is not None and args.threads < 1:
+            raise TrainError("--threads must be at least 1")
         dataset, out = Path(args.dataset), Path(args.out)
         if not (dataset / "meta" / "info.json").is_file():
             raise TrainError(f"{dataset}: not a LeRobot dataset (no meta/info.json)")
@@ -382,6 +391,10 @@ def main(argv: list[str] | None = None) -> int:
             raise TrainError("--steps and --batch-size must be at least 1")
         if not math.isfinite(args.transition_weight) or args.transition_weight <= 0:
             raise TrainError("--transition-weight must be a positive number")
+        if args.threads is not None:
+            import torch
+
+            torch.set_num_threads(args.threads)
         if args.device not in ("auto", "cpu", "cuda"):
             raise TrainError(f"--device {args.device}: expected auto, cpu or cuda")
         options = dict(_parse_option(o) for o in args.option)

@@ -200,6 +200,8 @@ def test_bad_training_input_is_one_line(tmp_path, capsys):
 
     assert train_main([str(tmp_path), "--out", str(tmp_path / "r")]) == 2
     assert "not a LeRobot dataset" in capsys.readouterr().err
+    assert train_main([str(tmp_path), "--out", str(tmp_path / "r"), "--threads", "0"]) == 2
+    assert capsys.readouterr().err.strip() == "kpam2-train: error: --threads must be at least 1"
     assert record_main(["--agent", f"lerobot:{tmp_path}", "--out", str(tmp_path / "e"), "--quiet"]) == 2
     assert "not a LeRobot pretrained_model folder" in capsys.readouterr().err
 
