@@ -149,6 +149,11 @@ def label_topics(trial: dict, spec: TaskSpec) -> tuple[str, ...]:
     return (f"{prefix}/keypoint_twist",) + ((f"{prefix}/keypoint_wrench",) if spec.action == "wrench_twist" else ())
 
 
+def label_phase_topic(trial: dict) -> str:
+    """The phase log of a trial's labelling agent: its shadow's where it had one, else its own."""
+    return "/shadow/phase" if trial.get("shadow") else "/agent/phase"
+
+
 def frame_phases(path: Path, topic: str, n_frames: int, fps: float) -> list[str]:
     """A phase log's phase at each frame of the grid. A learned agent logs ``<policy>:<phase>``: its mode."""
     changes = [(t, msg.phase.split(":", 1)[-1]) for _, t, msg in read_messages(path, [topic])]
@@ -178,7 +183,7 @@ def episode_frames(path: Path, fps: float, spec: TaskSpec | None = None,
     # driver itself had (its own predictions, for a learned agent run with a shadow).
     memory = labelled = None
     if config.phases:
-        labelled = frame_phases(path, "/shadow/phase" if trial.get("shadow") else "/agent/phase", len(grid), fps)
+        labelled = frame_phases(path, label_phase_topic(trial), len(grid), fps)
         memory = frame_phases(path, "/agent/phase", len(grid), fps) if trial.get("shadow") else labelled
     state, env = episode_features(grid, both[:, :n_pose], both[:, n_pose:n_state], config, fps, memory)
     action = both[:, n_state:].astype(np.float32)
@@ -192,8 +197,7 @@ def phase_vocabulary(infos: list[TrialInfo]) -> tuple[str, ...]:
     """Every phase the labelling agents of these trials went through, sorted."""
     names: set[str] = set()
     for info in infos:
-        topic = "/shadow/phase" if info.trial.get("shadow") else "/agent/phase"
-        names.update(msg.phase for _, _, msg in read_messages(info.path, [topic]))
+        names.update(msg.phase for _, _, msg in read_messages(info.path, [label_phase_topic(info.trial)]))
     return tuple(sorted(names))
 
 

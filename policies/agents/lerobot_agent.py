@@ -49,23 +49,29 @@ def _training_dataset(path: Path) -> Path | None:
     return None
 
 
-def checkpoint_fps(path: Path) -> float:
+def checkpoint_note(path: Path) -> dict | None:
+    """kpam2-train's note beside the checkpoint (``AGENT_INFO``), None for a checkpoint of another trainer."""
+    info = path / AGENT_INFO
+    return json.loads(info.read_text()) if info.is_file() else None
+
+
+def checkpoint_fps(path: Path, note: dict | None = None) -> float:
     """The control rate the policy was trained at: from kpam2-train's note, else from the training
     dataset named in LeRobot's train_config.json."""
-    info = path / AGENT_INFO
-    if info.is_file():
-        return float(json.loads(info.read_text())["fps"])
+    note = note if note is not None else checkpoint_note(path)
+    if note is not None:
+        return float(note["fps"])
     root = _training_dataset(path)
     if root is not None:
         return float(json.loads((root / "meta" / "info.json").read_text())["fps"])
     raise AgentError(f"{path}: cannot tell the policy's control rate (no {AGENT_INFO}, no readable training dataset)")
 
 
-def checkpoint_features(path: Path) -> FeatureConfig:
+def checkpoint_features(path: Path, note: dict | None = None) -> FeatureConfig:
     """The observation features the policy was trained on: kpam2-train's note, else its training dataset's."""
-    info = path / AGENT_INFO
-    if info.is_file():
-        return FeatureConfig.from_dict(json.loads(info.read_text()).get("feature_config"))
+    note = note if note is not None else checkpoint_note(path)
+    if note is not None:
+        return FeatureConfig.from_dict(note.get("feature_config"))
     root = _training_dataset(path)
     return read_feature_config(root) if root is not None else FeatureConfig()
 
@@ -82,8 +88,9 @@ class LeRobotAgent(AgentBase):
         if not (path / "config.json").is_file() or not (path / "model.safetensors").is_file():
             raise AgentError(f"{path}: not a LeRobot pretrained_model folder (needs config.json and model.safetensors)")
         torch.set_num_threads(config.threads)
-        self.rate_hz = checkpoint_fps(path)
-        self.features = FeatureBuilder(checkpoint_features(path), self.rate_hz)
+        self.note = checkpoint_note(path)
+        self.rate_hz = checkpoint_fps(path, self.note)
+        self.features = FeatureBuilder(checkpoint_features(path, self.note), self.rate_hz)
         try:
             pcfg = PreTrainedConfig.from_pretrained(path)
             pcfg.device = config.device
@@ -148,8 +155,7 @@ class LeRobotAgent(AgentBase):
     def config_dict(self) -> dict:
         d = {"checkpoint": str(self.path), "policy_type": self.policy_type, "rate_hz": self.rate_hz,
              "features": self.features.config.as_dict(), **asdict(self.config)}
-        info = self.path / AGENT_INFO
-        offline = json.loads(info.read_text()).get("offline_eval") if info.is_file() else None
+        offline = (self.note or {}).get("offline_eval")
         if offline:  # the checkpoint's action error on held-out expert episodes (kpam2-train --eval)
             d["offline_eval"] = offline
         return d
