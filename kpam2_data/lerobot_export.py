@@ -154,9 +154,14 @@ def label_phase_topic(trial: dict) -> str:
     return "/shadow/phase" if trial.get("shadow") else "/agent/phase"
 
 
+def phase_name(logged: str) -> str:
+    """The phase of a logged phase: a learned agent logs ``<policy>:<phase>``, its mode."""
+    return logged.split(":", 1)[-1]
+
+
 def frame_phases(path: Path, topic: str, n_frames: int, fps: float) -> list[str]:
-    """A phase log's phase at each frame of the grid. A learned agent logs ``<policy>:<phase>``: its mode."""
-    changes = [(t, msg.phase.split(":", 1)[-1]) for _, t, msg in read_messages(path, [topic])]
+    """A phase log's phase at each frame of the grid."""
+    changes = [(t, phase_name(msg.phase)) for _, t, msg in read_messages(path, [topic])]
     if not changes:
         raise ExportError(f"{path}: no {topic} messages to label the phases with")
     times = np.array([t for t, _ in changes])
@@ -197,7 +202,7 @@ def phase_vocabulary(infos: list[TrialInfo]) -> tuple[str, ...]:
     """Every phase the labelling agents of these trials went through, sorted."""
     names: set[str] = set()
     for info in infos:
-        names.update(msg.phase for _, _, msg in read_messages(info.path, [label_phase_topic(info.trial)]))
+        names.update(phase_name(msg.phase) for _, _, msg in read_messages(info.path, [label_phase_topic(info.trial)]))
     return tuple(sorted(names))
 
 
