@@ -14,6 +14,7 @@ Without ``--runs`` it first records ``--trials`` printed kpam2 trials into a tem
 from __future__ import annotations
 
 import argparse
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -128,6 +129,7 @@ def main() -> None:
     slow = _steps_per_s(*fresh(), theirs(), args.steps, grad_clip)
     print(f"train (ACT, batch {args.batch_size}, {args.steps} steps): numpy windows {fast:.1f} steps/s, "
           f"LeRobotDataset + delta_timestamps {slow:.1f} steps/s; ratio {fast / slow:.2f}")
+    shutil.rmtree(tmp, ignore_errors=True)
 
 
 if __name__ == "__main__":

@@ -56,8 +56,8 @@ def main() -> None:
             start = {}
             original_start = recorder.start
 
-            def start_hook(meta, static_frames, original_start=original_start):
-                original_start(meta, static_frames)
+            def start_hook(meta, static_frames, pick=None, original_start=original_start):
+                original_start(meta, static_frames, pick)
                 start["t"] = time.perf_counter()
 
             recorder.start = start_hook

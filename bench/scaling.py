@@ -16,7 +16,9 @@ runs of the same commit (1.72-2.06), more than the margin of the 1.8x target. Th
 recorder before the first round, so that round's 1-worker run does not pay the imports the later ones skip.
 Each round first measures the machine's own ceiling: the same pure-Python loop in 1 and in 2 processes at
 once. On this 2-vCPU KVM guest it gave 1.05-1.89x minutes apart: when the host is busy, two processes
-do not get two cores' worth, whatever the batch does.
+do not get two cores' worth, whatever the batch does. So each round's speedups are also printed divided
+by that round's ceiling (``/ machine``): the share of what the host allowed then that the batch got; the
+target is at least 0.95.
 """
 
 from __future__ import annotations
@@ -83,12 +85,18 @@ def machine_ceiling(cpus: int, n: int = SPIN_STEPS) -> float:
     return cpus * run(1) / run(cpus)
 
 
-def one_round(batch: list[str], tmp: Path, cpus: int) -> dict:
+def efficiency(r: dict, key: str) -> float:
+    """A round's speedup of run ``key`` over 1 worker, divided by the machine's ceiling measured just
+    before it: 1.0 is all a busy or quiet host allowed then."""
+    return r["one"] / r[key] / r["ceiling"]
+
+
+def one_round(batch: list[str], tmp: Path, cpus: int, spin_steps: int = SPIN_STEPS) -> dict:
     """The three runs of one round: wall seconds (and the local runs' CPU seconds) and their files, and
     the machine's own ceiling measured just before them."""
     import ray
 
-    ceiling = machine_ceiling(cpus)
+    ceiling = machine_ceiling(cpus, spin_steps)
     one, cpu_one, files_one = timed_batch(batch, tmp / "w1", "--workers", "1")
     many, cpu_many, files_many = timed_batch(batch, tmp / "w2", "--workers", str(cpus))
     start = time.perf_counter()
@@ -117,6 +125,7 @@ def main() -> None:
     ap.add_argument("--category", default="printed")
     ap.add_argument("--cpus", type=int, default=2, help="workers of the parallel runs and CPUs of the Ray instance")
     ap.add_argument("--rounds", type=int, default=3, help="times the three runs are repeated, interleaved")
+    ap.add_argument("--spin-steps", type=int, default=SPIN_STEPS, help="length of the ceiling's loop")
     args = ap.parse_args()
 
     batch = ["--task", "peg_hole", "--category", args.category, "--agent", args.agent, "--trials", str(args.trials),
@@ -128,20 +137,22 @@ def main() -> None:
     rounds = []
     for _ in range(args.rounds):
         with tempfile.TemporaryDirectory() as tmp:
-            rounds.append(one_round(batch, Path(tmp), args.cpus))
+            rounds.append(one_round(batch, Path(tmp), args.cpus, args.spin_steps))
     print(f"{args.trials} trials of {args.agent} on {args.category}, "
           f"{'the default' if args.seconds is None else f'{args.seconds:g} s'} time limit, "
           f"{os.cpu_count()} cores here (load average {os.getloadavg()[0]:.1f} at the end)")
     print(f"| round | machine: {args.cpus} procs / 1 | 1 worker (s) | {args.cpus} workers (s) | ray, {args.cpus} CPUs (s) "
-          f"| {args.cpus} workers / 1 | ray / 1 | ray / {args.cpus} workers (speed) |")
-    print("|---|---|---|---|---|---|---|---|")
+          f"| {args.cpus} workers / 1 | ray / 1 | ray / {args.cpus} workers (speed) "
+          f"| {args.cpus} workers / 1 / machine | ray / 1 / machine |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for k, r in enumerate(rounds, 1):
         print(f"| {k} | {r['ceiling']:.2f} | {r['one']:.1f} (CPU {r['cpu_one']:.1f}) | {r['many']:.1f} (CPU {r['cpu_many']:.1f}) "
               f"| {r['ray']:.1f} (+ {r['ray_start']:.1f} start) | {r['one'] / r['many']:.2f} "
-              f"| {r['one'] / r['ray']:.2f} | {r['many'] / r['ray']:.2f} |")
-    med = {key: statistics.median(r["one"] / r[key] for r in rounds) for key in ("many", "ray")}
-    print(f"median speedup {args.cpus} workers / 1 worker: {med['many']:.2f}")
-    print(f"median speedup ray on {args.cpus} CPUs / 1 worker: {med['ray']:.2f}")
+              f"| {r['one'] / r['ray']:.2f} | {r['many'] / r['ray']:.2f} "
+              f"| {efficiency(r, 'many'):.2f} | {efficiency(r, 'ray'):.2f} |")
+    for key, what in (("many", f"{args.cpus} workers"), ("ray", f"ray on {args.cpus} CPUs")):
+        print(f"median speedup {what} / 1 worker: {statistics.median(r['one'] / r[key] for r in rounds):.2f}; "
+              f"over the machine's ceiling of its round: {statistics.median(efficiency(r, key) for r in rounds):.2f}")
     print(f"median machine ceiling ({args.cpus} processes of a pure-Python loop / 1): "
           f"{statistics.median(r['ceiling'] for r in rounds):.2f}")
     same = all(r["complete"] and not r["differ"] for r in rounds)
