@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import math
 import os
 import re
@@ -332,22 +333,51 @@ def pending_trials(out: Path, config, seed: int, trials: int) -> list[tuple[int,
     return todo
 
 
-def run_local(jobs: list, instances, seed: int, workers: int, bar) -> list[dict]:
-    """``jobs`` (index, trial config, path) in this process or a pool of ``workers`` processes."""
+#: one JSON line per trial file a batch finished in this folder: where it ran (see ``BatchLog``)
+BATCH_LOG = "kpam2-record.jsonl"
+
+
+class BatchLog:
+    """``<out>/kpam2-record.jsonl``: for every trial file a batch finishes, one line saying where it
+    ran: ``{"file", "index", "backend": "local"|"ray", "host", "node_id" (Ray's node, else null),
+    "pid"}``, appended as the file lands. The trial files themselves never name a machine (the same
+    config and seed give the same bytes wherever they run), so this is their run provenance. A resumed
+    batch appends the trials it ran; a trial Ray reran after losing a node has one line, its final run's."""
+
+    def __init__(self, out: Path, backend: str) -> None:
+        self.path, self.backend = out / BATCH_LOG, backend
+
+    def finished(self, path: Path, result: dict) -> None:
+        if not path.exists():  # a trial that never started leaves no file and no line
+            return
+        line = {"file": path.name, "index": result["index"], "backend": self.backend, **result["ran_on"]}
+        with self.path.open("a") as f:
+            f.write(json.dumps(line) + "\n")
+
+
+def read_batch_log(out: Path) -> list[dict]:
+    """The lines of ``out``'s batch log (none when no batch wrote one)."""
+    path = Path(out) / BATCH_LOG
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
+
+
+def run_local(jobs: list, instances, seed: int, workers: int, done) -> list[dict]:
+    """``jobs`` (index, trial config, path) in this process or a pool of ``workers`` processes; ``done(path,
+    result)`` as each one finishes."""
     results = []
     if workers == 1 or len(jobs) <= 1:
         for i, cfg, path in jobs:
             results.append(run_one(cfg, instances, seed, i, str(path)))
-            bar.update(1)
+            done(path, results[-1])
         return results
     import multiprocessing
 
     with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
                              initializer=_exit_with_parent, initargs=(os.getpid(),)) as pool:
-        futures = [pool.submit(run_one, cfg, instances, seed, i, str(path)) for i, cfg, path in jobs]
+        futures = {pool.submit(run_one, cfg, instances, seed, i, str(path)): path for i, cfg, path in jobs}
         for fut in as_completed(futures):
             results.append(fut.result())
-            bar.update(1)
+            done(futures[fut], results[-1])
     return results
 
 
@@ -363,11 +393,11 @@ def ray_config(args):
     return config
 
 
-def run_ray(config, jobs: list, instances, seed: int, bar) -> list[dict]:
+def run_ray(config, jobs: list, instances, seed: int, done) -> list[dict]:
     from recorders import ray_backend
 
     try:
-        return ray_backend.run_batch(config, jobs, instances, seed, bar)
+        return ray_backend.run_batch(config, jobs, instances, seed, done)
     except ray_backend.RayBackendError as err:
         raise UsageError(str(err)) from None
 
@@ -381,10 +411,16 @@ def record(args) -> int:
     from tqdm import tqdm
 
     bar = tqdm(total=len(jobs), desc=f"{config.category}/{config.agent}", unit="trial", disable=args.quiet or not jobs)
+    log = BatchLog(out, "ray" if backend is not None else "local")
+
+    def done(path: Path, result: dict) -> None:
+        log.finished(path, result)
+        bar.update(1)
+
     if backend is not None and jobs:
-        results = run_ray(backend, jobs, instances, args.seed, bar)
+        results = run_ray(backend, jobs, instances, args.seed, done)
     else:
-        results = run_local(jobs, instances, args.seed, args.workers, bar)
+        results = run_local(jobs, instances, args.seed, args.workers, done)
     bar.close()
     ok = sum(1 for r in results if r.get("success"))
     not_run = [r for r in results if r.get("reason") in ("setup_error", "worker_lost")]

@@ -95,13 +95,17 @@ def connect(config: RayConfig) -> bool:
 
 
 def record_trial(config, instances, seed: int, index: int, name: str) -> tuple[dict, bytes | None]:
-    """The Ray task: one trial into a temporary file on the worker's node; its result and the finished
-    file's bytes (None when the trial never started, as the local pool then leaves no file)."""
+    """The Ray task: one trial into a temporary file on the worker's node; its result (with ``ran_on``:
+    the node's host and Ray id, the worker's pid) and the finished file's bytes (None when the trial never
+    started, as the local pool then leaves no file)."""
+    import ray
+
     from recorders.trial_file import run_one
 
     with tempfile.TemporaryDirectory(prefix="kpam2-ray-") as tmp:
         path = Path(tmp) / name
         result = run_one(config, instances, seed, index, str(path))
+        result["ran_on"]["node_id"] = ray.get_runtime_context().get_node_id()
         return result, (path.read_bytes() if path.exists() else None)
 
 
@@ -113,9 +117,10 @@ def write_atomic(path: Path, data: bytes) -> None:
     os.replace(part, path)
 
 
-def run_batch(config: RayConfig, jobs: list, instances, seed: int, bar) -> list[dict]:
+def run_batch(config: RayConfig, jobs: list, instances, seed: int, done) -> list[dict]:
     """Run ``jobs`` (index, trial config, final path) as Ray tasks; write each finished file as it comes
-    back and advance ``bar``. Returns the trials' results, in the order they finished."""
+    back and call ``done(path, result)``. Returns the trials' results, in the order they finished. A task
+    whose node dies is rerun elsewhere (Ray's default retries of system failures)."""
     import ray
 
     started = connect(config)
@@ -128,7 +133,7 @@ def run_batch(config: RayConfig, jobs: list, instances, seed: int, bar) -> list[
             (ref,), _ = ray.wait(list(pending), num_returns=1)
             index, path = pending.pop(ref)
             results.append(_collect(ray, ref, index, path))
-            bar.update(1)
+            done(path, results[-1])
         return results
     finally:
         if started:

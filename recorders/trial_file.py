@@ -4,11 +4,15 @@ pool's) and the Ray backend's tasks (``recorders.ray_backend``).
 
 from __future__ import annotations
 
+import os
+import socket
 from pathlib import Path
 
 
 def run_one(config, instances, seed: int, index: int, path: str) -> dict:
-    """One trial into one file. Never raises: a broken trial is reported and its file marked."""
+    """One trial into one file. Never raises: a broken trial is reported and its file marked. The result
+    says where it ran (``ran_on``: host, pid; node_id for the Ray backend to fill), for the batch log."""
+    ran_on = {"host": socket.gethostname(), "node_id": None, "pid": os.getpid()}
     from kpam2_data import __version__
     from kpam2_data.tasks import task_spec
     from recorders.mcap_recorder import McapRecorder
@@ -22,6 +26,6 @@ def run_one(config, instances, seed: int, index: int, path: str) -> dict:
         if recorder.writer is not None:
             recorder.finish({"success": False, "reason": "sim_fault", task_spec(config.task).progress: 0.0,
                              "duration": 0.0, "detail": detail})
-            return {"index": index, "success": False, "reason": "sim_fault", "detail": detail}
-        return {"index": index, "success": False, "reason": "setup_error", "detail": detail}
-    return {"index": index, **result}
+            return {"index": index, "success": False, "reason": "sim_fault", "detail": detail, "ran_on": ran_on}
+        return {"index": index, "success": False, "reason": "setup_error", "detail": detail, "ran_on": ran_on}
+    return {"index": index, **result, "ran_on": ran_on}

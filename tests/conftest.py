@@ -12,12 +12,28 @@ import shutil
 import subprocess
 import sys
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
 from kpam2_data.mcap_format import read_trial_info
 from recorders.cli import main as record_main
+
+
+#: session fixtures recorded once per test process: under pytest-xdist (``addopts``), the tests that use one
+#: run in one worker, in the group named here, so it is recorded once
+SHARED_FIXTURE_GROUPS = {"printed_successes": "printed_successes", "ray_batch": "ray", "wiping_trials": "wiping_trials"}
+
+
+def pytest_collection_modifyitems(config, items):
+    """Each test's xdist group (``--dist loadgroup``): its own ``xdist_group`` mark, else the group of the
+    shared session fixture it uses, else its module (so a module-scoped fixture is made once too)."""
+    for item in items:
+        if item.get_closest_marker("xdist_group"):
+            continue
+        group = next((g for name, g in SHARED_FIXTURE_GROUPS.items() if name in item.fixturenames), item.module.__name__)
+        item.add_marker(pytest.mark.xdist_group(group))
 
 
 def _record_first(out: Path, status: str, args: list[str], seeds=range(40)) -> Path:
@@ -82,3 +98,27 @@ def wiping_trials(tmp_path_factory, record_first) -> dict[str, Path]:
     # one folder each: the same seed may give both, under one name
     return {"success": record_first(out / "success", "success", [*wiping, "--time-limit", "25"]),
             "failed": record_first(out / "failed", "failed", [*wiping, "--time-limit", "3"])}
+
+
+#: the Ray tests' batch: short open-loop trials, 4 of them
+RAY_BATCH = ["--task", "peg_hole", "--category", "printed", "--agent", "open_loop", "--time-limit", "1.5", "--seed", "5",
+             "--trials", "4", "--quiet", "--no-table"]
+
+
+def trial_files(out: Path) -> dict[str, bytes]:
+    """Name -> bytes of the trial files in ``out`` (and of any ``.part`` left there)."""
+    return {f.name: f.read_bytes() for f in sorted(out.iterdir()) if f.name.endswith((".mcap", ".part"))}
+
+
+@dataclass(frozen=True)
+class RayBatch:
+    args: list[str]
+    local_files: dict[str, bytes]  # what the local pool writes for ``args``
+
+
+@pytest.fixture(scope="session")
+def ray_batch(tmp_path_factory) -> RayBatch:
+    """``RAY_BATCH`` recorded once by the local pool (2 workers): the bytes every Ray run must write."""
+    out = tmp_path_factory.mktemp("ray_batch_local")
+    assert record_main([*RAY_BATCH, "--workers", "2", "--out", str(out)]) == 0
+    return RayBatch(RAY_BATCH, trial_files(out))

@@ -14,11 +14,10 @@ from pathlib import Path
 import pytest
 import ray
 
-from recorders.cli import main
+from conftest import RAY_BATCH as BATCH, trial_files as _files
+from recorders.cli import main, read_batch_log
 
 pytestmark = pytest.mark.slow
-BATCH = ["--task", "peg_hole", "--category", "printed", "--agent", "open_loop", "--time-limit", "1.5", "--seed", "5",
-         "--trials", "4", "--quiet", "--no-table"]
 
 
 @pytest.fixture(scope="module")
@@ -32,15 +31,9 @@ def cluster():
     ray.shutdown()
 
 
-@pytest.fixture(scope="module")
-def local_files(tmp_path_factory) -> dict[str, bytes]:
-    out = tmp_path_factory.mktemp("local")
-    assert main([*BATCH, "--workers", "2", "--out", str(out)]) == 0
-    return _files(out)
-
-
-def _files(out: Path) -> dict[str, bytes]:
-    return {f.name: f.read_bytes() for f in sorted(out.iterdir())}
+@pytest.fixture
+def local_files(ray_batch) -> dict[str, bytes]:
+    return ray_batch.local_files
 
 
 def test_ray_batch_is_byte_identical_to_the_local_pool(cluster, local_files, tmp_path):
@@ -48,6 +41,9 @@ def test_ray_batch_is_byte_identical_to_the_local_pool(cluster, local_files, tmp
     assert main([*BATCH, "--backend", "ray", "--out", str(out)]) == 0
     assert len(local_files) == 4 and all(name.endswith(".mcap") for name in local_files)
     assert _files(out) == local_files  # same names, same bytes, no .part left
+    log = read_batch_log(out)
+    assert sorted(line["file"] for line in log) == sorted(local_files)
+    assert {line["backend"] for line in log} == {"ray"} and all(line["node_id"] for line in log)
 
 
 def test_a_killed_ray_run_resumes_without_duplicates(cluster, local_files, tmp_path):

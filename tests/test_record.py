@@ -11,7 +11,7 @@ from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 
 from kpam2_data.mcap_format import TOPICS, read_trial_info
-from recorders.cli import main
+from recorders.cli import BATCH_LOG, main, read_batch_log
 
 SHORT = ["--task", "peg_hole", "--time-limit", "1.5", "--quiet"]
 
@@ -70,7 +70,12 @@ def test_same_seed_same_log_and_resume(tmp_path):
     assert _record(a, "--category", "lego", "--agent", "open_loop", "--trials", "2", "--seed", "7") == 0
     assert fa.stat().st_mtime_ns == before
     assert not part.exists()
-    assert sorted(p.name for p in a.iterdir()) == ["peg_hole_lego_open-loop_s7_0000.mcap", "peg_hole_lego_open-loop_s7_0001.mcap"]
+    names = ["peg_hole_lego_open-loop_s7_0000.mcap", "peg_hole_lego_open-loop_s7_0001.mcap"]
+    assert sorted(p.name for p in a.iterdir()) == sorted([*names, BATCH_LOG])
+    # The batch log: one line per trial file, the resumed batch's appended, where each ran.
+    log = read_batch_log(a)
+    assert [line["file"] for line in log] == names and {line["backend"] for line in log} == {"local"}
+    assert all(line["host"] and line["pid"] > 0 and line["node_id"] is None for line in log)
 
 
 @pytest.mark.parametrize("args, message", [
