@@ -26,6 +26,7 @@ from recorders.cli import main as record_main
 SHARED_FIXTURE_GROUPS = {"printed_successes": "printed_successes", "ray_batch": "ray", "wiping_trials": "wiping_trials"}
 
 
+@pytest.hookimpl(tryfirst=True)  # before any hook that reads the marks
 def pytest_collection_modifyitems(config, items):
     """Each test's xdist group (``--dist loadgroup``): its own ``xdist_group`` mark, else the group of the
     shared session fixture it uses, else its module (so a module-scoped fixture is made once too)."""

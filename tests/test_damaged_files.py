@@ -13,6 +13,7 @@ fails counts as good.
 from __future__ import annotations
 
 import contextlib
+import functools
 import signal
 import struct
 from pathlib import Path
@@ -176,6 +177,7 @@ def test_a_chunk_whose_crc_fails_is_never_read_as_good(corpus):
             pass
 
 
+@functools.cache  # the corpus never changes; the replay and export tests ask about the same files
 def _damaged(path: Path) -> bool:
     """Whether a file cannot be read whole: ``load_trial`` (every message decoded, the ticks checked) raises."""
     from kpam2_data.trial_arrays import load_trial
