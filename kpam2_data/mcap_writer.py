@@ -10,8 +10,8 @@ from typing import Any
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
-from kpam2_data import se3
-from kpam2_data.mcap_schema import (CHUNK_SIZE, JOINT_STATE, KEYPOINT_STATE, LIBRARY, OUTCOME_METADATA, PHASE, POINT_CLOUD,
+from kpam2_data import cdr, se3
+from kpam2_data.mcap_schema import (CHUNK_SIZE, KEYPOINT_STATE, LIBRARY, OUTCOME_METADATA, PHASE, POINT_CLOUD,
                                     PROFILE, SCHEMA_VERSION, TASK_TOPICS, TF_MESSAGE, TOPICS, TRIAL_METADATA,
                                     TRIAL_OUTCOME, TWIST_STAMPED, WRENCH_STAMPED, _encode_metadata, _f64, _msgdef_text,
                                     _ns, _serializer, part_path, typestore)
@@ -52,17 +52,6 @@ class TrialWriter:
         self._types = ts.types
         self._Time = ts.types["builtin_interfaces/msg/Time"]
         self._Header = ts.types["std_msgs/msg/Header"]
-        self._Vector3 = ts.types["geometry_msgs/msg/Vector3"]
-        self._Quaternion = ts.types["geometry_msgs/msg/Quaternion"]
-        self._Wrench = ts.types["geometry_msgs/msg/Wrench"]
-        self._Twist = ts.types["geometry_msgs/msg/Twist"]
-        self._Transform = ts.types["geometry_msgs/msg/Transform"]
-        self._TransformStamped = ts.types["geometry_msgs/msg/TransformStamped"]
-        self._JointState = ts.types[JOINT_STATE]
-        self._WrenchStamped = ts.types[WRENCH_STAMPED]
-        self._TwistStamped = ts.types[TWIST_STAMPED]
-        self._TFMessage = ts.types[TF_MESSAGE]
-        self._KeypointState = ts.types[KEYPOINT_STATE]
         self._Phase = ts.types[PHASE]
         self._TrialOutcome = ts.types[TRIAL_OUTCOME]
         self._ser = {msgtype: _serializer(msgtype) for msgtype in {v[0] for v in self.topics.values()}}
@@ -108,24 +97,21 @@ class TrialWriter:
         return self._Header(stamp=self._Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000), frame_id=frame_id)
 
     def _write(self, topic: str, ns: int, message: object) -> None:
+        self._write_cdr(topic, ns, self._channels[topic][1](message))
+
+    def _write_cdr(self, topic: str, ns: int, data: bytes) -> None:
+        """One message already in CDR (``kpam2_data.cdr``, or rosbags' serializer through ``_write``)."""
         self._check_open()
-        cid, ser = self._channels[topic]
+        cid = self._channels[topic][0]
         seq = self._seq[topic]
         self._seq[topic] = seq + 1
         log_ns = ns + self._origin
-        self._writer.add_message(channel_id=cid, log_time=log_ns, data=ser(message), publish_time=log_ns, sequence=seq)
+        self._writer.add_message(channel_id=cid, log_time=log_ns, data=data, publish_time=log_ns, sequence=seq)
 
     def _check_topic(self, topic: str, msgtype: str) -> None:
         if topic not in self.topics or self.topics[topic][0] != msgtype:
             ok = sorted(k for k, v in self.topics.items() if v[0] == msgtype)
             raise ValueError(f"topic {topic!r} is not a {msgtype} topic; use one of {ok}")
-
-    def _vec6(self, v6, what: str) -> tuple[object, object]:
-        v = np.asarray(v6, dtype=np.float64).reshape(-1).tolist()
-        if len(v) != 6:
-            raise ValueError(f"{what} must have 6 values, got {len(v)}")
-        V = self._Vector3
-        return V(x=v[0], y=v[1], z=v[2]), V(x=v[3], y=v[4], z=v[5])
 
     # -- public ------------------------------------------------------------------------------------
 
@@ -133,78 +119,48 @@ class TrialWriter:
         """``/joint_states``: positions (rad), velocities (rad/s), measured joint torques (N m); or another
         JointState topic (``/gripper/joint_states``)."""
         ns = _ns(t, self.t_start)
-        msg = self._JointState(
-            header=self._header(ns, ""),
-            name=list(names),
-            position=_f64(position),
-            velocity=_f64(velocity),
-            effort=_f64(effort),
-        )
-        self._write(topic, ns, msg)
+        self._write_cdr(topic, ns, cdr.joint_state(ns, names, position, velocity, effort))
 
     def external_torque(self, t: float, names: Sequence[str], effort) -> None:
         """``/joint_torque_external``: external joint torques (N m) in ``effort``."""
         ns = _ns(t, self.t_start)
-        empty = np.empty(0, dtype=np.float64)
-        msg = self._JointState(
-            header=self._header(ns, ""), name=list(names), position=empty, velocity=empty, effort=_f64(effort)
-        )
-        self._write("/joint_torque_external", ns, msg)
+        self._write_cdr("/joint_torque_external", ns, cdr.joint_state(ns, names, (), (), effort))
 
     def wrench(self, topic: str, t: float, frame_id: str | None, wrench6) -> None:
         """A WrenchStamped topic; ``wrench6 = [fx, fy, fz, tx, ty, tz]`` (N, N m). ``frame_id=None``
         uses the topic's default frame."""
         self._check_topic(topic, WRENCH_STAMPED)
         ns = _ns(t, self.t_start)
-        force, torque = self._vec6(wrench6, "wrench6")
-        msg = self._WrenchStamped(
-            header=self._header(ns, self.topics[topic][1] if frame_id is None else frame_id),
-            wrench=self._Wrench(force=force, torque=torque),
-        )
-        self._write(topic, ns, msg)
+        self._write_cdr(topic, ns, cdr.stamped_vec6(ns, self.topics[topic][1] if frame_id is None else frame_id, wrench6))
 
     def twist(self, topic: str, t: float, frame_id: str | None, twist6) -> None:
         """A TwistStamped topic; ``twist6 = [vx, vy, vz, wx, wy, wz]`` (m/s, rad/s)."""
         self._check_topic(topic, TWIST_STAMPED)
         ns = _ns(t, self.t_start)
-        linear, angular = self._vec6(twist6, "twist6")
-        msg = self._TwistStamped(
-            header=self._header(ns, self.topics[topic][1] if frame_id is None else frame_id),
-            twist=self._Twist(linear=linear, angular=angular),
-        )
-        self._write(topic, ns, msg)
+        self._write_cdr(topic, ns, cdr.stamped_vec6(ns, self.topics[topic][1] if frame_id is None else frame_id, twist6))
 
     def tf(self, t: float, frames: Iterable[tuple[str, str, np.ndarray]], topic: str = "/tf") -> None:
         """``/tf`` (or ``/tf_static``): one TFMessage with a transform per ``(parent_frame, child_frame,
         T_parent_child)``; the rotation is stored as the unit quaternion [x, y, z, w] with w >= 0."""
         self._check_topic(topic, TF_MESSAGE)
         ns = _ns(t, self.t_start)
-        V, Q, Tr, TS = self._Vector3, self._Quaternion, self._Transform, self._TransformStamped
         transforms = []
         for parent, child, T in frames:
             if np.shape(T) != (4, 4):
                 raise ValueError(f"transform {parent}->{child} must be 4x4, got shape {np.shape(T)}")
             m = np.asarray(T, dtype=np.float64).tolist()
-            x, y, z, w = se3.rot_to_quat_tuple(m)
-            transforms.append(
-                TS(
-                    header=self._header(ns, parent),
-                    child_frame_id=child,
-                    transform=Tr(translation=V(x=m[0][3], y=m[1][3], z=m[2][3]), rotation=Q(x=x, y=y, z=z, w=w)),
-                )
-            )
-        self._write(topic, ns, self._TFMessage(transforms=transforms))
+            pose7 = np.array([m[0][3], m[1][3], m[2][3], *se3.rot_to_quat_tuple(m)])
+            transforms.append((parent, child, pose7))
+        self._write_cdr(topic, ns, cdr.tf_message(ns, transforms))
 
     def keypoint_state(self, t: float, names: Sequence[str], values, topic: str = "/agent/state") -> None:
         """``/agent/state`` (or ``/task/truth``): named values, ``names[i]`` labels ``values[i]``."""
         self._check_topic(topic, KEYPOINT_STATE)
         ns = _ns(t, self.t_start)
         vals = _f64(values)
-        names = list(names)
         if len(names) != len(vals):
             raise ValueError(f"{len(names)} names for {len(vals)} values")
-        msg = self._KeypointState(header=self._header(ns, ""), names=names, values=vals)
-        self._write(topic, ns, msg)
+        self._write_cdr(topic, ns, cdr.keypoint_state(ns, names, vals))
 
     def point_cloud(self, t: float, points, topic: str = "/camera/points") -> None:
         """A PointCloud2 topic: ``points`` (N, 3) in metres, in the topic's frame, as float32 x, y, z."""

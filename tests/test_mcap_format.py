@@ -290,3 +290,62 @@ def test_a_file_with_times_before_zero_shifts_its_log_times_and_readers_shift_th
     with pytest.raises(ValueError):
         w.joint_state(-1.1, JOINTS, np.zeros(7), [], [])
     w.close()
+
+
+# -- the per-tick CDR encoders against rosbags' serializer -----------------------------------------------
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+from kpam2_data import cdr  # noqa: E402
+from kpam2_data.mcap_schema import _serializer, typestore  # noqa: E402
+
+_names = st.lists(st.text(min_size=0, max_size=9), max_size=8)
+_frame = st.text(max_size=13)
+_ns_st = st.integers(min_value=0, max_value=2**31 * 10**9 - 1)
+_f = st.floats(allow_nan=False, width=64)
+
+
+def _rosbags(msgtype: str, **fields) -> bytes:
+    return bytes(_serializer(msgtype)(typestore().types[msgtype](**fields)))
+
+
+def _header(ns: int, frame_id: str):
+    types = typestore().types
+    return types["std_msgs/msg/Header"](stamp=types["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9),
+                                         frame_id=frame_id)
+
+
+@settings(max_examples=60, deadline=None)
+@given(ns=_ns_st, frame=_frame, v=st.lists(_f, min_size=6, max_size=6))
+def test_stamped_wrench_and_twist_bytes_are_rosbags(ns, frame, v):
+    V = typestore().types["geometry_msgs/msg/Vector3"]
+    a, b = V(x=v[0], y=v[1], z=v[2]), V(x=v[3], y=v[4], z=v[5])
+    Wrench, Twist = typestore().types["geometry_msgs/msg/Wrench"], typestore().types["geometry_msgs/msg/Twist"]
+    assert cdr.stamped_vec6(ns, frame, v) == _rosbags(mf.WRENCH_STAMPED, header=_header(ns, frame),
+                                                      wrench=Wrench(force=a, torque=b))
+    assert cdr.stamped_vec6(ns, frame, v) == _rosbags(mf.TWIST_STAMPED, header=_header(ns, frame),
+                                                      twist=Twist(linear=a, angular=b))
+
+
+@settings(max_examples=60, deadline=None)
+@given(ns=_ns_st, names=_names, data=st.data())
+def test_joint_state_and_keypoint_state_bytes_are_rosbags(ns, names, data):
+    arrays = [np.array(data.draw(st.lists(_f, max_size=8)), dtype=np.float64) for _ in range(3)]
+    assert cdr.joint_state(ns, names, *arrays) == _rosbags(mf.JOINT_STATE, header=_header(ns, ""), name=names,
+                                                           position=arrays[0], velocity=arrays[1], effort=arrays[2])
+    assert cdr.keypoint_state(ns, names, arrays[0]) == _rosbags(mf.KEYPOINT_STATE, header=_header(ns, ""),
+                                                                names=names, values=arrays[0])
+
+
+@settings(max_examples=60, deadline=None)
+@given(ns=_ns_st, frames=st.lists(st.tuples(_frame, _frame, st.lists(_f, min_size=7, max_size=7)), max_size=4))
+def test_tf_message_bytes_are_rosbags(ns, frames):
+    types = typestore().types
+    V, Q = types["geometry_msgs/msg/Vector3"], types["geometry_msgs/msg/Quaternion"]
+    stamped = [types["geometry_msgs/msg/TransformStamped"](
+        header=_header(ns, parent), child_frame_id=child,
+        transform=types["geometry_msgs/msg/Transform"](translation=V(x=p[0], y=p[1], z=p[2]),
+                                                       rotation=Q(x=p[3], y=p[4], z=p[5], w=p[6])))
+        for parent, child, p in frames]
+    poses = [(parent, child, np.array(p)) for parent, child, p in frames]
+    assert cdr.tf_message(ns, poses) == _rosbags(mf.TF_MESSAGE, transforms=stamped)

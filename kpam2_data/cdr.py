@@ -1,0 +1,113 @@
+"""Little-endian CDR (the ROS 2 wire format) for the messages a trial writes every agent tick, straight
+from plain values: the bytes rosbags' serializer gives for the same message (``tests/test_mcap_format.py``
+checks them against it), without building its message objects first.
+
+CDR aligns every primitive to its own size, counted from the end of the 4-byte encapsulation header
+(``00 01 00 00``: CDR, little-endian); a string is a uint32 length (with its NUL) and the bytes and a NUL;
+a sequence is a uint32 count and its elements. Only the layouts used per tick are here: ``Header``, the
+stamped wrench and twist, ``JointState``, ``TFMessage`` and kpam2's ``KeypointState``; every other message
+goes through rosbags (``kpam2_data.mcap_schema``).
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Sequence
+
+import numpy as np
+
+ENCAPSULATION = b"\x00\x01\x00\x00"
+_U32 = struct.Struct("<I")
+_STAMP = struct.Struct("<iI")
+
+
+class CdrBuffer:
+    """A CDR byte string under construction; ``pos`` counts from the end of the encapsulation."""
+
+    __slots__ = ("raw",)
+
+    def __init__(self) -> None:
+        self.raw = bytearray(ENCAPSULATION)
+
+    def align(self, n: int) -> None:
+        pad = -(len(self.raw) - 4) % n
+        if pad:
+            self.raw += bytes(pad)
+
+    def u32(self, value: int) -> None:
+        self.align(4)
+        self.raw += _U32.pack(value)
+
+    def string(self, text: str) -> None:
+        data = text.encode()
+        self.u32(len(data) + 1)
+        self.raw += data
+        self.raw += b"\x00"
+
+    def strings(self, texts: Sequence[str]) -> None:
+        self.u32(len(texts))
+        for text in texts:
+            self.string(text)
+
+    def header(self, ns: int, frame_id: str) -> None:
+        """``std_msgs/Header``: stamp (int32 sec, uint32 nanosec) and frame_id."""
+        self.align(4)
+        self.raw += _STAMP.pack(ns // 1_000_000_000, ns % 1_000_000_000)
+        self.string(frame_id)
+
+    def f64(self, values: np.ndarray) -> None:
+        """Float64s in a row (a fixed-size part: vectors, quaternions), ``values`` float64 already."""
+        self.align(8)
+        self.raw += values.astype("<f8", copy=False).tobytes()
+
+    def f64_sequence(self, values: np.ndarray) -> None:
+        self.u32(len(values))
+        if len(values):
+            self.f64(values)
+
+
+def _f64(values) -> np.ndarray:
+    return np.asarray(values, dtype=np.float64).reshape(-1)
+
+
+def stamped_vec6(ns: int, frame_id: str, v6) -> bytes:
+    """``geometry_msgs/WrenchStamped`` (force, torque) or ``TwistStamped`` (linear, angular): the same
+    layout, a header and six float64."""
+    v = _f64(v6)
+    if len(v) != 6:
+        raise ValueError(f"a wrench or twist must have 6 values, got {len(v)}")
+    buf = CdrBuffer()
+    buf.header(ns, frame_id)
+    buf.f64(v)
+    return bytes(buf.raw)
+
+
+def joint_state(ns: int, names: Sequence[str], position, velocity, effort) -> bytes:
+    """``sensor_msgs/JointState`` with an empty frame_id."""
+    buf = CdrBuffer()
+    buf.header(ns, "")
+    buf.strings(names)
+    for values in (position, velocity, effort):
+        buf.f64_sequence(_f64(values))
+    return bytes(buf.raw)
+
+
+def keypoint_state(ns: int, names: Sequence[str], values) -> bytes:
+    """kpam2's ``KeypointState``: header, names, values."""
+    buf = CdrBuffer()
+    buf.header(ns, "")
+    buf.strings(names)
+    buf.f64_sequence(_f64(values))
+    return bytes(buf.raw)
+
+
+def tf_message(ns: int, transforms: Sequence[tuple[str, str, np.ndarray]]) -> bytes:
+    """``tf2_msgs/TFMessage``: for each ``(parent, child, [x, y, z, qx, qy, qz, qw])`` a
+    ``TransformStamped`` (header with the parent frame, child_frame_id, translation, rotation)."""
+    buf = CdrBuffer()
+    buf.u32(len(transforms))
+    for parent, child, pose7 in transforms:
+        buf.header(ns, parent)
+        buf.string(child)
+        buf.f64(pose7)
+    return bytes(buf.raw)
