@@ -10,6 +10,7 @@ its own ``TMPDIR``, which is how the test sees what the second node is running w
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import signal
@@ -30,10 +31,11 @@ from recorders.cli import main, read_batch_log
 
 pytestmark = pytest.mark.slow
 START_TIMEOUT_S = 120
-#: the GCS declares a silent node dead after about 3 s instead of Ray's default of up to a minute (5 checks,
-#: 3 s apart, 10 s timeout each): the killed node's trial is rerun that much sooner
-FAST_NODE_DEATH = {"RAY_health_check_period_ms": "1000", "RAY_health_check_timeout_ms": "1000",
-                   "RAY_health_check_failure_threshold": "3"}
+#: Ray's system config for the cluster (the head passes it to every node and driver): the GCS declares a
+#: silent node dead after about 3 s, and a driver gives up on a dead node's raylet after 3 s (Ray's
+#: defaults: up to a minute each), so the killed node's trial is rerun that much sooner
+FAST_NODE_DEATH = {"health_check_period_ms": 1000, "health_check_timeout_ms": 1000, "health_check_failure_threshold": 3,
+                   "raylet_rpc_server_reconnect_timeout_s": 3}
 
 
 def _free_port() -> int:
@@ -55,7 +57,7 @@ class Node:
                f"--dashboard-agent-listen-port={_free_port()}", f"--metrics-export-port={_free_port()}"]
         with self.log.open("w") as log:
             self.proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
-                                         env={**os.environ, **FAST_NODE_DEATH, "TMPDIR": str(self.tmp)})
+                                         env={**os.environ, "TMPDIR": str(self.tmp)})
 
     def alive(self) -> bool:
         return self.proc.poll() is None
@@ -86,7 +88,8 @@ def two_nodes():
     pick the same socket names in the shared session dir). This process is the cluster's driver."""
     root = Path(tempfile.mkdtemp(prefix="kpam2-ray2-", dir="/tmp"))  # short: Unix socket paths are limited
     port = _free_port()
-    head = Node(root, "head", ["--head", f"--port={port}", f"--temp-dir={root / 'ray'}", "--include-dashboard=false"])
+    head = Node(root, "head", ["--head", f"--port={port}", f"--temp-dir={root / 'ray'}", "--include-dashboard=false",
+                               f"--system-config={json.dumps(FAST_NODE_DEATH)}"])
     nodes = [head]
     try:
         _wait("the head's GCS", lambda: _answers(port), nodes)
