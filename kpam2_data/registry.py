@@ -7,6 +7,9 @@ entry again (a module imported twice, or reloaded) is not a conflict.
 
 from __future__ import annotations
 
+import importlib
+import pkgutil
+
 
 class RegistryError(ValueError):
     """A name registered twice with different entries."""
@@ -40,3 +43,13 @@ def register(registry: dict, name: str, value, what: str) -> None:
         how = f"by {first} and by {second}" if first != second else f"with two different {first} values"
         raise RegistryError(f"{what} '{name}' is registered twice: {how}")
     registry[name] = value
+
+
+def import_submodules(package: str, path) -> list[str]:
+    """Import every module of a package (``package`` its ``__name__``, ``path`` its ``__path__``), in name
+    order: how a package registers its tasks or agents, so that adding one is adding its module and no
+    shared file names it. Returns the modules' names."""
+    names = sorted(info.name for info in pkgutil.iter_modules(path) if not info.name.startswith("_"))
+    for name in names:
+        importlib.import_module(f"{package}.{name}")
+    return names

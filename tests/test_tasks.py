@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import sys
 from collections import deque
 
 import pytest
@@ -121,3 +122,24 @@ def test_every_registry_refuses_a_second_entry_under_a_taken_name():
     assert register_task_spec(spec) is spec  # the same entry again is no conflict
     assert task_spec("wiping") is spec and report_task("peg_hole").__class__.__name__ != "AnotherReport"
     assert "AnotherSim" not in str([sim_task_class(n) for n in sim_task_names()])
+
+
+def test_a_task_module_dropped_into_the_package_registers_itself(tmp_path, monkeypatch):
+    """Adding a task is adding its modules: each package imports every module of its ``tasks`` folder
+    (``kpam2_data.registry.import_submodules``), so no shared list names the new one."""
+    import kpam2_data.tasks as tasks
+    from kpam2_data.registry import import_submodules
+
+    (tmp_path / "zz_fixture_task.py").write_text(
+        "from dataclasses import replace\n"
+        "from kpam2_data.tasks import register_task_spec, task_spec\n"
+        "register_task_spec(replace(task_spec('wiping'), name='zz_fixture_task'))\n")
+    monkeypatch.setattr(tasks, "__path__", [*tasks.__path__, str(tmp_path)])
+    monkeypatch.delitem(tasks._SPECS, "zz_fixture_task", raising=False)
+    monkeypatch.delitem(sys.modules, "kpam2_data.tasks.zz_fixture_task", raising=False)
+    try:
+        assert "zz_fixture_task" in import_submodules(tasks.__name__, tasks.__path__)
+        assert "zz_fixture_task" in task_names() and task_spec("zz_fixture_task").name == "zz_fixture_task"
+    finally:
+        tasks._SPECS.pop("zz_fixture_task", None)
+        sys.modules.pop("kpam2_data.tasks.zz_fixture_task", None)

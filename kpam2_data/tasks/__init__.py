@@ -118,4 +118,6 @@ def all_reasons() -> tuple[str, ...]:
     return tuple(seen)
 
 
-from kpam2_data.tasks import peg_hole, place, wiping  # noqa: E402,F401  (register the built-in tasks)
+from kpam2_data.registry import import_submodules  # noqa: E402
+
+import_submodules(__name__, __path__)  # every task module here registers itself: adding a task edits no list

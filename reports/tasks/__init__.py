@@ -163,4 +163,6 @@ def report_task_or_generic(name: str) -> ReportTask:
     return _REGISTRY.get(name) or ReportTask()
 
 
-from reports.tasks import peg_hole, place, wiping  # noqa: E402,F401  (register the built-in tasks)
+from kpam2_data.registry import import_submodules  # noqa: E402
+
+import_submodules(__name__, __path__)  # every task module here registers itself: adding a task edits no list

@@ -203,4 +203,6 @@ def start_above(T_world_target: np.ndarray, height: float) -> np.ndarray:
     return T_world_target @ se3.make_T(None, [0.0, 0.0, height])
 
 
-from sim_dart.tasks import peg_hole, place, wiping  # noqa: E402,F401  (register the built-in tasks)
+from kpam2_data.registry import import_submodules  # noqa: E402
+
+import_submodules(__name__, __path__)  # every task module here registers itself: adding a task edits no list
