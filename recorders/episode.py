@@ -29,11 +29,11 @@ from kpam2_data.tasks import task_names
 from kpam2_data.wrench import estimate_wrench_from_joint_torques, wrench_at_keypoint
 from policies.agents import make_agent
 from policies.controller import JointSpaceController
-from policies.planning import lies, lying_grasps, plan_grasp
 from recorders.actuation import make_actuation
 from recorders.corrective import PerturbConfig, TwistPerturbation
-from recorders.pick import PickConfig, PickLog, ReleaseAndRetreat, carry, run_pick
+from recorders.pick import PickLog, ReleaseAndRetreat
 from recorders.recorder import Recorder
+from recorders.starts import StartFailure, start_for
 from sim_dart.objects import Instance
 from sim_dart.perception import PerceptionConfig
 from sim_dart.sensors import SensorNoise, Sensors
@@ -94,58 +94,12 @@ def check_reachable(config: TrialConfig, instances: list[Instance], draws: int =
     home = hand_at_home()
     for _ in range(draws):
         setup = task.sample(rng, instances, config.split, home, config.category)
-        if not setup.picks:
-            _reach_start(task, setup, config.task)
-            continue
-        plan, T_top = PickConfig().plan, setup.grasp_keypoint().T
-        if lies(T_top, plan):  # the trial's planner chooses among these by its rollout: one of them must reach
-            _reach_any(task, setup, config.task, lying_grasps(T_top, plan))
-            continue
-        T_grasp = plan_grasp(T_top, home[:3, :3], plan)  # the grasp as planned, and the object held there
-        _reach(JointSpaceController(np.eye(4)), T_grasp, config.task, "grasp")
-        setup.grasped(np.eye(4), T_grasp, np.zeros(2))
-        _reach_start(task, setup, config.task)
-
-
-def _reach_start(task, setup, name: str) -> None:
-    _reach(JointSpaceController(setup.tool_perceived[task.spec.agent_keypoint]), setup.T_world_start, name, "start")
-
-
-def _reach_any(task, setup, name: str, grasps: list[np.ndarray]) -> None:
-    """Some grasp of ``grasps`` the arm reaches and, the object held there, its start pose too."""
-    first = None
-    for T_grasp in grasps:
-        try:
-            _reach(JointSpaceController(np.eye(4)), T_grasp, name, "grasp")
-            setup.grasped(np.eye(4), T_grasp, np.zeros(2))
-            _reach_start(task, setup, name)
-            return
-        except ValueError as err:
-            first = first or err
-    raise first
-
-
-def _reach(controller: JointSpaceController, T_world_target: np.ndarray, task: str, what: str) -> None:
-    try:
-        pick_and_place(controller, T_world_target)
-    except ValueError:
-        p = T_world_target[:3, 3]
-        raise ValueError(f"task '{task}': the {what} pose at ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) m cannot be "
-                         "reached by the arm (check the task options' placement ranges)") from None
-
-
-def pick_and_place(controller: JointSpaceController, T_world_target: np.ndarray):
-    """kPAM pick-and-place (paper Sec. IV): T_action brings the perceived agent keypoint to its target
-    pose (the task's ``T_world_start``). Returns the arm configuration."""
-    q, ok = controller.ik(np.array(Q_HOME), T_world_target)
-    if not ok:
-        raise ValueError("pick-and-place: no IK solution for the start pose")
-    return q
+        start_for(setup).check_reachable(task, setup, config.task, home)
 
 
 @dataclass
 class Episode:
-    """A trial after its setup: everything the loop works with."""
+    """A trial after its start: everything the loop works with, the arm at the start pose."""
 
     task: SimTask
     setup: Setup
@@ -156,8 +110,6 @@ class Episode:
     sensors: Sensors
     nominal: NominalFrame
     targets_nominal: dict[str, OrientedKeypoint]
-    failure: tuple[str, str] | None = None  # the pick or the carry failed: no closed loop runs
-    failure_phase: str = "pick"
     table_cloud: np.ndarray | None = None  # world: the camera's capture before the pick, for agents that fit poses
     pick_log: PickLog | None = None  # the pick and the carry, sampled (tasks that pick their object up)
     shadow: object = None  # an agent given every observation, its command logged, never executed
@@ -192,49 +144,45 @@ class Episode:
         return frames
 
 
-def set_up(config: TrialConfig, instances: list[Instance], rng: np.random.Generator) -> Episode:
-    """Everything before t = 0, from the trial's generator: the task's draws, the pick if the object starts
-    on the table (``recorders.pick``), the kinematic place to the start pose, then the sensors' biases.
-    A pick or carry that fails leaves the episode's ``failure`` set and no sensors."""
+@dataclass
+class NotStarted:
+    """A trial whose start failed (``recorders.starts.StartFailure``): no closed loop runs."""
+
+    task: SimTask
+    setup: Setup
+    agent: object
+    failure: StartFailure
+    shadow: object = None
+
+    @property
+    def scene(self):
+        return self.failure.scene
+
+    @property
+    def table_cloud(self):
+        return self.failure.table_cloud
+
+    @property
+    def pick_log(self):
+        return self.failure.pick_log
+
+
+def set_up(config: TrialConfig, instances: list[Instance], rng: np.random.Generator) -> Episode | NotStarted:
+    """Everything before t = 0, from the trial's generator: the task's draws, the start its setup asks for
+    (``recorders.starts``: in the hand, or picked from the table), then the sensors' biases."""
     task = make_sim_task(config.task, config.task_config, config.perception)
     setup = task.sample(rng, instances, config.split, hand_at_home(), config.category)
     agent = make_agent(config.agent, config.agent_options, config.task, config.category)
-    if setup.picks:
-        pick_scene, cloud = task.build_pick(setup, np.array(Q_HOME)), None
-        if agent.needs_table_cloud:  # its own poses stand in for the detections
-            cloud = task.capture_cloud(pick_scene, setup, rng)
-            estimates = agent.perceive_table(cloud, setup.detections())
-            if not estimates:
-                return Episode(task, setup, agent, None, None, None, None, None, {}, table_cloud=cloud, failure_phase="fit",
-                               failure=("kinematic_failure", f"the pose fit failed: {agent.fit_error}"))
-            setup.use_estimates(estimates)
-        log = PickLog(pick_scene.world.getTimeStep())
-        picked = run_pick(task, setup, config.relinearize_every, scene=pick_scene, log=log)
-        if picked.outcome is not None:
-            log.sample(picked.scene)
-            return Episode(task, setup, agent, None, None, None, None, None, {}, failure=picked.outcome, table_cloud=cloud,
-                           pick_log=log)
-        task.grasped(setup, picked.T_hand_object, picked.T_world_hand_grasp, picked.finger_positions)
-    # The controller knows the perceived keypoint in the hand and the tool's mass (a configured payload).
-    controller = JointSpaceController(setup.tool_perceived[task.spec.agent_keypoint], payload_mass=setup.payload_mass,
-                                      T_hand_payload_com=setup.T_hand_payload_com)
-    if setup.picks:
-        scene = task.held_scene(picked.scene, setup)
-        failure = carry(scene, controller, setup.T_world_start, config.relinearize_every, log=log)
-        setup.q_start = scene.arm_positions()
-        if failure is not None:
-            log.sample(scene)
-            return Episode(task, setup, agent, controller, scene, None, None, None, {}, failure=failure, table_cloud=cloud,
-                           pick_log=log)
-    else:
-        setup.q_start = pick_and_place(controller, setup.T_world_start)
-        scene = task.build(setup, setup.q_start)
-    sensors = Sensors(scene, config.sensor_noise, rng)
-    actuation = make_actuation(task.spec, scene, controller, sensors, config.relinearize_every, setup.q_start)
+    started = start_for(setup).run(task, setup, agent, config, rng)
+    if isinstance(started, StartFailure):
+        return NotStarted(task, setup, agent, started)
+    sensors = Sensors(started.scene, config.sensor_noise, rng)
+    actuation = make_actuation(task.spec, started.scene, started.controller, sensors, config.relinearize_every,
+                               setup.q_start)
     nominal = NominalFrame.for_task(setup.targets_perceived[task.spec.target_keypoints[0]], task.spec.nominal)
     targets = {n: nominal.keypoint_to_nominal(kp) for n, kp in setup.targets_perceived.items()}
-    return Episode(task, setup, agent, controller, scene, actuation, sensors, nominal, targets,
-                   table_cloud=cloud if setup.picks else None, pick_log=log if setup.picks else None)
+    return Episode(task, setup, agent, started.controller, started.scene, actuation, sensors, nominal, targets,
+                   table_cloud=started.table_cloud, pick_log=started.pick_log)
 
 
 def settle_and_tare(ep: Episode, steps: int) -> np.ndarray:
@@ -285,7 +233,7 @@ def run_trial(config: TrialConfig, instances: list[Instance], seed: int, index: 
     ep = set_up(config, instances, rng)
     ep.shadow = make_shadow(config, ep.agent)
     trial_meta = _trial_metadata(config, ep, seed, index)
-    if ep.failure is not None:
+    if isinstance(ep, NotStarted):
         return _end_before_start(ep, trial_meta, recorder)
     if config.perturb is not None:
         ep.perturbation = TwistPerturbation(config.perturb, rng)
@@ -403,14 +351,14 @@ def _result(ep: Episode, reason: str, detail: str, progress: float, duration: fl
             "instance_id": ep.setup.instance.instance_id}
 
 
-def _end_before_start(ep: Episode, trial_meta: dict, recorder: Recorder) -> dict:
-    """A trial whose pick or carry failed: its file holds the setup and the outcome, and no tick."""
-    reason, detail = ep.failure
+def _end_before_start(ep: NotStarted, trial_meta: dict, recorder: Recorder) -> dict:
+    """A trial whose start failed: its file holds the setup and the outcome, and no tick."""
+    failure = ep.failure
     nominal = NominalFrame.for_task(ep.setup.targets_perceived[ep.task.spec.target_keypoints[0]], ep.task.spec.nominal)
     recorder.start(trial_meta, [("world", "nominal", nominal.T_world_nominal), *ep.setup.static_frames()],
                    _pick_samples(ep, 0.0))
     if ep.table_cloud is not None:
         recorder.point_cloud(0.0, ep.table_cloud)
-    result = _result(ep, reason, detail, 0.0, 0.0, ep.failure_phase)
+    result = _result(ep, failure.reason, failure.detail, 0.0, 0.0, failure.phase)
     recorder.finish(result)
     return result
