@@ -144,47 +144,63 @@ def read_trial_info(path: str | os.PathLike) -> TrialInfo:
     """
     p, f, size = _open_checked(path)
     with f:
-        counts: dict[str, int] = dict.fromkeys(TOPICS, 0)
-        metadata: dict[str, dict[str, str]] = {}
-        last_ns: int | None = None
-        complete = True
         found = _summary_or_none(f, size)
-        stats = found[1].statistics if found else None
-        if found and stats is not None:
-            reader, summary = found
-            for cid, n in stats.channel_message_counts.items():
-                ch = summary.channels.get(cid)
-                if ch is not None:
-                    counts[ch.topic] = counts.get(ch.topic, 0) + n
-            if stats.message_count:
-                last_ns = stats.message_end_time
-            try:
-                for rec in reader.iter_metadata():
-                    metadata.setdefault(rec.name, dict(rec.metadata))
-            except CORRUPT_DATA_ERRORS as err:
-                raise TrialFileError(f"{p}: corrupt MCAP metadata: {err}") from None
+        if found and found[1].statistics is not None:
+            counts, metadata, last_ns = _scan_summary(p, *found)
+            complete = True
         else:
+            counts, metadata, last_ns = _scan_stream(p, f, size)
             complete = found is not None  # a footer without statistics: still a complete file
-            channels: dict[int, str] = {}
-            seen_header = False
-            for rec in _stream_records(f, size):
-                if isinstance(rec, Header):
-                    seen_header = True
-                elif isinstance(rec, Channel):
-                    channels[rec.id] = rec.topic
-                elif isinstance(rec, Message):
-                    topic = channels.get(rec.channel_id, f"<channel {rec.channel_id}>")
-                    counts[topic] = counts.get(topic, 0) + 1
-                    last_ns = rec.log_time if last_ns is None else max(last_ns, rec.log_time)
-                elif isinstance(rec, Metadata):
-                    metadata.setdefault(rec.name, dict(rec.metadata))
-            if not seen_header:
-                raise TrialFileError(f"{p}: not a readable MCAP file (no header record)")
-
     if TRIAL_METADATA not in metadata and not complete:
         raise TrialFileError(f"{p}: truncated MCAP file without the {TRIAL_METADATA!r} metadata record")
     if TRIAL_METADATA not in metadata:
         raise TrialFileError(f"{p}: not a kpam2 trial file (no {TRIAL_METADATA!r} metadata record)")
+    return _trial_info(p, metadata, counts, last_ns, complete)
+
+
+def _scan_summary(p: Path, reader, summary) -> tuple[dict[str, int], dict[str, dict[str, str]], int | None]:
+    """Message counts per topic, metadata records and the last log time, from a complete file's summary."""
+    counts: dict[str, int] = dict.fromkeys(TOPICS, 0)
+    stats = summary.statistics
+    for cid, n in stats.channel_message_counts.items():
+        ch = summary.channels.get(cid)
+        if ch is not None:
+            counts[ch.topic] = counts.get(ch.topic, 0) + n
+    metadata: dict[str, dict[str, str]] = {}
+    try:
+        for rec in reader.iter_metadata():
+            metadata.setdefault(rec.name, dict(rec.metadata))
+    except CORRUPT_DATA_ERRORS as err:
+        raise TrialFileError(f"{p}: corrupt MCAP metadata: {err}") from None
+    return counts, metadata, (stats.message_end_time if stats.message_count else None)
+
+
+def _scan_stream(p: Path, f, size: int) -> tuple[dict[str, int], dict[str, dict[str, str]], int | None]:
+    """The same, streamed from the start of a file without a usable summary (its closed chunks)."""
+    counts: dict[str, int] = dict.fromkeys(TOPICS, 0)
+    metadata: dict[str, dict[str, str]] = {}
+    last_ns: int | None = None
+    channels: dict[int, str] = {}
+    seen_header = False
+    for rec in _stream_records(f, size):
+        if isinstance(rec, Header):
+            seen_header = True
+        elif isinstance(rec, Channel):
+            channels[rec.id] = rec.topic
+        elif isinstance(rec, Message):
+            topic = channels.get(rec.channel_id, f"<channel {rec.channel_id}>")
+            counts[topic] = counts.get(topic, 0) + 1
+            last_ns = rec.log_time if last_ns is None else max(last_ns, rec.log_time)
+        elif isinstance(rec, Metadata):
+            metadata.setdefault(rec.name, dict(rec.metadata))
+    if not seen_header:
+        raise TrialFileError(f"{p}: not a readable MCAP file (no header record)")
+    return counts, metadata, last_ns
+
+
+def _trial_info(p: Path, metadata: dict[str, dict[str, str]], counts: dict[str, int], last_ns: int | None,
+                complete: bool) -> TrialInfo:
+    """The ``TrialInfo`` of a file's metadata records (the trial's present), counts and last log time."""
     trial_raw = dict(metadata[TRIAL_METADATA])
     schema_version = trial_raw.pop("schema_version", None)
     trial = _decode_metadata(trial_raw, str(p))
@@ -203,17 +219,8 @@ def read_trial_info(path: str | os.PathLike) -> TrialInfo:
     warnings = []
     if schema_version not in KNOWN_SCHEMA_VERSIONS:
         warnings.append(f"schema_version {schema_version!r}, this reader knows {', '.join(KNOWN_SCHEMA_VERSIONS)}")
-    return TrialInfo(
-        path=p,
-        trial=trial,
-        outcome=outcome,
-        status=status,
-        message_counts=counts,
-        duration=duration,
-        schema_version=schema_version,
-        complete_file=complete,
-        warnings=warnings,
-    )
+    return TrialInfo(path=p, trial=trial, outcome=outcome, status=status, message_counts=counts, duration=duration,
+                     schema_version=schema_version, complete_file=complete, warnings=warnings)
 
 
 class _Decoders:

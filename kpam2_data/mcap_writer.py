@@ -36,17 +36,9 @@ class TrialWriter:
         self.progress = progress
         self.path = Path(path)
         self.part_path = part_path(self.path)
-        meta = dict(trial_metadata)
-        if "schema_version" in meta and str(meta.pop("schema_version")) != SCHEMA_VERSION:
-            raise ValueError(f"trial_metadata['schema_version'] must be {SCHEMA_VERSION!r} if given")
-        if "log_time_origin_ns" in meta:
-            raise ValueError("trial_metadata['log_time_origin_ns'] is the writer's own (from t_start)")
         self.t_start = float(t_start)
         self._origin = _ns(-self.t_start) if self.t_start < 0 else 0
-        if self._origin:
-            meta["log_time_origin_ns"] = self._origin
-        encoded = _encode_metadata(meta)
-        encoded["schema_version"] = SCHEMA_VERSION
+        encoded = self._metadata_record(trial_metadata)
 
         ts = typestore()
         self._types = ts.types
@@ -60,32 +52,43 @@ class TrialWriter:
         self._closed = False
         self._finished = False
         try:
-            self._writer = Writer(
-                self._stream,
-                chunk_size=CHUNK_SIZE,
-                compression=CompressionType.ZSTD,
-            )
+            self._writer = Writer(self._stream, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
             self._writer.start(profile=PROFILE, library=LIBRARY)
             self._writer.add_metadata(TRIAL_METADATA, encoded)
-            schema_ids: dict[str, int] = {}
-            self._channels: dict[str, tuple[int, Any]] = {}
-            self._seq: dict[str, int] = {}
-            for topic, (msgtype, _frame, _desc) in self.topics.items():
-                if msgtype not in schema_ids:
-                    schema_ids[msgtype] = self._writer.register_schema(
-                        name=msgtype, encoding="ros2msg", data=_msgdef_text(msgtype).encode()
-                    )
-                cid = self._writer.register_channel(
-                    topic=topic, message_encoding="cdr", schema_id=schema_ids[msgtype]
-                )
-                self._channels[topic] = (cid, self._ser[msgtype])
-                self._seq[topic] = 0
+            self._register_channels()
             # The start metadata must reach the OS now so that it survives a killed process.
             self._stream.flush()
         except BaseException:
             self._stream.close()
             raise
         self._last_phase: dict[str, str] = {}  # topic -> the last phase written on it
+
+    def _metadata_record(self, trial_metadata: dict) -> dict[str, str]:
+        """The ``kpam2.trial`` record: the metadata, JSON-encoded per key, with the schema version and the
+        log-time origin of a file that starts before t = 0."""
+        meta = dict(trial_metadata)
+        if "schema_version" in meta and str(meta.pop("schema_version")) != SCHEMA_VERSION:
+            raise ValueError(f"trial_metadata['schema_version'] must be {SCHEMA_VERSION!r} if given")
+        if "log_time_origin_ns" in meta:
+            raise ValueError("trial_metadata['log_time_origin_ns'] is the writer's own (from t_start)")
+        if self._origin:
+            meta["log_time_origin_ns"] = self._origin
+        encoded = _encode_metadata(meta)
+        encoded["schema_version"] = SCHEMA_VERSION
+        return encoded
+
+    def _register_channels(self) -> None:
+        """One schema per message type (its full ros2msg text) and one CDR channel per topic."""
+        schema_ids: dict[str, int] = {}
+        self._channels: dict[str, tuple[int, Any]] = {}
+        self._seq: dict[str, int] = {}
+        for topic, (msgtype, _frame, _desc) in self.topics.items():
+            if msgtype not in schema_ids:
+                schema_ids[msgtype] = self._writer.register_schema(
+                    name=msgtype, encoding="ros2msg", data=_msgdef_text(msgtype).encode())
+            cid = self._writer.register_channel(topic=topic, message_encoding="cdr", schema_id=schema_ids[msgtype])
+            self._channels[topic] = (cid, self._ser[msgtype])
+            self._seq[topic] = 0
 
     # -- helpers -----------------------------------------------------------------------------------
 

@@ -119,87 +119,99 @@ def load_trial(path: str | os.PathLike, *, pick_only: bool = False) -> TrialArra
     its arrays have no tick and hold the pick, the static frames and the phases."""
     path = Path(path)
     info = read_trial_info(path)
-    every = TICK_TOPICS + TASK_TICK_TOPICS
-    rows: dict[str, list] = {k: [] for k in every}
-    times: dict[str, list[float]] = {k: [] for k in every}
-    truth_names: list[str] = []
-    static: dict[tuple[str, str], np.ndarray] = {}
-    phases: list[tuple[float, str, str]] = []
-    joint_names: list[str] = []
-    state_names: list[str] = []
-    cloud = None
-    pick_rows: dict[str, list] = {"/pick/joint_states": [], "/pick/tf": []}
-    for topic, t, msg in read_messages(path):
-        if topic in pick_rows:
-            pick_rows[topic].append((t, msg))
-            continue
-        if topic == "/tf_static":
-            for tf in msg.transforms:
-                static[(tf.header.frame_id, tf.child_frame_id)] = _transform(tf)
-            continue
-        if topic == "/agent/phase":
-            phases.append((t, msg.phase, msg.detail))
-            continue
-        if topic == "/camera/points":
-            cloud = point_cloud_xyz(msg)
-            continue
-        if topic not in rows:
-            continue
-        if topic == "/gripper/joint_states":
-            value = np.asarray(msg.position, dtype=float)
-        elif topic == "/joint_states":
-            joint_names = joint_names or list(msg.name)
-            value = np.concatenate([msg.position, msg.velocity, msg.effort])
-        elif topic == "/joint_torque_external":
-            value = np.asarray(msg.effort, dtype=float)
-        elif topic.endswith("wrench") or topic == "/wrench_estimate":
-            value = np.array(_vec3(msg.wrench.force) + _vec3(msg.wrench.torque))
-        elif topic.endswith("_twist"):  # the command, the executed one, the shadow's
-            value = np.array(_vec3(msg.twist.linear) + _vec3(msg.twist.angular))
-        elif topic == "/agent/state":
-            state_names = state_names or list(msg.names)
-            value = np.asarray(msg.values, dtype=float)
-        elif topic == "/task/truth":
-            truth_names = truth_names or list(msg.names)
-            value = np.asarray(msg.values, dtype=float)
-        else:  # /tf: the hand, the only moving frame
-            hand = [tf for tf in msg.transforms if tf.child_frame_id == "panda_hand"]
-            if not hand:
-                continue
-            value = _transform(hand[0])
-        rows[topic].append(value)
-        times[topic].append(t)
-
-    present = TICK_TOPICS + tuple(k for k in TASK_TICK_TOPICS if rows[k])
-    n = min(len(rows[k]) for k in present)
+    d = _decode(path)
+    present = TICK_TOPICS + tuple(k for k in TASK_TICK_TOPICS if d.rows[k])
+    n = min(len(d.rows[k]) for k in present)
     if n == 0:
-        pick = _pick_arrays(path, pick_rows) if pick_only else None
-        if pick is None:
-            raise NoTicksError(f"{path}: no complete agent tick recorded")
-        return TrialArrays(
-            info=info, t=np.zeros(0), joint_names=[], q=np.zeros((0, 7)), qd=np.zeros((0, 7)), tau=np.zeros((0, 7)),
-            tau_ext=np.zeros((0, 7)), wrench_wrist=np.zeros((0, 6)), wrench_keypoint=np.zeros((0, 6)),
-            wrench_estimate=np.zeros((0, 6)), twist=np.zeros((0, 6)), state_names=[], state=np.zeros((0, 0)),
-            T_world_hand=np.zeros((0, 4, 4)), static_frames=static, phases=phases, cloud=cloud, pick=pick)
-    t = np.asarray(times["/joint_states"][:n])
+        return _without_ticks(path, info, d, pick_only)
+    t = np.asarray(d.times["/joint_states"][:n])
     for topic in present:
-        if not np.array_equal(np.asarray(times[topic][:n]), t):
+        if not np.array_equal(np.asarray(d.times[topic][:n]), t):
             raise TrialFileError(f"{path}: topic {topic} is not on the agent clock of /joint_states")
     try:
-        js = np.stack(rows["/joint_states"][:n])
-        arrays = {k: np.stack(rows[k][:n]) for k in present if k != "/joint_states"}
+        js = np.stack(d.rows["/joint_states"][:n])
+        arrays = {k: np.stack(d.rows[k][:n]) for k in present if k != "/joint_states"}
     except ValueError as err:  # ragged rows: a malformed file
         raise TrialFileError(f"{path}: inconsistent message sizes: {err}") from None
     nj = js.shape[1] // 3
     return TrialArrays(
-        info=info, t=t, joint_names=joint_names, q=js[:, :nj], qd=js[:, nj:2 * nj], tau=js[:, 2 * nj:],
+        info=info, t=t, joint_names=d.names.get("joint", []), q=js[:, :nj], qd=js[:, nj:2 * nj], tau=js[:, 2 * nj:],
         tau_ext=arrays["/joint_torque_external"], wrench_wrist=arrays["/wrist_wrench"],
         wrench_keypoint=arrays["/keypoint_wrench"], wrench_estimate=arrays["/wrench_estimate"],
-        twist=arrays["/action/keypoint_twist"], state_names=state_names, state=arrays["/agent/state"],
-        T_world_hand=arrays["/tf"], static_frames=static, phases=phases,
-        wrench_cmd=arrays.get("/action/keypoint_wrench"), truth_names=truth_names, truth=arrays.get("/task/truth"),
-        cloud=cloud, fingers=arrays.get("/gripper/joint_states"), pick=_pick_arrays(path, pick_rows),
+        twist=arrays["/action/keypoint_twist"], state_names=d.names.get("state", []), state=arrays["/agent/state"],
+        T_world_hand=arrays["/tf"], static_frames=d.static, phases=d.phases,
+        wrench_cmd=arrays.get("/action/keypoint_wrench"), truth_names=d.names.get("truth", []),
+        truth=arrays.get("/task/truth"), cloud=d.cloud, fingers=arrays.get("/gripper/joint_states"),
+        pick=_pick_arrays(path, d.pick_rows),
     )
+
+
+@dataclass
+class _Decoded:
+    """A trial file's messages, sorted out by ``_decode``: a row per tick topic (with its times), the
+    static frames, the phases, the cloud, the pick's messages, and the names the messages carry."""
+
+    rows: dict[str, list] = field(default_factory=lambda: {k: [] for k in TICK_TOPICS + TASK_TICK_TOPICS})
+    times: dict[str, list[float]] = field(default_factory=lambda: {k: [] for k in TICK_TOPICS + TASK_TICK_TOPICS})
+    static: dict[tuple[str, str], np.ndarray] = field(default_factory=dict)
+    phases: list[tuple[float, str, str]] = field(default_factory=list)
+    cloud: np.ndarray | None = None
+    pick_rows: dict[str, list] = field(default_factory=lambda: {"/pick/joint_states": [], "/pick/tf": []})
+    names: dict[str, list[str]] = field(default_factory=dict)  # "joint", "state", "truth": the first non-empty
+
+
+def _decode(path: Path) -> _Decoded:
+    d = _Decoded()
+    for topic, t, msg in read_messages(path):
+        if topic in d.pick_rows:
+            d.pick_rows[topic].append((t, msg))
+        elif topic == "/tf_static":
+            for tf in msg.transforms:
+                d.static[(tf.header.frame_id, tf.child_frame_id)] = _transform(tf)
+        elif topic == "/agent/phase":
+            d.phases.append((t, msg.phase, msg.detail))
+        elif topic == "/camera/points":
+            d.cloud = point_cloud_xyz(msg)
+        elif topic in d.rows:
+            value = _tick_row(topic, msg, d.names)
+            if value is not None:
+                d.rows[topic].append(value)
+                d.times[topic].append(t)
+    return d
+
+
+def _tick_row(topic: str, msg, names: dict[str, list[str]]) -> np.ndarray | None:
+    """One tick topic's message as its row (None: a /tf without the hand); the names it carries go to
+    ``names`` (the first non-empty list of each kind)."""
+    if topic == "/gripper/joint_states":
+        return np.asarray(msg.position, dtype=float)
+    if topic == "/joint_states":
+        names["joint"] = names.get("joint") or list(msg.name)
+        return np.concatenate([msg.position, msg.velocity, msg.effort])
+    if topic == "/joint_torque_external":
+        return np.asarray(msg.effort, dtype=float)
+    if topic.endswith("wrench") or topic == "/wrench_estimate":
+        return np.array(_vec3(msg.wrench.force) + _vec3(msg.wrench.torque))
+    if topic.endswith("_twist"):  # the command, the executed one, the shadow's
+        return np.array(_vec3(msg.twist.linear) + _vec3(msg.twist.angular))
+    if topic in ("/agent/state", "/task/truth"):
+        kind = "state" if topic == "/agent/state" else "truth"
+        names[kind] = names.get(kind) or list(msg.names)
+        return np.asarray(msg.values, dtype=float)
+    hand = [tf for tf in msg.transforms if tf.child_frame_id == "panda_hand"]  # /tf: the hand, the only moving frame
+    return _transform(hand[0]) if hand else None
+
+
+def _without_ticks(path: Path, info, d: _Decoded, pick_only: bool) -> TrialArrays:
+    """The arrays of a file without an agent tick: a failed pick's (``pick_only``), else ``NoTicksError``."""
+    pick = _pick_arrays(path, d.pick_rows) if pick_only else None
+    if pick is None:
+        raise NoTicksError(f"{path}: no complete agent tick recorded")
+    return TrialArrays(
+        info=info, t=np.zeros(0), joint_names=[], q=np.zeros((0, 7)), qd=np.zeros((0, 7)), tau=np.zeros((0, 7)),
+        tau_ext=np.zeros((0, 7)), wrench_wrist=np.zeros((0, 6)), wrench_keypoint=np.zeros((0, 6)),
+        wrench_estimate=np.zeros((0, 6)), twist=np.zeros((0, 6)), state_names=[], state=np.zeros((0, 0)),
+        T_world_hand=np.zeros((0, 4, 4)), static_frames=d.static, phases=d.phases, cloud=d.cloud, pick=pick)
 
 
 def _pick_arrays(path: Path, rows: dict[str, list]) -> PickArrays | None:
