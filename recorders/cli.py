@@ -125,14 +125,14 @@ def trial_slug(config) -> str:
 def build_config(args):
     """Validate the command line; every problem is a UsageError with one line."""
     from policies.agents import AgentError, make_agent
-    from recorders.episode import TASKS, TrialConfig, check_reachable
+    from recorders.episode import TrialConfig, check_reachable, runnable_tasks
     from sim_dart.catalog import load_categories
     from sim_dart.objects import ObjectsError
     from sim_dart.perception import PerceptionConfig
     from sim_dart.sensors import SensorNoise
 
-    if args.task not in TASKS:
-        raise UsageError(f"unknown task '{args.task}' (known: {', '.join(TASKS)})")
+    if args.task not in runnable_tasks():
+        raise UsageError(f"unknown task '{args.task}' (known: {', '.join(runnable_tasks())})")
     try:
         categories = load_categories(args.objects, args.task)
     except ObjectsError as err:

@@ -110,3 +110,22 @@ def test_the_cycle_finder_finds_a_cycle():
 @pytest.mark.parametrize("package", PACKAGES)
 def test_every_package_is_read(package):
     assert any(m.startswith(package) for m in import_graph())
+
+
+#: the sizes the style guide draws the line at ("a function over ~60 lines or a module over ~600 is the
+#: first thing to split"): the peg agent's module, 615 lines, is the largest
+MAX_FUNCTION_LINES, MAX_MODULE_LINES = 60, 620
+
+
+def test_no_function_over_60_lines_and_no_module_over_about_600():
+    modules = _modules()
+    long_functions = [f"{name}:{node.lineno} {node.name} ({node.end_lineno - node.lineno + 1} lines)"
+                      for name, path in modules.items() for node in ast.walk(ast.parse(path.read_text()))
+                      if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef))
+                      and node.end_lineno - node.lineno + 1 > MAX_FUNCTION_LINES]
+    long_modules = [f"{name} ({n} lines)" for name, path in modules.items()
+                    if (n := len(path.read_text().splitlines())) > MAX_MODULE_LINES]
+    largest = max(len(p.read_text().splitlines()) for p in modules.values())
+    print(f"{len(modules)} modules, the largest {largest} lines; functions over {MAX_FUNCTION_LINES} lines: "
+          f"{len(long_functions)}")
+    assert not long_functions and not long_modules, (long_functions, long_modules)
