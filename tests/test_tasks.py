@@ -27,6 +27,18 @@ def test_every_task_has_a_spec_a_simulation_an_agent_and_a_report(task):
 
 
 @pytest.mark.parametrize("task", task_names())
+def test_every_simulated_task_says_what_it_is_in_maniskills_form(task):
+    """The simulated task's module docstring: the task, what is randomized, the success condition and the
+    failure reasons (ManiSkill's task docstring), and every reason of the spec is named in it."""
+    doc = sys.modules[sim_task_class(task).__module__].__doc__ or ""
+    for heading in ("**Task**", "**Randomized**", "**Success**", "**Failures**"):
+        assert heading in doc, f"{task}: the docstring lacks {heading}"
+    generic = {"safety_stop", "joint_limit", "sim_fault"}  # named together as the generic guards
+    missing = [r for r in task_spec(task).reasons if r not in generic and f"``{r}``" not in doc]
+    assert not missing, f"{task}: the docstring names no {missing}"
+
+
+@pytest.mark.parametrize("task", task_names())
 def test_every_agent_declares_its_abilities_through_the_base(task):
     """The trial loop reads an agent's abilities as attributes (no probing): each agent gets them, with
     their defaults, from AgentBase."""

@@ -1,13 +1,20 @@
-"""Peg-hole insertion in DART: a peg welded in the hand, a hole fixture on the table (paper Sec. V-C).
+"""Peg-hole insertion in DART (paper Sec. V-C).
 
-Setup, from the trial's generator in this order: the instance; the hole's position and yaw on the
-table; the grasp (how far the peg sticks out, its yaw and tilt in the hand, its lateral offset); one
-noisy detection of ``p_hole_top`` and, with the arm at home, of ``p_peg_end`` (a pre-fixed peg, USB, is
-not perceived: its grasp is known). Judge, on the true geometry every agent tick: success when the true
-tip is ``success_depth_fraction`` of the hole depth inside the opening; ``missed_hole`` when it is below
-the top surface (deeper than a chamfer) outside the opening; at the end ``jammed`` (in, not deep
-enough, and no deeper for ``jammed_window``) or ``timeout`` (a peg still going in when the time ran out is
-no jam: at 3 mm/s, 0.4-3 mm short of the success depth, 4 of 5 printed failures were called jammed).
+**Task**: a peg welded in the hand (or, with ``pick``, standing on the table and picked first) is inserted
+into a hole fixture on the table.
+
+**Randomized**, from the trial's generator in this order: the instance; the hole's position and yaw on the
+table; the grasp (how far the peg sticks out, its yaw and tilt in the hand, its lateral offset); one noisy
+detection of ``p_hole_top`` and, with the arm at home, of ``p_peg_end`` (a pre-fixed peg, USB, is not
+perceived: its grasp is known).
+
+**Success**, judged on the true geometry every agent tick: the true tip ``success_depth_fraction`` of the
+hole depth inside the opening.
+
+**Failures**: ``missed_hole`` when the tip is below the top surface (deeper than a chamfer) outside the
+opening; at the end ``jammed`` (in, not deep enough, and no deeper for ``jammed_window``) or ``timeout``
+(a peg still going in when the time ran out is no jam); with ``pick``, ``grasp_failed``; ``kinematic_failure``
+(the start or a pose fit failed before t = 0); and the generic guards (``safety_stop``, ``joint_limit``, ``sim_fault``).
 """
 
 from __future__ import annotations

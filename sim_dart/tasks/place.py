@@ -1,16 +1,23 @@
-"""Mug placing in DART (kPAM's task; paper Sec. IV, Fig. 4): pick a mug standing or lying on the table, place
-it upright on a coaster, handle to the coaster's heading, release it and retreat.
+"""Mug placing in DART (kPAM's task; paper Sec. IV, Fig. 4).
 
-Setup, from the trial's generator in this order: the instance; whether it lies on its side
-(``lying_fraction``); the mug's position and heading on the table (standing: the handle's heading; lying: its
-axis's, and the side its handle rests on); the coaster's position and heading; one noisy detection each of
-``p_bottom``, ``p_top`` (the grasp's) and ``p_handle`` on the table, and of ``p_target``. The mug is a free
-body all trial: the gripper (``sim_dart.gripper``) holds it, welded in the hand once both pads press it
-(``weld_grasp``), and lets go of it at the release, so the world of the pick is the trial's world. Judge, on
-the true state every agent tick: ``dropped`` when the mug moved in the hand (``drop_distance``) before the
-release; after it (the runner opens the fingers when the agent is done, retreats and lets the mug settle)
-``toppled`` past ``upright_deg``, ``misplaced`` with the bottom more than ``position_tolerance`` from the
-coaster's centre or still moving, else success.
+**Task**: pick a mug standing or lying on the table, place it upright on a coaster, handle to the coaster's
+heading, release it and retreat. The mug is a free body all trial: the gripper (``sim_dart.gripper``)
+holds it, welded in the hand once both pads press it (``weld_grasp``), and lets go of it at the release,
+so the world of the pick is the trial's world.
+
+**Randomized**, from the trial's generator in this order: the instance; whether it lies on its side
+(``lying_fraction``); the mug's position and heading on the table (standing: the handle's heading; lying:
+its axis's, and the side its handle rests on); the coaster's position and heading; one noisy detection
+each of ``p_bottom``, ``p_top`` (the grasp's) and ``p_handle`` on the table, and of ``p_target``.
+
+**Success**, judged on the true state every agent tick: after the release (the runner opens the fingers
+when the agent is done, retreats and lets the mug settle) the mug stands within ``upright_deg`` of
+upright, its bottom within ``position_tolerance`` of the coaster's centre, at rest.
+
+**Failures**: ``grasp_failed`` (the pick); ``kinematic_failure`` (the carry or a pose fit failed); ``dropped`` when the mug moved in the hand (``drop_distance``)
+before the release; after it ``toppled`` past ``upright_deg``, ``misplaced`` with the bottom too far from
+the coaster's centre or still moving; ``timeout`` when the time limit passed before the release; and the
+generic guards.
 """
 
 from __future__ import annotations

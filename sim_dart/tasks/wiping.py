@@ -1,20 +1,24 @@
-"""Whiteboard wiping in DART (paper Sec. V-A): an eraser welded in the hand, a whiteboard in front of
-the robot at a random position, heading and tilt, an ink grid on it.
+"""Whiteboard wiping in DART (paper Sec. V-A).
 
-Setup, from the trial's generator in this order: the eraser instance; the board's edge position, heading
-and tilt (about a random axis in its plane); the grasp (yaw, tilt and lateral offset of the eraser in the
-hand); one noisy detection of ``p_board_edge`` and, with the arm at home, of ``p_center`` and ``p_front``.
-The pick-and-place puts the perceived ``p_center`` ``start_height`` above the perceived board with
-``p_front`` on its perceived edge, flat on it.
+**Task**: an eraser welded in the hand wipes along the edge of a whiteboard standing in front of the robot,
+an ink grid on it. The pick-and-place puts the perceived ``p_center`` ``start_height`` above the perceived
+board with ``p_front`` on its perceived edge, flat on it.
 
-Judge, every agent tick, on the true geometry: the felt's normal force on the board (its DART contacts),
-the true ``p_front``'s offset from the true edge, and the ink erased under the felt where it presses with
-at least ``erase_force``. The wiping phase starts ``wiping_delay`` after the first contact of at least
-``contact_force``; in it the trial fails ``off_edge`` when ``p_front`` is more than ``edge_tolerance``
-from the edge, ``lost_contact`` when the normal force, averaged over ``force_window``, is below
-``min_force``; it succeeds once the wiping phase has run ``wipe_time`` without either, whatever the agent
-(a learned one never says it is done). It is ``lost_contact`` if the felt never pressed, ``timeout`` if
-the trial ended (time limit, or the agent stopped) before.
+**Randomized**, from the trial's generator in this order: the eraser instance; the board's edge position,
+heading and tilt (about a random axis in its plane); the grasp (yaw, tilt and lateral offset of the eraser
+in the hand); one noisy detection of ``p_board_edge`` and, with the arm at home, of ``p_center`` and
+``p_front``.
+
+**Success**, judged every agent tick on the true geometry (the felt's normal force on the board from its
+DART contacts, the true ``p_front``'s offset from the true edge, the ink erased under the felt where it
+presses with at least ``erase_force``): the wiping phase, which starts ``wiping_delay`` after the first
+contact of at least ``contact_force``, has run ``wipe_time`` without a failure, whatever the agent (a
+learned one never says it is done).
+
+**Failures**: in the wiping phase ``off_edge`` (``p_front`` more than ``edge_tolerance`` from the edge) and
+``lost_contact`` (the normal force, averaged over ``force_window``, below ``min_force``); ``lost_contact``
+too if the felt never pressed; ``timeout`` if the trial ended (time limit, or the agent stopped) before;
+and the generic guards.
 """
 
 from __future__ import annotations
