@@ -68,6 +68,9 @@ def _parser() -> argparse.ArgumentParser:
                         "log its command as the label; it is never executed")
     p.add_argument("--shadow-option", action="append", default=[], metavar="KEY=VALUE",
                    help="set a field of the shadow agent's config (repeatable)")
+    p.add_argument("--sensor", choices=("wrist_ft", "joint_torque"), default="wrist_ft",
+                   help="the agents' virtual sensor and the force guard: the wrist F/T moved to the keypoint, or "
+                        "eq. (1) on the external joint torques (default wrist_ft)")
     p.add_argument("--no-sensor-noise", action="store_true", help="noise-free sensors (for debugging only)")
     p.add_argument("--time-limit", type=float, default=40.0, metavar="S", help="sim seconds per trial (default 40)")
     p.add_argument("--workers", type=int, default=1,
@@ -167,7 +170,7 @@ def build_config(args):
                                     two_step_error=args.two_step_error / 1000.0),
         sensor_noise=SensorNoise.off() if args.no_sensor_noise else SensorNoise(),
         split=args.split, time_limit=args.time_limit, task_config=task_config(args),
-        perturb=perturb, shadow=args.shadow, shadow_options=shadow_options)
+        perturb=perturb, shadow=args.shadow, shadow_options=shadow_options, sensor=args.sensor)
     try:
         check_reachable(config, instances)
     except ValueError as err:

@@ -62,6 +62,9 @@ class TrialConfig:
     # ``relinearize_every`` steps (the Jacobian moves by < 1e-3 in 10 ms): Python per step is the cost.
     relinearize_every: int = 10
     settle_steps: int = 300  # physics steps holding still before t = 0; the F/T is tared over the second half
+    # The agents' virtual sensor (and the force guard's): the wrist F/T moved to the keypoint, or eq. (1) on
+    # the external joint torques (paper Sec. III-C, for arms with joint torque sensors), each tared.
+    sensor: str = "wrist_ft"
     task_config: object = None  # the simulated task's config dataclass (None: its defaults)
     # Corrective data (``recorders.corrective``): the executed twist perturbed, the logged one clean; and an
     # agent run in shadow of the driver, its command logged as the label of what the driver saw.
@@ -76,6 +79,8 @@ class TrialConfig:
         for key in ("perturb", "shadow", "shadow_options"):
             if not d[key]:
                 d.pop(key)
+        if d["sensor"] == "wrist_ft":  # the default, as in every file before the option: not written
+            d.pop("sensor")
         d["perception"] = self.perception.as_metadata()
         task_config = self.task_config if self.task_config is not None else make_sim_task(self.task).config
         d.update(asdict(task_config))
@@ -118,8 +123,9 @@ class Episode:
     pick_log: PickLog | None = None  # the pick and the carry, sampled (tasks that pick their object up)
     shadow: object = None  # an agent given every observation, its command logged, never executed
     perturbation: TwistPerturbation | None = None  # the executed twist's perturbation
+    sensor: str = "wrist_ft"  # TrialConfig.sensor: what the virtual sensor is computed from
 
-    def observe(self, t: float, reading, tare: np.ndarray) -> KeypointObservation:
+    def observe(self, t: float, reading, tare: Tare) -> KeypointObservation:
         """Tool keypoints tracked through the kinematics, targets as perceived, and the virtual sensor
         at the agent keypoint, all in the nominal frame."""
         spec, nominal = self.task.spec, self.nominal
@@ -129,10 +135,16 @@ class Episode:
         for name in spec.tool_keypoints:
             T = T_world_kp if name == spec.agent_keypoint else T_world_hand @ self.setup.tool_perceived[name]
             tools[name] = nominal.keypoint_to_nominal(OrientedKeypoint.from_T(name, T))
-        # The F/T sensor frame is the hand frame.
-        w_kp = wrench_at_keypoint(self.setup.tool_perceived[spec.agent_keypoint], reading.wrench_wrist - tare)
-        w_nominal = nominal.vector6_to_nominal(se3.rotate_6(T_world_kp[:3, :3], w_kp))
-        return KeypointObservation(t, {**tools, **self.targets_nominal}, w_nominal)
+        return KeypointObservation(t, {**tools, **self.targets_nominal}, self.virtual_sensor(reading, tare, T_world_kp))
+
+    def virtual_sensor(self, reading, tare: Tare, T_world_kp: np.ndarray) -> np.ndarray:
+        """The wrench at the agent keypoint, nominal axes: the tared wrist F/T moved there (its frame is the
+        hand's), or eq. (1) on the tared external joint torques."""
+        if self.sensor == "joint_torque":
+            w_world = estimate_wrench_from_joint_torques(self.controller.keypoint_jacobian(), reading.tau_ext - tare.tau_ext)
+            return self.nominal.vector6_to_nominal(w_world)
+        w_kp = wrench_at_keypoint(self.setup.tool_perceived[self.task.spec.agent_keypoint], reading.wrench_wrist - tare.wrist)
+        return self.nominal.vector6_to_nominal(se3.rotate_6(T_world_kp[:3, :3], w_kp))
 
     def fitted_in_world(self, fitted: dict[str, np.ndarray]) -> list[tuple[str, str, np.ndarray]]:
         """An agent's own estimates of the keypoints (nominal frame) as ``<keypoint>_fitted`` static frames:
@@ -186,26 +198,35 @@ def set_up(config: TrialConfig, instances: list[Instance], rng: np.random.Genera
     nominal = NominalFrame.for_task(setup.targets_perceived[task.spec.target_keypoints[0]], task.spec.nominal)
     targets = {n: nominal.keypoint_to_nominal(kp) for n, kp in setup.targets_perceived.items()}
     return Episode(task, setup, agent, started.controller, started.scene, actuation, sensors, nominal, targets,
-                   table_cloud=started.table_cloud, pick_log=started.pick_log)
+                   table_cloud=started.table_cloud, pick_log=started.pick_log, sensor=config.sensor)
 
 
-def settle_and_tare(ep: Episode, steps: int) -> np.ndarray:
-    """Let the arm settle in its servo after the pick-and-place, then tare the wrist sensor before
-    contact, as a real runner does: removes its bias and the tool weight."""
+@dataclass(frozen=True)
+class Tare:
+    """The force readings averaged while the arm holds still before contact, subtracted from every reading
+    after: the sensors' biases and the tool's weight."""
+
+    wrist: np.ndarray  # the wrist F/T's wrench (sensor frame)
+    tau_ext: np.ndarray  # the external joint torques
+
+
+def settle_and_tare(ep: Episode, steps: int) -> Tare:
+    """Let the arm settle in its servo after the pick-and-place, then tare the force sensors before
+    contact, as a real runner does: removes their bias and the tool weight."""
     readings = []
     for step in range(steps):
         ep.actuation.hold()
         ep.scene.step()
         if step >= steps // 2:
-            readings.append(ep.sensors.read(ep.actuation.tau_cmd).wrench_wrist)
-    return np.mean(readings, axis=0)
+            readings.append(ep.sensors.read(ep.actuation.tau_cmd))
+    return Tare(np.mean([r.wrench_wrist for r in readings], axis=0), np.mean([r.tau_ext for r in readings], axis=0))
 
 
-def guard(config: TrialConfig, reading, tare: np.ndarray, q_lo: np.ndarray, q_hi: np.ndarray) -> tuple[str, str] | None:
-    """The runner's guards on one reading, whatever the task."""
-    # The guard acts on each F/T reading, as a real runner's does: a low-pass of 35 ms let
-    # one-tick contact peaks of 100-170 N through.
-    force = float(np.linalg.norm(reading.wrench_wrist[:3] - tare[:3]))
+def guard(config: TrialConfig, reading, force: float, q_lo: np.ndarray, q_hi: np.ndarray) -> tuple[str, str] | None:
+    """The runner's guards on one reading, whatever the task: ``force`` (N) is the reading's contact force
+    as the trial's sensor gives it (``contact_force``)."""
+    # The guard acts on each reading, as a real runner's does: a low-pass of 35 ms let one-tick contact
+    # peaks of 100-170 N through.
     if force > config.force_limit:
         return "safety_stop", f"contact force {force:.0f} N over the {config.force_limit:.0f} N guard"
     if np.any(reading.q < q_lo) or np.any(reading.q > q_hi):
@@ -326,7 +347,9 @@ def _agent_tick(ep: Episode, actor, config: TrialConfig, t: float, tare, q_limit
         "T_world_hand": scene.hand_in_world(), "truth": evaluation.truth,
         "fingers": scene.gripper.positions() if scene.gripper is not None else None,
     })
-    return obs, out, evaluation, evaluation.outcome or guard(config, reading, tare, *q_limits)
+    force = (float(np.linalg.norm(obs.wrench[:3])) if ep.sensor == "joint_torque"
+             else float(np.linalg.norm(reading.wrench_wrist[:3] - tare.wrist[:3])))
+    return obs, out, evaluation, evaluation.outcome or guard(config, reading, force, *q_limits)
 
 
 def make_shadow(config: TrialConfig, driver):

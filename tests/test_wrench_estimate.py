@@ -177,3 +177,42 @@ def test_tare_is_the_tool_weight_at_rest():
     np.testing.assert_allclose(sensors.true_wrist_wrench(), np.concatenate([f, np.cross(com, f)]), atol=1e-4)
     # No contact, no external torque.
     np.testing.assert_allclose(sensors.true_external_torque(), 0.0, atol=1e-9)
+
+
+@pytest.mark.slow
+def test_a_trial_can_run_on_eq1_from_the_joint_torques(tmp_path):
+    """``kpam2-record --sensor joint_torque``: the agent's virtual sensor is eq. (1) on the tared external
+    joint torques. From its file alone: with J recomputed by Pinocchio from the logged joint positions and the
+    perceived keypoint, the logged keypoint wrench is eq. (1) of the logged external torques less eq. (1) of
+    one constant tare, to rounding; a default (wrist F/T) trial's is not. The trial's config says which sensor
+    drove it; a default trial's names none."""
+    from kpam2_data.mcap_format import read_trial_info
+    from kpam2_data.trial_arrays import load_trial
+    from recorders.cli import main
+
+    args = ["--category", "printed", "--agent", "kpam2", "--trials", "1", "--seed", "2", "--time-limit", "8",
+            "--quiet", "--no-table"]
+    assert main([*args, "--sensor", "joint_torque", "--out", str(tmp_path / "jt")]) == 0
+    assert main([*args, "--out", str(tmp_path / "ft")]) == 0
+    (jt,), (ft,) = (sorted((tmp_path / d).glob("*.mcap")) for d in ("jt", "ft"))
+    assert read_trial_info(jt).trial["config"]["sensor"] == "joint_torque"
+    assert "sensor" not in read_trial_info(ft).trial["config"]
+    residual = {name: _eq1_residual(load_trial(path)) for name, path in (("jt", jt), ("ft", ft))}
+    assert residual["jt"] < 1e-6 and residual["ft"] > 0.05, residual  # N
+
+
+def _eq1_residual(a) -> float:
+    """N: the largest misfit of ``kp_world_k = eq1(J_k, tau_ext_k) - eq1(J_k, tare)`` over the ticks, the tare
+    (7 joint torques) fitted by least squares; ``eq1(J, x)`` is linear in ``x``."""
+    R = a.static_frames[("world", "nominal")][:3, :3]
+    controller = JointSpaceController(a.static_frames[("panda_hand", "p_peg_end_perceived")])
+    rows, rhs = [], []
+    for q, tau, w in zip(a.q, a.tau_ext, a.wrench_keypoint):
+        controller.update(q)
+        J = controller.keypoint_jacobian()
+        M = np.linalg.solve(J @ J.T + 1e-6 * np.eye(6), J)  # eq1(J, x) = M x
+        rows.append(M)
+        rhs.append(M @ tau - se3.rotate_6(R, w))
+    A, b = np.concatenate(rows), np.concatenate(rhs)
+    tare, *_ = np.linalg.lstsq(A, b, rcond=None)
+    return float(np.max(np.abs((A @ tare - b).reshape(-1, 6)[:, :3])))
