@@ -40,7 +40,6 @@ from sim_dart.sensors import SensorNoise, Sensors
 from sim_dart.tasks import Setup, SimTask, make_sim_task, sim_task_names
 
 
-
 def runnable_tasks() -> tuple[str, ...]:
     """The tasks with a spec and a simulation, as registered now (a task module imported later counts)."""
     return tuple(t for t in task_names() if t in sim_task_names())
