@@ -62,10 +62,12 @@ def _spin(go, n: int) -> None:
         total += i * i
 
 
-def machine_ceiling(cpus: int, n: int = SPIN_STEPS) -> float:
+def machine_ceiling(cpus: int, n: int = SPIN_STEPS, repeats: int = 3) -> float:
     """How many times one process's throughput ``cpus`` processes get here now: the same pure-Python loop
-    in 1, then in ``cpus`` processes at once, timed from a common start once they are up. No batch can
-    scale past it."""
+    in 1, then in ``cpus`` processes at once, timed from a common start once they are up; each ``repeats``
+    times, interleaved, the fastest of each kept (a slow single run, slowed by something else on the host
+    such as a Ray instance still shutting down, would otherwise raise the ceiling past ``cpus``). No batch
+    can scale past it."""
     import multiprocessing
 
     ctx = multiprocessing.get_context("spawn")
@@ -82,7 +84,11 @@ def machine_ceiling(cpus: int, n: int = SPIN_STEPS) -> float:
             proc.join()
         return time.perf_counter() - start
 
-    return cpus * run(1) / run(cpus)
+    ones, manys = [], []
+    for _ in range(repeats):
+        ones.append(run(1))
+        manys.append(run(cpus))
+    return cpus * min(ones) / min(manys)
 
 
 def efficiency(r: dict, key: str) -> float:
@@ -109,6 +115,7 @@ def one_round(batch: list[str], tmp: Path, cpus: int, spin_steps: int = SPIN_STE
         on_ray, _, files_ray = timed_batch(batch, tmp / "ray", "--backend", "ray")
     finally:
         ray.shutdown()
+        time.sleep(3.0)  # Ray's processes take a moment to exit: not beside the next round's ceiling
     differ = {run: [name for name in files_one if files.get(name) != files_one[name]]
               for run, files in (("2 workers", files_many), ("ray", files_ray))}
     return {"ceiling": ceiling, "one": one, "cpu_one": cpu_one, "many": many, "cpu_many": cpu_many, "ray": on_ray,
