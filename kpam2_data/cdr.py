@@ -16,13 +16,15 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from kpam2_data.mcap_schema import _f64
+
 ENCAPSULATION = b"\x00\x01\x00\x00"
 _U32 = struct.Struct("<I")
 _STAMP = struct.Struct("<iI")
 
 
 class CdrBuffer:
-    """A CDR byte string under construction; ``pos`` counts from the end of the encapsulation."""
+    """A CDR byte string under construction, the encapsulation first; alignment counts from its end."""
 
     __slots__ = ("raw",)
 
@@ -64,10 +66,6 @@ class CdrBuffer:
         self.u32(len(values))
         if len(values):
             self.f64(values)
-
-
-def _f64(values) -> np.ndarray:
-    return np.asarray(values, dtype=np.float64).reshape(-1)
 
 
 def stamped_vec6(ns: int, frame_id: str, v6) -> bytes:

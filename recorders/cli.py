@@ -134,8 +134,9 @@ def build_config(args):
     from sim_dart.perception import PerceptionConfig
     from sim_dart.sensors import SensorNoise
 
-    if args.task not in runnable_tasks():
-        raise UsageError(f"unknown task '{args.task}' (known: {', '.join(runnable_tasks())})")
+    tasks = runnable_tasks()
+    if args.task not in tasks:
+        raise UsageError(f"unknown task '{args.task}' (known: {', '.join(tasks)})")
     try:
         categories = load_categories(args.objects, args.task)
     except ObjectsError as err:
