@@ -27,6 +27,7 @@ import pytest
 import ray
 
 from conftest import trial_files
+from recorders import ray_backend
 from recorders.cli import main, read_batch_log
 
 pytestmark = pytest.mark.slow
@@ -111,10 +112,11 @@ def two_nodes():
 
 
 def _answers(port: int) -> bool:
+    """The head's GCS answers, as kpam2-record's own probe of an ``--address`` finds it."""
     try:
-        socket.create_connection(("127.0.0.1", port), timeout=1).close()
+        ray_backend.check(ray_backend.RayConfig(address=f"127.0.0.1:{port}", connect_timeout_s=1.0))
         return True
-    except OSError:
+    except ray_backend.RayBackendError:
         return False
 
 
