@@ -14,8 +14,10 @@ named from the task's spec (``kpam2_data.tasks``):
 - ``observation.environment_state``: the virtual-sensor wrench at the agent keypoint (N, N m), nominal axes,
   then the history and clock features of ``--history`` / ``--elapsed`` (``kpam2_data.imitation_features``,
   the same code the learned agent runs; the config is ``meta/kpam2_features.json``);
-- ``action``: ``spec.action_names``: the commanded twist of the agent keypoint (m/s, rad/s), then for
-  wrench-action tasks (wiping) the commanded keypoint wrench (N, N m), nominal axes.
+- ``action``: ``spec.learned_action_names``: the commanded twist of the agent keypoint (m/s, rad/s), then
+  for wrench-action tasks (wiping) the commanded keypoint wrench (N, N m), nominal axes, and for tasks
+  that let their object go (place) ``release``: 0 while the agent acts, 1 from the tick it said it was
+  done (the frames of the runner's release and retreat follow, so a policy learns when to let go).
 
 The label is the agent's own command, or where a trial ran another agent in shadow (``kpam2-record
 --shadow``, dataset aggregation) the shadow's (``/shadow/keypoint_twist``). ``--labeler NAME`` selects the
@@ -44,7 +46,7 @@ from kpam2_data.imitation_features import (FeatureConfig, env_names, episode_fea
                                            phase_one_hot, read_feature_config, write_feature_config)
 from kpam2_data.lerobot_env import offline_quiet_lerobot
 from kpam2_data.mcap_format import TrialFileError, TrialInfo, find_trial_files, read_messages, read_trial_info
-from kpam2_data.tasks import LEGACY_TASK, TaskError, TaskSpec, task_of, task_spec
+from kpam2_data.tasks import LEGACY_TASK, RELEASE_PHASES, TaskError, TaskSpec, task_of, task_spec
 from kpam2_data.trial_arrays import load_vectors
 
 EXIT_USAGE = 2
@@ -63,7 +65,7 @@ def features(spec: TaskSpec | None = None, config: FeatureConfig = FeatureConfig
         return {"dtype": "float32", "shape": (len(names),), "names": list(names)}
 
     return {STATE_KEY: vector(spec.pose_names), ENV_KEY: vector(env_names(config)),
-            ACTION_KEY: vector(spec.action_names + phase_action_names(config))}
+            ACTION_KEY: vector(spec.learned_action_names + phase_action_names(config))}
 
 
 def labeler_of(trial: dict) -> str | None:
@@ -192,6 +194,9 @@ def episode_frames(path: Path, fps: float, spec: TaskSpec | None = None,
         memory = frame_phases(path, "/agent/phase", len(grid), fps) if trial.get("shadow") else labelled
     state, env = episode_features(grid, both[:, :n_pose], both[:, n_pose:n_state], config, fps, memory)
     action = both[:, n_state:].astype(np.float32)
+    if spec.releases:  # 1 from the tick the agent said it was done: the runner's phases follow
+        done = np.isin(frame_phases(path, "/agent/phase", len(grid), fps), RELEASE_PHASES)
+        action = np.hstack([action, done.astype(np.float32)[:, None]])
     if labelled is not None:
         action = np.hstack([action, phase_one_hot(config, labelled)])
     frames = {STATE_KEY: state, ENV_KEY: env, ACTION_KEY: action}

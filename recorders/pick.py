@@ -33,6 +33,7 @@ import numpy as np
 from kpam2_data import se3
 from kpam2_data.robot import FINGER_JOINTS, Q_HOME
 from kpam2_data.state import AgentOutput, KeypointObservation
+from kpam2_data.tasks import RELEASE_PHASES
 from policies.controller import JointSpaceController
 from policies.planning import GraspPlanConfig, carry_legs, pick_legs, plan_grasp, ramp, reached, servo_twist
 from sim_dart.driver import JointVelocityDriver
@@ -192,6 +193,9 @@ def carry(scene, controller: JointSpaceController, T_world_start: np.ndarray, ev
     return None
 
 
+RELEASE, RETREAT, SETTLE = RELEASE_PHASES
+
+
 @dataclass(frozen=True)
 class ReleaseConfig:
     open_time: float = 0.5  # s still while the fingers open
@@ -210,7 +214,7 @@ class ReleaseAndRetreat:
     def act(self, obs: KeypointObservation) -> AgentOutput:
         c, s = self.config, obs.t - self.t0
         if s < c.open_time:
-            return AgentOutput(np.zeros(6), "release")
+            return AgentOutput(np.zeros(6), RELEASE)
         if s < c.open_time + c.retreat_time:
-            return AgentOutput(np.array([0.0, 0.0, c.retreat_speed, 0.0, 0.0, 0.0]), "retreat")
-        return AgentOutput(np.zeros(6), "settle", done=s >= c.open_time + c.retreat_time + c.settle_time)
+            return AgentOutput(np.array([0.0, 0.0, c.retreat_speed, 0.0, 0.0, 0.0]), RETREAT)
+        return AgentOutput(np.zeros(6), SETTLE, done=s >= c.open_time + c.retreat_time + c.settle_time)

@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 
 from kpam2_data import se3
+from kpam2_data.keypoints import OrientedKeypoint
 from kpam2_data.mcap_format import read_trial_info
+from kpam2_data.state import KeypointObservation
 from kpam2_data.mug import handle_boxes, mug_geometry, mug_keypoints, upright_angle
 from kpam2_data.trial_arrays import load_trial
 from recorders.cli import main as record_main
@@ -107,3 +109,24 @@ def test_a_kpam2_place_puts_the_mug_on_the_coaster_as_the_judge_says(tmp_path, r
     from kpam2_data.lerobot_export import main as export_main
     assert export_main([str(path.parent), "--out", str(tmp_path / "ds"), "--repo-id", "local/place", "--quiet"]) == 0
     assert read_trial_info(path).status == "success"
+    # The dataset's last action dimension says when to let go: 0 while the agent acted, 1 from its done on.
+    from policies.dataset import load_columns
+    meta, columns, _ = load_columns(tmp_path / "ds", "local/place")
+    assert meta.features["action"]["names"][-1] == "release"
+    release, frame_t = columns["action"][:, -1], np.arange(len(columns["action"])) / 50.0
+    t_done = next(t for t, name, _ in a.phases if name == "release")
+    assert set(np.unique(release)) == {0.0, 1.0}
+    assert np.all(release[frame_t < t_done - 1e-6] == 0.0) and np.all(release[frame_t >= t_done + 0.02] == 1.0)
+    # A policy trained on it says it is done (the runner lets go) when its release output passes 0.5.
+    import torch
+    from policies.agents.lerobot_agent import LeRobotAgent, LeRobotAgentConfig
+    from policies.imitation import main as train_main
+    assert train_main([str(tmp_path / "ds"), "--steps", "2", "--batch-size", "8", "--out", str(tmp_path / "act"), "--quiet"]) == 0
+    agent = LeRobotAgent(LeRobotAgentConfig(), tmp_path / "act" / "checkpoints" / "last" / "pretrained_model")
+    agent.check_task("place")
+    obs = KeypointObservation(0.0, {k: OrientedKeypoint.from_T(k, np.eye(4), "nominal") for k in ("p_bottom", "p_handle", "p_target")}, np.zeros(6))
+    agent.reset(obs)
+    for value, done in ((0.2, False), (0.9, True)):
+        agent.post = lambda _, v=value: torch.tensor([[0.01, 0.0, -0.02, 0.0, 0.0, 0.0, v]])
+        out = agent.act(obs)
+        assert out.done is done and np.allclose(out.twist, [0.01, 0.0, -0.02, 0.0, 0.0, 0.0]) and out.wrench is None

@@ -67,7 +67,8 @@ def test_report_parts_follow_the_spec(task):
     assert parts.contact_title and (parts.curve is None or parts.curve.key)
     f = features(spec)
     assert f["observation.state"]["names"] == list(spec.pose_names)
-    assert f["action"]["names"] == list(spec.action_names)
+    assert f["action"]["names"] == list(spec.learned_action_names)
+    assert spec.learned_action_names[-1:] == (("release",) if spec.releases else spec.action_names[-1:])
     assert f["observation.state"]["shape"][0] + f["observation.environment_state"]["shape"][0] == len(spec.state_names)
 
 

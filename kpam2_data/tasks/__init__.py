@@ -20,6 +20,10 @@ GENERIC_REASONS = ("timeout", "safety_stop", "joint_limit", "sim_fault")
 #: action kinds: a keypoint twist (joint-velocity interface, eq. 2), or a keypoint wrench and twist
 #: (torque interface, eq. 3, hybrid with an impedance on the twist axes).
 ACTION_KINDS = ("twist", "wrench_twist")
+#: the runner's phases once an agent of a ``releases`` task is done (``recorders.pick.ReleaseAndRetreat``)
+RELEASE_PHASES = ("release", "retreat", "settle")
+#: the exported action dimension that says the agent is done and the object is to be let go of
+RELEASE_ACTION = "release"
 
 
 class TaskError(ValueError):
@@ -44,6 +48,9 @@ class TaskSpec:
     # The nominal frame: the first target keypoint's pose ("target"), or its position and heading with z
     # up against gravity ("upright"), for tasks whose target may be tilted.
     nominal: str = "target"
+    # The agent ends its part by saying it is done; the runner then lets go of the object, retreats and waits
+    # (its phases: ``RELEASE_PHASES``). A learned agent's dataset gains a ``release`` action (1 from then on).
+    releases: bool = False
 
     def __post_init__(self):
         if self.action not in ACTION_KINDS:
@@ -74,6 +81,12 @@ class TaskSpec:
     @property
     def action_names(self) -> tuple[str, ...]:
         return ACTION_NAMES + (WRENCH_ACTION_NAMES if self.action == "wrench_twist" else ())
+
+    @property
+    def learned_action_names(self) -> tuple[str, ...]:
+        """The action of an exported dataset: the agent's, then for ``releases`` tasks the ``release``
+        signal (0 while the agent acts, 1 once it has said it is done: a gripper-open command)."""
+        return self.action_names + ((RELEASE_ACTION,) if self.releases else ())
 
     @property
     def extra_topics(self) -> tuple[str, ...]:

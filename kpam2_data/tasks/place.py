@@ -29,4 +29,5 @@ PLACE = register_task_spec(TaskSpec(
     action="twist",
     instruction="place: put the {category} mug upright on the coaster, handle to its heading",
     truth_names=("mug_x", "mug_y", "mug_z", "mug_qx", "mug_qy", "mug_qz", "mug_qw", "held"),
+    releases=True,
 ))

@@ -8,7 +8,8 @@ The checkpoint is a stock LeRobot ``pretrained_model/`` folder (``kpam2-train`` 
 wrench and the history and clock features the dataset was exported with, built by the same
 ``kpam2_data.imitation_features.FeatureBuilder``), goes through the checkpoint's own preprocessor, ``select_action`` (which keeps the action
 chunk / observation history and hands out one action per call) and its postprocessor. The agent
-runs at the dataset's fps; for a wrench-action task (wiping) its action is the twist and then the wrench.
+runs at the dataset's fps; for a wrench-action task (wiping) its action is the twist and then the wrench;
+for a task that lets its object go (place) a ``release`` dimension over 0.5 says the agent is done.
 Weights load from safetensors only.
 """
 
@@ -25,6 +26,7 @@ import numpy as np
 from kpam2_data.imitation_features import FeatureBuilder, FeatureConfig, predicted_phase, read_feature_config
 from kpam2_data.lerobot_env import offline_quiet_lerobot
 from kpam2_data.state import AgentOutput, KeypointObservation
+from kpam2_data.tasks import RELEASE_ACTION
 from policies.agents.base import AgentBase, AgentError, register_agent
 
 AGENT_INFO = "kpam2_agent.json"  # written beside the checkpoint by kpam2-train: fps and feature names
@@ -76,6 +78,17 @@ def checkpoint_features(path: Path, note: dict | None = None) -> FeatureConfig:
     return read_feature_config(root) if root is not None else FeatureConfig()
 
 
+def checkpoint_action_names(path: Path, note: dict | None = None) -> list[str]:
+    """The names of the policy's action dimensions: kpam2-train's note, else its training dataset's."""
+    note = note if note is not None else checkpoint_note(path)
+    if note is not None:
+        return list((note.get("features") or {}).get("action") or [])
+    root = _training_dataset(path)
+    if root is None:
+        return []
+    return list(json.loads((root / "meta" / "info.json").read_text())["features"]["action"].get("names") or [])
+
+
 class LeRobotAgent(AgentBase):
     def __init__(self, config: LeRobotAgentConfig, path: Path):
         offline_quiet_lerobot()
@@ -91,6 +104,9 @@ class LeRobotAgent(AgentBase):
         self.note = checkpoint_note(path)
         self.rate_hz = checkpoint_fps(path, self.note)
         self.features = FeatureBuilder(checkpoint_features(path, self.note), self.rate_hz)
+        names = checkpoint_action_names(path, self.note)
+        # a task that lets its object go: the policy says when (its ``release`` dimension, kpam2_data.tasks)
+        self.release_index = names.index(RELEASE_ACTION) if RELEASE_ACTION in names else None
         try:
             pcfg = PreTrainedConfig.from_pretrained(path)
             pcfg.device = config.device
@@ -143,6 +159,9 @@ class LeRobotAgent(AgentBase):
         if modes:  # the trailing dimensions predict the expert's phase: the policy's own mode from now on
             self.phase = predicted_phase(self.features.config, action[len(action) - len(modes):])
             action = action[:len(action) - len(modes)]
+        release = self.release_index is not None and bool(action[self.release_index] > 0.5)
+        if self.release_index is not None:
+            action = np.delete(action, self.release_index)
         c = self.config
         for part, limit in ((slice(0, 3), c.max_speed), (slice(3, 6), c.max_angular_speed), (slice(6, 9), c.max_force)):
             n = np.linalg.norm(action[part])
@@ -150,7 +169,7 @@ class LeRobotAgent(AgentBase):
                 action[part] *= limit / n
         # A wrench-action task's dataset holds the twist, then the wrench (kpam2_data.tasks action_names).
         phase = f"{self.policy_type}:{self.phase}" if self.phase else self.policy_type
-        return AgentOutput(action[:6], phase, wrench=action[6:12] if len(action) >= 12 else None)
+        return AgentOutput(action[:6], phase, done=release, wrench=action[6:12] if len(action) >= 12 else None)
 
     def config_dict(self) -> dict:
         d = {"checkpoint": str(self.path), "policy_type": self.policy_type, "rate_hz": self.rate_hz,

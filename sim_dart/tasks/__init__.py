@@ -94,12 +94,16 @@ class SimTask:
 
     name: str = ""
     config_cls: type = object
-    releases: bool = False  # the object is let go of when the agent is done (``release``), then the judge waits
 
     def __init__(self, config=None, perception: PerceptionConfig = PerceptionConfig()):
         self.config = config if config is not None else self.config_cls()
         self.perception = perception  # the one-shot keypoint detection before the grasp
         self.spec: TaskSpec = task_spec(self.name)
+
+    @property
+    def releases(self) -> bool:
+        """The object is let go of when the agent is done (``release``), then the judge waits (the spec's)."""
+        return self.spec.releases
 
     def sample(self, rng: np.random.Generator, instances: list, split: str | None,
                T_world_hand_home: np.ndarray, category: str = "") -> Setup:

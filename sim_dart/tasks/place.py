@@ -229,7 +229,6 @@ def parse_mug_category(where: str, name: str, cat: dict) -> list[Instance]:
 @register_sim_task("place")
 class PlaceTask(SimTask):
     config_cls = PlaceConfig
-    releases = True
 
     def sample(self, rng, instances, split, T_world_hand_home, category: str = "") -> PlaceSetup:
         c = self.config
