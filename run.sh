@@ -40,36 +40,45 @@ shift || true
 case "$cmd" in
   demo)
     setup
-    # The whole pipeline on a small default: record kpam2 peg-hole trials on training instances, export
-    # the successful ones to a LeRobot dataset, train ACT briefly, evaluate it beside kpam2, open-loop and the
-    # 6-DoF-pose baseline on held-out instances, add a small wiping batch (kpam2 and open-loop, held-out
-    # erasers) and a mug place batch (kpam2, open-loop, pose_icp, held-out mugs), write the report.
+    # The whole pipeline on a small default: record kpam2 trials on training instances (peg-hole, wiping,
+    # place), export the successful ones to one LeRobot dataset per task, train ACT on each, evaluate the
+    # learned agents beside kpam2, open-loop and the 6-DoF-pose baseline on held-out instances, write the report.
     out=${KPAM2_DEMO_OUT:-runs/demo}
     n_train=${KPAM2_DEMO_TRAIN_TRIALS:-12}
     n_eval=${KPAM2_DEMO_EVAL_TRIALS:-6}
     steps=${KPAM2_DEMO_STEPS:-1500}
+    small_steps=${KPAM2_DEMO_SMALL_STEPS:-1000}  # wiping and place: a servo and a press, learned faster
     rec() { .venv/bin/kpam2-record --workers 2 --quiet --no-table "$@"; }
-    echo "== 1/5 record: kpam2 on training instances, $n_train trials per category"
+    model() { echo "lerobot:$out/act_$1/checkpoints/last/pretrained_model"; }
+    echo "== 1/5 record: kpam2 on training instances, $n_train trials per peg category, wiping and place"
     for category in printed lego usb; do
       extra=(); [ "$category" = usb ] && extra=(--two-step)
       rec --task peg_hole --category "$category" --agent kpam2 --split train --trials "$n_train" --seed 100 --out "$out/train" "${extra[@]}"
     done
-    echo "== 2/5 export: successful trials -> LeRobot dataset"
-    rm -rf "$out/dataset" "$out/act" "$out/eval" "$out/report"  # a new model: nothing evaluated before counts
-    .venv/bin/kpam2-export "$out/train" --out "$out/dataset" --repo-id local/kpam2_demo --fps 50 --agent kpam2 --split train --quiet
-    echo "== 3/5 train: LeRobot ACT, $steps steps"
-    .venv/bin/kpam2-train "$out/dataset" --policy act --steps "$steps" --out "$out/act"
-    echo "== 4/5 evaluate on held-out instances: learned, kpam2, open-loop, pose_icp, $n_eval trials per category; wiping: kpam2, open-loop; place: kpam2, open-loop, pose_icp"
+    rec --task wiping --category erasers --agent kpam2 --split train --trials "$n_train" --seed 100 --out "$out/train"
+    rec --task place --category mugs --agent kpam2 --split train --trials "$n_train" --seed 100 --out "$out/train"
+    echo "== 2/5 export: successful trials -> one LeRobot dataset per task"
+    rm -rf "$out"/dataset* "$out"/act* "$out/eval" "$out/report"  # new models: nothing evaluated before counts
+    for task in peg_hole wiping place; do
+      .venv/bin/kpam2-export "$out/train" --task "$task" --out "$out/dataset_$task" --repo-id "local/kpam2_demo_$task" \
+        --fps 50 --agent kpam2 --split train --quiet
+    done
+    echo "== 3/5 train: LeRobot ACT, $steps steps (peg-hole), $small_steps steps (wiping, place)"
+    .venv/bin/kpam2-train "$out/dataset_peg_hole" --policy act --steps "$steps" --out "$out/act_peg_hole"
+    for task in wiping place; do
+      .venv/bin/kpam2-train "$out/dataset_$task" --policy act --steps "$small_steps" --out "$out/act_$task"
+    done
+    echo "== 4/5 evaluate on held-out instances, $n_eval trials per category: learned, kpam2, open-loop, pose_icp (peg-hole, place)"
     for category in printed lego usb; do
       extra=(); [ "$category" = usb ] && extra=(--two-step)
-      for agent in "lerobot:$out/act/checkpoints/last/pretrained_model" kpam2 open_loop pose_icp; do
+      for agent in "$(model peg_hole)" kpam2 open_loop pose_icp; do
         rec --task peg_hole --category "$category" --agent "$agent" --split heldout --trials "$n_eval" --seed 1000 --out "$out/eval" "${extra[@]}"
       done
     done
-    for agent in kpam2 open_loop; do
+    for agent in "$(model wiping)" kpam2 open_loop; do
       rec --task wiping --category erasers --agent "$agent" --split heldout --trials "$n_eval" --seed 1000 --out "$out/eval"
     done
-    for agent in kpam2 open_loop pose_icp; do
+    for agent in "$(model place)" kpam2 open_loop pose_icp; do
       rec --task place --category mugs --agent "$agent" --split heldout --trials "$n_eval" --seed 1000 --out "$out/eval"
     done
     echo "== 5/5 report"
