@@ -30,7 +30,7 @@ def _row(group: pd.DataFrame) -> dict:
     peak = number(ok, "metrics.peak_contact_force_n")
     offline = number(group, OFFLINE).dropna()
     return {"#failure/#trial": ratio_text(int((group["success"] != True).sum()), len(group)),  # noqa: E712
-            "median time to insert (s)": _median(number(ok, "time_to_insert_s")),
+            "median time to success (s)": _median(number(ok, "time_to_insert_s")),
             "median / max peak force of successes (N)": f"{_median(peak)} / {peak.max():.1f}" if peak.notna().any() else "-",
             "offline action error (mm/s, median)": f"{offline.iloc[0]:.1f}" if len(offline) else "-"}
 

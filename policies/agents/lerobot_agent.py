@@ -9,7 +9,8 @@ wrench and the history and clock features the dataset was exported with, built b
 ``kpam2_data.imitation_features.FeatureBuilder``), goes through the checkpoint's own preprocessor, ``select_action`` (which keeps the action
 chunk / observation history and hands out one action per call) and its postprocessor. The agent
 runs at the dataset's fps; for a wrench-action task (wiping) its action is the twist and then the wrench;
-for a task that lets its object go (place) a ``release`` dimension over 0.5 says the agent is done.
+for a task that lets its object go (place) a ``release`` dimension over ``release_threshold`` says the agent
+is done.
 Weights load from safetensors only.
 """
 
@@ -39,6 +40,7 @@ class LeRobotAgentConfig:
     max_speed: float = 0.05  # m/s, the commanded linear speed is clipped to this (safety limit)
     max_angular_speed: float = 0.5  # rad/s
     max_force: float = 30.0  # N: a commanded wrench's force is clipped to this (wrench-action tasks)
+    release_threshold: float = 0.5  # a release task's policy is done once its release output passes this
 
 
 def _training_dataset(path: Path) -> Path | None:
@@ -159,7 +161,7 @@ class LeRobotAgent(AgentBase):
         if modes:  # the trailing dimensions predict the expert's phase: the policy's own mode from now on
             self.phase = predicted_phase(self.features.config, action[len(action) - len(modes):])
             action = action[:len(action) - len(modes)]
-        release = self.release_index is not None and bool(action[self.release_index] > 0.5)
+        release = self.release_index is not None and bool(action[self.release_index] > self.config.release_threshold)
         if self.release_index is not None:
             action = np.delete(action, self.release_index)
         c = self.config
