@@ -59,9 +59,14 @@ case "$cmd" in
     rec --task place --category mugs --agent kpam2 --split train --trials "$n_train" --seed 100 --out "$out/train"
     echo "== 2/5 export: successful trials -> one LeRobot dataset per task"
     rm -rf "$out"/dataset* "$out"/act* "$out/eval" "$out/report"  # new models: nothing evaluated before counts
+    # Features beside each tick's keypoints and wrench (kpam2_data.imitation_features): the clock, for the
+    # wiping strokes (a sine of time); for peg-hole also the wrench and motion 0.1-2 s back (how long a press
+    # has lasted).
+    features() { case "$1" in peg_hole) echo "--history 0.1,0.3,0.8,2.0 --elapsed" ;; wiping) echo "--elapsed" ;; esac; }
     for task in peg_hole wiping place; do
+      # shellcheck disable=SC2046
       .venv/bin/kpam2-export "$out/train" --task "$task" --out "$out/dataset_$task" --repo-id "local/kpam2_demo_$task" \
-        --fps 50 --agent kpam2 --split train --quiet
+        --fps 50 --agent kpam2 --split train --quiet $(features "$task")
     done
     echo "== 3/5 train: LeRobot ACT, $steps steps (peg-hole), $small_steps steps (wiping, place)"
     .venv/bin/kpam2-train "$out/dataset_peg_hole" --policy act --steps "$steps" --out "$out/act_peg_hole"
