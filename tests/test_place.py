@@ -9,8 +9,8 @@ import pytest
 from kpam2_data import se3
 from kpam2_data.keypoints import OrientedKeypoint
 from kpam2_data.mcap_format import read_trial_info
-from kpam2_data.state import KeypointObservation
 from kpam2_data.mug import handle_boxes, mug_geometry, mug_keypoints, upright_angle
+from kpam2_data.state import KeypointObservation
 from kpam2_data.trial_arrays import load_trial
 from recorders.cli import main as record_main
 from sim_dart.catalog import load_categories
