@@ -187,15 +187,19 @@ def episode_frames(path: Path, fps: float, spec: TaskSpec | None = None,
     n_pose, n_state = len(spec.pose_names), len(spec.state_names)
     grid = np.arange(len(both)) / fps
     # A learned mode: the label is the labelling agent's phase; the memory in the observation is what the
-    # driver itself had (its own predictions, for a learned agent run with a shadow).
-    memory = labelled = None
+    # driver itself had (its own predictions, for a learned agent run with a shadow). The driver's phases
+    # also say when it was done (release tasks); without a shadow they are the labels, read once.
+    labelled = driven = None
     if config.phases:
         labelled = frame_phases(path, label_phase_topic(trial), len(grid), fps)
-        memory = frame_phases(path, "/agent/phase", len(grid), fps) if trial.get("shadow") else labelled
+    if config.phases or spec.releases:
+        driven = labelled if labelled is not None and not trial.get("shadow") else \
+            frame_phases(path, "/agent/phase", len(grid), fps)
+    memory = driven if config.phases else None
     state, env = episode_features(grid, both[:, :n_pose], both[:, n_pose:n_state], config, fps, memory)
     action = both[:, n_state:].astype(np.float32)
     if spec.releases:  # 1 from the tick the agent said it was done: the runner's phases follow
-        done = np.isin(frame_phases(path, "/agent/phase", len(grid), fps), RELEASE_PHASES)
+        done = np.isin(driven, RELEASE_PHASES)
         action = np.hstack([action, done.astype(np.float32)[:, None]])
     if labelled is not None:
         action = np.hstack([action, phase_one_hot(config, labelled)])
