@@ -126,10 +126,9 @@ class LeRobotAgent(AgentBase):
         """Refuse a checkpoint trained on another task's layout (kpam2-train's note names its features)."""
         from kpam2_data.tasks import task_spec
 
-        info = self.path / AGENT_INFO
-        if not info.is_file():
+        if self.note is None:
             return  # a stock lerobot-train checkpoint: its dataset says nothing here; shapes are checked by torch
-        features = json.loads(info.read_text()).get("features") or {}
+        features = self.note.get("features") or {}
         spec = task_spec(task)
         want = {"observation.state": list(spec.pose_names), "action": list(spec.action_names)}
         for key, names in want.items():
