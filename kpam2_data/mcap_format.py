@@ -59,7 +59,8 @@ File life cycle
 outcome; a killed writer leaves a ``.part`` without footer, whose closed chunks are still readable
 (only the open chunk is lost). ``read_trial_info`` reports status ``"success"`` / ``"failed"`` from
 the ``kpam2.outcome`` record and ``"incomplete"`` when there is none (a missing outcome never means
-"failed").
+"failed"). An imported trial nobody labelled is whole but has ``success`` null and reason ``"unlabeled"``
+in its record (no ``/trial/outcome`` message): status ``"unlabeled"``, never counted as a success or failure.
 
 Code
 ----
@@ -74,7 +75,7 @@ from kpam2_data.mcap_reader import (CORRUPT_DATA_ERRORS, TRIAL_SUFFIXES, TrialIn
                                     read_messages, read_raw_messages, read_trial_info, trial_stem)
 from kpam2_data.mcap_schema import (CHUNK_SIZE, CUSTOM_MSGDEFS, JOINT_STATE, KEYPOINT_STATE, KNOWN_SCHEMA_VERSIONS, LIBRARY,
                                     OUTCOME_METADATA, PHASE, POINT_CLOUD, PROFILE, SCHEMA_VERSION, TASK_TOPICS, TF_MESSAGE,
-                                    TOPICS, TRIAL_METADATA, TRIAL_OUTCOME, TWIST_STAMPED, WRENCH_STAMPED, TrialFileError,
+                                    TOPICS, TRIAL_METADATA, TRIAL_OUTCOME, TWIST_STAMPED, UNLABELED, WRENCH_STAMPED, TrialFileError,
                                     part_path, typestore)
 from kpam2_data.mcap_writer import TrialWriter
 
@@ -83,5 +84,5 @@ __all__ = [
     "TrialInfo", "TRIAL_SUFFIXES", "trial_stem", "find_trial_files", "read_trial_info", "read_messages", "typestore",
     "read_raw_messages", "part_path", "CORRUPT_DATA_ERRORS", "CHUNK_SIZE", "CUSTOM_MSGDEFS", "LIBRARY", "PROFILE",
     "TRIAL_METADATA", "OUTCOME_METADATA", "JOINT_STATE", "WRENCH_STAMPED", "TWIST_STAMPED", "TF_MESSAGE", "POINT_CLOUD",
-    "KEYPOINT_STATE", "PHASE", "TRIAL_OUTCOME",
+    "KEYPOINT_STATE", "PHASE", "TRIAL_OUTCOME", "UNLABELED",
 ]

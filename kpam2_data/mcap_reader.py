@@ -19,7 +19,7 @@ from mcap.stream_reader import StreamReader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from kpam2_data.mcap_schema import (_MAGIC, _NUMBER, _OUTCOME_FIELD_TYPES, KNOWN_SCHEMA_VERSIONS, OUTCOME_METADATA, TOPICS,
-                                    TRIAL_METADATA, TrialFileError, _check_fields, _decode_metadata, _msgdef_text,
+                                    TRIAL_METADATA, UNLABELED, TrialFileError, _check_fields, _decode_metadata, _msgdef_text,
                                     typestore)
 
 
@@ -28,7 +28,7 @@ class TrialInfo:
     path: Path
     trial: dict
     outcome: dict | None
-    status: str  # "success" | "failed" | "incomplete"
+    status: str  # "success" | "failed" | "incomplete" | "unlabeled" (a whole imported trial with no outcome known)
     message_counts: dict[str, int]
     duration: float | None  # outcome duration, else time of the last message, else None (s)
     schema_version: str | None = None
@@ -205,10 +205,15 @@ def _trial_info(p: Path, metadata: dict[str, dict[str, str]], counts: dict[str, 
     schema_version = trial_raw.pop("schema_version", None)
     trial = _decode_metadata(trial_raw, str(p))
     outcome = _decode_metadata(metadata[OUTCOME_METADATA], str(p)) if OUTCOME_METADATA in metadata else None
+    unlabeled = outcome is not None and outcome.get("success") is None and outcome.get("reason") == UNLABELED
     if outcome is not None:
-        _check_fields(outcome, {**_OUTCOME_FIELD_TYPES, progress_key(trial): _NUMBER}, str(p), OUTCOME_METADATA)
+        types = {**_OUTCOME_FIELD_TYPES, progress_key(trial): _NUMBER}
+        _check_fields(outcome, {k: v for k, v in types.items() if not (unlabeled and k == "success")}, str(p),
+                      OUTCOME_METADATA)
     if outcome is None:
         status = "incomplete"
+    elif unlabeled:
+        status = UNLABELED
     else:
         status = "success" if outcome.get("success") is True else "failed"
     duration: float | None

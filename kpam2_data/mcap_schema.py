@@ -21,6 +21,9 @@ PROFILE = "ros2"
 CHUNK_SIZE = 256 * 1024
 TRIAL_METADATA = "kpam2.trial"
 OUTCOME_METADATA = "kpam2.outcome"
+#: the outcome reason (with ``success`` None) of a whole trial whose outcome nobody knows: an imported log
+#: without a label. Its status is "unlabeled": the report lists it apart, the export leaves it out.
+UNLABELED = "unlabeled"
 _MAGIC = b"\x89MCAP0\r\n"
 
 JOINT_STATE = "sensor_msgs/msg/JointState"

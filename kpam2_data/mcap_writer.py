@@ -13,7 +13,7 @@ from mcap.writer import CompressionType, Writer
 from kpam2_data import cdr, se3
 from kpam2_data.mcap_schema import (CHUNK_SIZE, KEYPOINT_STATE, LIBRARY, OUTCOME_METADATA, PHASE, POINT_CLOUD,
                                     PROFILE, SCHEMA_VERSION, TASK_TOPICS, TF_MESSAGE, TOPICS, TRIAL_METADATA,
-                                    TRIAL_OUTCOME, TWIST_STAMPED, WRENCH_STAMPED, _encode_metadata, _f64, _msgdef_text,
+                                    TRIAL_OUTCOME, TWIST_STAMPED, UNLABELED, WRENCH_STAMPED, _encode_metadata, _f64, _msgdef_text,
                                     _ns, _serializer, part_path, typestore)
 
 
@@ -192,13 +192,18 @@ class TrialWriter:
 
     def finish(self, outcome: dict) -> Path:
         """Write ``/trial/outcome`` at ``t = outcome['duration']`` and the ``kpam2.outcome`` metadata,
-        close the file and rename it to ``path``. Returns ``path``."""
+        close the file and rename it to ``path``. Returns ``path``. ``success`` None with reason
+        ``UNLABELED`` (an imported trial nobody labelled) writes the metadata only."""
         self._check_open()
         missing = [k for k in ("success", "reason", self.progress, "duration") if k not in outcome]
         if missing:
             raise ValueError(f"outcome lacks {missing}")
         out = dict(outcome)
         out.setdefault("detail", "")
+        if out["success"] is None:  # nobody knows how it ended: the record only, no /trial/outcome message
+            if out["reason"] != UNLABELED:
+                raise ValueError(f"an outcome without success must have reason {UNLABELED!r}")
+            return self._finish_record({**out, self.progress: float(out[self.progress]), "duration": float(out["duration"])})
         out["success"] = bool(out["success"])
         out["reason"] = str(out["reason"])
         out[self.progress] = float(out[self.progress])
@@ -215,6 +220,9 @@ class TrialWriter:
             detail=out["detail"],
         )
         self._write("/trial/outcome", ns, msg)
+        return self._finish_record(out)
+
+    def _finish_record(self, out: dict) -> Path:
         self._writer.add_metadata(OUTCOME_METADATA, _encode_metadata(out))
         self._finished = True
         self._close_file()

@@ -17,10 +17,16 @@ import numpy as np
 from kpam2_data import se3
 from kpam2_data.mcap_format import (KEYPOINT_STATE, TASK_TOPICS, TOPICS, TWIST_STAMPED, TrialFileError, TrialInfo,
                                      read_messages, read_raw_messages, read_trial_info, typestore)
+from kpam2_data.robot import HAND_FRAME
 
 #: topics written once per agent tick (``recorders.mcap_recorder``).
 TICK_TOPICS = ("/joint_states", "/joint_torque_external", "/wrist_wrench", "/keypoint_wrench",
                "/wrench_estimate", "/action/keypoint_twist", "/agent/state", "/tf")
+#: the per-tick topics every trial has; the others are the sensors a robot may lack (an imported trial
+#: without a wrist F/T or joint torque sensors, ``recorders.bag_import``): their arrays are NaN there.
+REQUIRED_TICK_TOPICS = ("/joint_states", "/keypoint_wrench", "/action/keypoint_twist", "/agent/state", "/tf")
+#: where an optional sensor topic is absent, the width of its NaN rows (joints: the arm's count).
+_SENSOR_WIDTH = {"/joint_torque_external": None, "/wrist_wrench": 6, "/wrench_estimate": 6}
 #: per-tick topics of some tasks only (``kpam2_data.mcap_format.TASK_TOPICS``): on the same clock where present.
 TASK_TICK_TOPICS = ("/action/keypoint_wrench", "/task/truth", "/gripper/joint_states", "/action/executed_twist",
                     "/shadow/keypoint_twist", "/shadow/keypoint_wrench")
@@ -58,7 +64,7 @@ class TrialArrays:
     twist: np.ndarray  # (N, 6) commanded keypoint twist, nominal axes
     state_names: list[str]
     state: np.ndarray  # (N, len(state_names)) what the agent saw
-    T_world_hand: np.ndarray  # (N, 4, 4)
+    T_world_hand: np.ndarray  # (N, 4, 4) the hand (``hand_frame``: the link the tool is fixed to)
     wrench_cmd: np.ndarray | None = None  # (N, 6) commanded keypoint wrench, nominal axes (wrench-action tasks)
     truth_names: list[str] = field(default_factory=list)
     truth: np.ndarray | None = None  # (N, len(truth_names)) the judge's ground truth (tasks that record it)
@@ -67,6 +73,7 @@ class TrialArrays:
     cloud: np.ndarray | None = None  # (M, 3) m, world: the depth camera's capture (/camera/points), if any
     fingers: np.ndarray | None = None  # (N, 2) m per finger (/gripper/joint_states), in trials that servo them
     pick: PickArrays | None = None  # before t = 0, in trials that picked their object up
+    hand_frame: str = HAND_FRAME  # the moving frame of /tf (the trial metadata's ``hand_frame``, else the Panda's)
 
     def __len__(self) -> int:
         return len(self.t)
@@ -79,7 +86,7 @@ class TrialArrays:
 
     def tool_in_world(self, keypoint: str) -> np.ndarray:
         """(N, 4, 4) a true tool keypoint in world: the hand pose times its true grasp (``/tf_static``)."""
-        return self.T_world_hand @ self.static("panda_hand", keypoint)
+        return self.T_world_hand @ self.static(self.hand_frame, keypoint)
 
     def truth_of(self, name: str) -> np.ndarray:
         """(N,) one ground-truth series of ``/task/truth``."""
@@ -89,7 +96,7 @@ class TrialArrays:
 
     def peg_end_in_world(self) -> np.ndarray:
         """(N, 4, 4) true ``p_peg_end`` in world: the hand pose times the true grasp."""
-        return self.T_world_hand @ self.static("panda_hand", "p_peg_end")
+        return self.tool_in_world("p_peg_end")
 
     def tip_in_hole(self) -> np.ndarray:
         """(N, 3) m: the true peg tip (``p_peg_end``) in the true ``p_hole_top`` frame: x, y across
@@ -119,8 +126,10 @@ def load_trial(path: str | os.PathLike, *, pick_only: bool = False) -> TrialArra
     its arrays have no tick and hold the pick, the static frames and the phases."""
     path = Path(path)
     info = read_trial_info(path)
-    d = _decode(path)
-    present = TICK_TOPICS + tuple(k for k in TASK_TICK_TOPICS if d.rows[k])
+    hand = hand_frame_of(info.trial)
+    d = _decode(path, hand)
+    present = REQUIRED_TICK_TOPICS + tuple(k for k in TICK_TOPICS + TASK_TICK_TOPICS
+                                           if k not in REQUIRED_TICK_TOPICS and d.rows[k])
     n = min(len(d.rows[k]) for k in present)
     if n == 0:
         return _without_ticks(path, info, d, pick_only)
@@ -134,6 +143,8 @@ def load_trial(path: str | os.PathLike, *, pick_only: bool = False) -> TrialArra
     except ValueError as err:  # ragged rows: a malformed file
         raise TrialFileError(f"{path}: inconsistent message sizes: {err}") from None
     nj = js.shape[1] // 3
+    for topic, width in _SENSOR_WIDTH.items():
+        arrays.setdefault(topic, np.full((n, nj if width is None else width), np.nan))
     return TrialArrays(
         info=info, t=t, joint_names=d.names.get("joint", []), q=js[:, :nj], qd=js[:, nj:2 * nj], tau=js[:, 2 * nj:],
         tau_ext=arrays["/joint_torque_external"], wrench_wrist=arrays["/wrist_wrench"],
@@ -142,8 +153,13 @@ def load_trial(path: str | os.PathLike, *, pick_only: bool = False) -> TrialArra
         T_world_hand=arrays["/tf"], static_frames=d.static, phases=d.phases,
         wrench_cmd=arrays.get("/action/keypoint_wrench"), truth_names=d.names.get("truth", []),
         truth=arrays.get("/task/truth"), cloud=d.cloud, fingers=arrays.get("/gripper/joint_states"),
-        pick=_pick_arrays(path, d.pick_rows),
+        pick=_pick_arrays(path, d.pick_rows, hand), hand_frame=hand,
     )
+
+
+def hand_frame_of(trial_meta: dict) -> str:
+    """The trial's hand frame: the metadata's ``hand_frame`` (an imported robot's tool link), else ``panda_hand``."""
+    return str(trial_meta.get("hand_frame") or HAND_FRAME)
 
 
 @dataclass
@@ -160,7 +176,7 @@ class _Decoded:
     names: dict[str, list[str]] = field(default_factory=dict)  # "joint", "state", "truth": the first non-empty
 
 
-def _decode(path: Path) -> _Decoded:
+def _decode(path: Path, hand: str = HAND_FRAME) -> _Decoded:
     d = _Decoded()
     for topic, t, msg in read_messages(path):
         if topic in d.pick_rows:
@@ -173,14 +189,14 @@ def _decode(path: Path) -> _Decoded:
         elif topic == "/camera/points":
             d.cloud = point_cloud_xyz(msg)
         elif topic in d.rows:
-            value = _tick_row(topic, msg, d.names)
+            value = _tick_row(topic, msg, d.names, hand)
             if value is not None:
                 d.rows[topic].append(value)
                 d.times[topic].append(t)
     return d
 
 
-def _tick_row(topic: str, msg, names: dict[str, list[str]]) -> np.ndarray | None:
+def _tick_row(topic: str, msg, names: dict[str, list[str]], hand: str = HAND_FRAME) -> np.ndarray | None:
     """One tick topic's message as its row (None: a /tf without the hand); the names it carries go to
     ``names`` (the first non-empty list of each kind)."""
     if topic == "/gripper/joint_states":
@@ -198,13 +214,13 @@ def _tick_row(topic: str, msg, names: dict[str, list[str]]) -> np.ndarray | None
         kind = "state" if topic == "/agent/state" else "truth"
         names[kind] = names.get(kind) or list(msg.names)
         return np.asarray(msg.values, dtype=float)
-    hand = [tf for tf in msg.transforms if tf.child_frame_id == "panda_hand"]  # /tf: the hand, the only moving frame
-    return _transform(hand[0]) if hand else None
+    moving = [tf for tf in msg.transforms if tf.child_frame_id == hand]  # /tf: the hand, the only moving frame
+    return _transform(moving[0]) if moving else None
 
 
 def _without_ticks(path: Path, info, d: _Decoded, pick_only: bool) -> TrialArrays:
     """The arrays of a file without an agent tick: a failed pick's (``pick_only``), else ``NoTicksError``."""
-    pick = _pick_arrays(path, d.pick_rows) if pick_only else None
+    pick = _pick_arrays(path, d.pick_rows, hand_frame_of(info.trial)) if pick_only else None
     if pick is None:
         raise NoTicksError(f"{path}: no complete agent tick recorded")
     return TrialArrays(
@@ -214,7 +230,7 @@ def _without_ticks(path: Path, info, d: _Decoded, pick_only: bool) -> TrialArray
         T_world_hand=np.zeros((0, 4, 4)), static_frames=d.static, phases=d.phases, cloud=d.cloud, pick=pick)
 
 
-def _pick_arrays(path: Path, rows: dict[str, list]) -> PickArrays | None:
+def _pick_arrays(path: Path, rows: dict[str, list], hand: str = HAND_FRAME) -> PickArrays | None:
     joints, tfs = rows["/pick/joint_states"], rows["/pick/tf"]
     n = min(len(joints), len(tfs))
     if n == 0:
@@ -225,14 +241,14 @@ def _pick_arrays(path: Path, rows: dict[str, list]) -> PickArrays | None:
     try:
         q = np.stack([np.asarray(m.position, dtype=float) for _, m in joints[:n]])
         frames = [{tf.child_frame_id: _transform(tf) for tf in m.transforms} for _, m in tfs[:n]]
-        obj = next(name for name in frames[0] if name != "panda_hand")
-        hand = np.stack([f["panda_hand"] for f in frames])
+        obj = next(name for name in frames[0] if name != hand)
+        hand_T = np.stack([f[hand] for f in frames])
         T_obj = np.stack([f[obj] for f in frames])
     except (ValueError, KeyError, StopIteration) as err:
         raise TrialFileError(f"{path}: malformed pick messages: {err!r}") from None
     if q.shape[1] != 9:
         raise TrialFileError(f"{path}: /pick/joint_states has {q.shape[1]} joints, not the arm's 7 and 2 fingers")
-    return PickArrays(t=t, q=q[:, :7], fingers=q[:, 7:], T_world_hand=hand, T_world_object=T_obj, object_frame=obj)
+    return PickArrays(t=t, q=q[:, :7], fingers=q[:, 7:], T_world_hand=hand_T, T_world_object=T_obj, object_frame=obj)
 
 
 def point_cloud_xyz(msg) -> np.ndarray:
@@ -301,8 +317,8 @@ def _check_whole(path, info: TrialInfo) -> None:
     strange = sorted(t for t, n in info.message_counts.items() if n and t not in TOPICS and t not in TASK_TOPICS)
     if strange:
         raise TrialFileError(f"{path}: messages on unknown topic(s) {strange} (damaged file)")
-    counts = {info.message_counts.get(t, 0) for t in TICK_TOPICS} | \
-        {info.message_counts[t] for t in TASK_TICK_TOPICS if info.message_counts.get(t)}
+    counts = {info.message_counts.get(t, 0) for t in REQUIRED_TICK_TOPICS} | \
+        {info.message_counts[t] for t in TICK_TOPICS + TASK_TICK_TOPICS if info.message_counts.get(t)}
     if len(counts) != 1:
         raise TrialFileError(f"{path}: per-tick topics hold different numbers of messages {sorted(counts)} (damaged file)")
 

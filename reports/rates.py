@@ -21,8 +21,8 @@ def wilson_interval(failures: int, trials: int, z: float = 1.96) -> tuple[float,
 
 
 def finished(df: pd.DataFrame) -> pd.DataFrame:
-    """Trials with an outcome (an incomplete trial is neither a success nor a failure)."""
-    return df[df["status"] != "incomplete"]
+    """Trials with an outcome (an incomplete or an unlabeled trial is neither a success nor a failure)."""
+    return df[df["status"].isin(("success", "failed"))]
 
 
 def ratio_text(k: int, n: int) -> str:

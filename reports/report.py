@@ -129,7 +129,9 @@ def overview(df: pd.DataFrame, unreadable: list[Unreadable]) -> Section:
     status = df["status"].value_counts()
     text = (f"{len(df) + len(unreadable)} trial file(s): {len(df)} readable trial(s), "
             f"{int(status.get('success', 0))} succeeded, {int(status.get('failed', 0))} failed, "
-            f"{int(status.get('incomplete', 0))} incomplete (no outcome), {len(unreadable)} unreadable. "
+            f"{int(status.get('incomplete', 0))} incomplete (no outcome), "
+            + (f"{int(status['unlabeled'])} unlabeled (imported, no outcome known), " if status.get("unlabeled") else "")
+            + f"{len(unreadable)} unreadable. "
             "Every trial is a row of trials.csv / trials.parquet.")
     return Section("Overview", text)
 
@@ -219,6 +221,12 @@ def problems_section(df: pd.DataFrame, unreadable: list[Unreadable]) -> Section:
             "file": [short[f] for f in incomplete["file"]],
             "recorded until (s)": incomplete["duration_s"],
             "reason": "no kpam2.outcome record (trial still running, or its writer was killed)"})))
+    unlabeled = df[df["status"] == "unlabeled"]
+    if len(unlabeled):
+        tables.append(("Unlabeled trials (imported; in no rate)", pd.DataFrame({
+            "file": [short[f] for f in unlabeled["file"]], "task": unlabeled["task"], "category": unlabeled["category"],
+            "agent": unlabeled["agent"], "duration (s)": unlabeled["duration_s"],
+            "reason": "no outcome in the import mapping (a CSV, a topic or a flag labels it)"})))
     if "metrics.error" in df:
         broken = df[df["metrics.error"].notna()]
         if len(broken):
