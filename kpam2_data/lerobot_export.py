@@ -58,6 +58,11 @@ class ExportError(Exception):
     """One-line reason why the export cannot go on."""
 
 
+class GapError(ExportError):
+    """A trial whose agent ticks have a gap (an imported log whose topics dropped out for longer than the
+    import's ``max_staleness_s``): a dataset's frames are never bridged over it, so it is not exported."""
+
+
 def features(spec: TaskSpec | None = None, config: FeatureConfig = FeatureConfig()) -> dict:
     spec = spec or task_spec(LEGACY_TASK)
 
@@ -137,7 +142,7 @@ def resample(t: np.ndarray, values: np.ndarray, fps: float, path) -> np.ndarray:
     if abs(t[0]) > 0.5 * tick:
         raise ExportError(f"{path}: cannot resample: the agent clock starts at {t[0]:.3f} s, not 0")
     if np.max(dt) > 1.5 * tick:
-        raise ExportError(f"{path}: cannot resample: a {np.max(dt) * 1000:.0f} ms gap in the agent ticks")
+        raise GapError(f"{path}: cannot resample: a {np.max(dt) * 1000:.0f} ms gap in the agent ticks")
     if fps * tick > 1.0 + 1e-6:
         raise ExportError(f"{path}: cannot resample at {fps:g} fps: recorded at {1 / tick:.0f} Hz")
     grid = np.arange(int(np.floor(t[-1] * fps + 1e-6)) + 1) / fps
@@ -270,8 +275,11 @@ def export(files: list[Path], out: Path, repo_id: str, fps: int, progress: bool 
         except TrialFileError as err:  # damaged in its messages (a chunk's CRC, a torn record): never exported
             selected.skipped["damaged"] = selected.skipped.get("damaged", 0) + 1
             selected.damaged.append(str(err))
+        except GapError as err:  # an imported log with a dropout: its frames would be guesses
+            selected.skipped["with gaps"] = selected.skipped.get("with gaps", 0) + 1
+            selected.damaged.append(str(err))
     if not episodes:
-        raise ExportError(f"no undamaged successful trial to export ({len(selected.damaged)} damaged)")
+        raise ExportError(f"no undamaged successful trial to export ({len(selected.damaged)} damaged or with gaps)")
 
     offline_quiet_lerobot()
     from lerobot.datasets.lerobot_dataset import LeRobotDataset

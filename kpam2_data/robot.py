@@ -56,3 +56,24 @@ def example_robot_data_share() -> Path:
 
 def panda_urdf_path() -> Path:
     return example_robot_data_share() / "example-robot-data" / "robots" / "panda_description" / "urdf" / "panda_collision.urdf"
+
+
+#: arms of example-robot-data by the name an import mapping gives (``recorders.bag_mapping``): their URDF under
+#: its ``robots`` folder. Any other robot comes in by its URDF's path.
+ROBOT_MODELS = {
+    "panda": "panda_description/urdf/panda.urdf",
+    "ur3": "ur_description/urdf/ur3_robot.urdf",
+    "ur5": "ur_description/urdf/ur5_robot.urdf",
+    "ur10": "ur_description/urdf/ur10_robot.urdf",
+    "kinova": "kinova_description/robots/kinova.urdf",
+    "xarm": "xarm_description/urdf/xarm7.urdf",
+    "so100": "so_arm_description/urdf/so100.urdf",
+    "so101": "so_arm_description/urdf/so101.urdf",
+}
+
+
+def robot_urdf_path(model: str = "", urdf: str | Path = "") -> Path:
+    """The URDF of a robot named by an example-robot-data ``model`` (``ROBOT_MODELS``), else ``urdf``."""
+    if model:
+        return example_robot_data_share() / "example-robot-data" / "robots" / ROBOT_MODELS[model]
+    return Path(urdf)

@@ -1,0 +1,242 @@
+"""``kpam2-import``: simulated trials published as a robot would (``tests.bag_helpers``: rosbags' writers, mixed
+rates, jittered stamps, a dropout) come back as the same trials; bags that are not the mapping's are one
+line and exit 2, leaving no trial file."""
+
+from __future__ import annotations
+
+import csv
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+
+from bag_helpers import T0_NS, BagPlan, franka_mapping, write_bag
+from kpam2_data import se3
+from kpam2_data.mcap_format import read_trial_info
+from kpam2_data.trial_arrays import load_trial
+from recorders.bag_streams import Resampler, Stream
+from recorders.cli import main as record_main
+from recorders.import_cli import main as import_main
+from reports.collect import read_infos
+from reports.summary import table_one
+from reports.trials_table import trials_frame
+
+KINDS = ("ros1", "sqlite3", "mcap")
+
+
+@pytest.fixture(scope="module")
+def sim_trials(tmp_path_factory) -> list[Path]:
+    """Two short kpam2 peg-hole trials (6 s: contact, then the timeout)."""
+    out = tmp_path_factory.mktemp("sim")
+    assert record_main(["--task", "peg_hole", "--category", "printed", "--agent", "kpam2", "--trials", "2", "--seed", "3",
+                        "--time-limit", "6", "--quiet", "--no-table", "--out", str(out)]) == 0
+    return sorted(out.glob("*.mcap"))
+
+
+def _bag_path(folder: Path, kind: str, name: str) -> Path:
+    return folder / (f"{name}.bag" if kind == "ros1" else name)
+
+
+def _write_mapping(folder: Path, trial: Path, name: str = "mapping.yaml", **extra) -> Path:
+    path = folder / name
+    path.write_text(yaml.safe_dump(franka_mapping(load_trial(trial), **extra)))
+    return path
+
+
+def _outcomes_csv(folder: Path, trials: list[Path], names: list[str]) -> Path:
+    path = folder / "outcomes.csv"
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["episode", "success", "reason"])
+        for trial, name in zip(trials, names):
+            out = read_trial_info(trial).outcome
+            w.writerow([name, out["success"], out["reason"]])
+    return path
+
+
+def _matched(a, b):
+    """Indices of the ticks both trials have, by the stamp of t = 0 the import wrote."""
+    offset = b.info.trial["imported"]["t0_stamp_ns"] - T0_NS
+    ta, tb = np.round(a.t * 1e9).astype(np.int64), np.round(b.t * 1e9).astype(np.int64) + offset
+    _, ia, ib = np.intersect1d(ta, tb, return_indices=True)
+    return ia, ib
+
+
+def _angle_deg(d6a: np.ndarray, d6b: np.ndarray) -> float:
+    Ra, Rb = se3.rot_from_6d(d6a), se3.rot_from_6d(d6b)
+    return float(np.degrees(np.arccos(np.clip((np.trace(Ra.T @ Rb) - 1) / 2, -1, 1))))
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_round_trip(kind, sim_trials, tmp_path, capsys):
+    """Poses within 0.1 mm and 0.1 degree, wrenches within 0.05 N (N m), the command exact, the dropout's ticks
+    skipped as gaps; Table I over the imports equals Table I over the originals."""
+    names = [f"trial{k}" for k in range(len(sim_trials))]
+    bags = [write_bag(_bag_path(tmp_path, kind, n), load_trial(t), BagPlan(kind), seed=k)
+            for k, (t, n) in enumerate(zip(sim_trials, names))]
+    target = {"ros1": "tf", "sqlite3": "pose_topic", "mcap": "fixed"}[kind]  # each way of giving the target
+    outcomes = {"csv": str(_outcomes_csv(tmp_path, sim_trials, names))}
+    out = tmp_path / "imported"
+    for trial, bag in zip(sim_trials, bags):  # a mapping per trial: each grasped its peg its own way
+        mapping = _write_mapping(tmp_path, trial, name=f"{bag.stem}.yaml", target=target, outcomes=outcomes)
+        assert import_main([str(bag), "--config", str(mapping), "--out", str(out)]) == 0
+        assert "gap tick(s) skipped" in capsys.readouterr().out
+    imported = sorted(out.glob("*.mcap"))
+    assert [p.name for p in imported] == [f"peg_hole_printed_kpam2_{n}.mcap" for n in names]
+    pressed = []
+    for orig, imp in zip(sim_trials, imported):
+        a, b = load_trial(orig), load_trial(imp)
+        ia, ib = _matched(a, b)
+        gaps = b.info.outcome["import_gaps"]
+        assert 3 <= gaps["ticks"] <= 7 and 0.99 <= gaps["spans_s"][0][0] <= 1.01  # the 50 ms dropout of the F/T
+        assert len(ia) == len(b.t) >= len(a.t) - 8
+        assert b.state_names == a.state_names
+        for k in range(0, a.state.shape[1] - 6, 9):  # each keypoint: position, then its 6D rotation
+            assert np.abs(a.state[ia, k:k + 3] - b.state[ib, k:k + 3]).max() < 1e-4
+            assert max(_angle_deg(a.state[i, k + 3:k + 9], b.state[j, k + 3:k + 9]) for i, j in zip(ia, ib)) < 0.1
+        assert np.abs(a.wrench_keypoint[ia] - b.wrench_keypoint[ib]).max() < 0.05
+        pressed.append(np.abs(a.wrench_keypoint[ia, 2]).max())
+        np.testing.assert_allclose(b.twist[ib], a.twist[ia], atol=1e-9)
+        np.testing.assert_allclose(b.tau_ext[ib], a.tau_ext[ia], atol=0.05)
+        # a robot's log knows the keypoints as perceived: the import's depth is the perceived one of the original
+        tip = (a.T_world_hand @ a.static("panda_hand", "p_peg_end_perceived"))[:, :, 3]
+        perceived_depth = -(tip @ se3.T_inv(a.static("world", "p_hole_top_perceived")).T)[:, 2]
+        np.testing.assert_allclose(b.insertion_depth()[ib], perceived_depth[ia], atol=1e-4)
+    assert max(pressed) > 2.0  # a trial pressed (N): the wrenches compared are not all zeros
+    tables = [table_one(trials_frame(read_infos(files)[0], {})) for files in (sim_trials, imported)]
+    pd.testing.assert_frame_equal(tables[0], tables[1])
+
+
+def test_eq1_wrench_from_joint_torques(sim_trials, tmp_path):
+    """``wrench.source: joint_torque``: eq. (1) on the custom FrankaState's external torques, untared, is the
+    simulator's own /wrench_estimate moved to nominal axes."""
+    bag = write_bag(tmp_path / "bag", load_trial(sim_trials[0]), BagPlan("mcap", dropout=None))
+    mapping = _write_mapping(tmp_path, sim_trials[0], wrench={"source": "joint_torque"})
+    assert import_main([str(bag), "--config", str(mapping), "--out", str(tmp_path / "out"), "--quiet"]) == 0
+    a, b = load_trial(sim_trials[0]), load_trial(next((tmp_path / "out").glob("*.mcap")))
+    ia, ib = _matched(a, b)
+    R_nom_world = se3.T_inv(a.static("world", "nominal"))[:3, :3]
+    expected = np.array([se3.rotate_6(R_nom_world, w) for w in a.wrench_estimate[ia]])
+    assert np.abs(expected[:, 2]).max() > 2.0
+    assert np.abs(b.wrench_keypoint[ib] - expected).max() < 0.05
+    assert b.info.trial["imported"]["wrench_source"] == "joint_torque"
+
+
+def test_unlabeled_and_derived_action(sim_trials, tmp_path):
+    """Without outcomes a trial is ``unlabeled``: whole, in no rate, listed apart; without a command topic the
+    twist is the keypoint's motion to the next tick, flagged as derived."""
+    from reports.report import build_report
+
+    bag = write_bag(tmp_path / "bag.bag", load_trial(sim_trials[0]), BagPlan("ros1", dropout=None))
+    mapping = _write_mapping(tmp_path, sim_trials[0], action={})
+    assert import_main([str(bag), "--config", str(mapping), "--out", str(tmp_path / "out"), "--quiet"]) == 0
+    (path,) = (tmp_path / "out").glob("*.mcap")
+    info = read_trial_info(path)
+    assert info.status == "unlabeled" and info.trial["imported"]["action_source"] == "derived"
+    a, b = load_trial(sim_trials[0]), load_trial(path)
+    ia, ib = _matched(a, b)
+    p = b.tool_in_world("p_peg_end")[:, :3, 3]
+    R_world_nom = b.static("world", "nominal")[:3, :3]
+    v_world = b.twist[:-1, :3] @ R_world_nom.T
+    np.testing.assert_allclose(p[:-1] + v_world * 0.01, p[1:], atol=1e-9)
+    build_report([tmp_path / "out"], tmp_path / "report", progress=False)
+    md = (tmp_path / "report" / "report.md").read_text()
+    assert "1 unlabeled" in md and "Unlabeled trials" in md
+
+
+def test_episodes_split_by_topic_with_outcome_topic(sim_trials, tmp_path):
+    """A String topic opens named episodes and an outcome topic labels each: two trial files from one bag."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    from bag_helpers import typestore_for
+
+    a = load_trial(sim_trials[0])
+    bag = write_bag(tmp_path / "bag", a, BagPlan("sqlite3", dropout=None))
+    # a second bag folder: the same messages plus the episode and outcome topics (rosbags' writer, appended)
+    ts = typestore_for("sqlite3")
+    from rosbags.highlevel import AnyReader
+
+    both = tmp_path / "split"
+    with AnyReader([bag]) as reader, Writer(both, version=9, storage_plugin=StoragePlugin.SQLITE3) as writer:
+        conns = {c.topic: writer.add_connection(c.topic, c.msgtype, typestore=ts) for c in reader.connections}
+        ep = writer.add_connection("/episode", "std_msgs/msg/String", typestore=ts)
+        res = writer.add_connection("/outcome", "std_msgs/msg/String", typestore=ts)
+        String = ts.types["std_msgs/msg/String"]
+        events = [(T0_NS, ep, "approach"), (T0_NS + 2_000_000_000, res, "success"),
+                  (T0_NS + 3_000_000_000, ep, "press"), (T0_NS + 5_500_000_000, res, "failure: timeout"),
+                  (T0_NS + 5_600_000_000, ep, "")]
+        pending = sorted([(ns, 1, conns[c.topic], raw) for c, ns, raw in reader.messages()] +
+                         [(ns, 0, conn, ts.serialize_cdr(String(data=text), "std_msgs/msg/String"))
+                          for ns, conn, text in events], key=lambda r: (r[0], r[1]))
+        for ns, _, conn, raw in pending:
+            writer.write(conn, ns, raw)
+    mapping = _write_mapping(tmp_path, sim_trials[0], episodes={"split": {"topic": "/episode"}},
+                             outcomes={"topic": "/outcome"})
+    assert import_main([str(both), "--config", str(mapping), "--out", str(tmp_path / "out"), "--quiet"]) == 0
+    files = {p.name: read_trial_info(p) for p in (tmp_path / "out").glob("*.mcap")}
+    assert sorted(files) == ["peg_hole_printed_kpam2_approach.mcap", "peg_hole_printed_kpam2_press.mcap"]
+    first, second = files["peg_hole_printed_kpam2_approach.mcap"], files["peg_hole_printed_kpam2_press.mcap"]
+    assert (first.status, second.status, second.outcome["reason"]) == ("success", "failed", "timeout")
+    assert 2.9 < first.duration <= 3.0 and 2.5 < second.duration <= 2.6
+
+
+def _expect_refusal(args: list[str], out: Path, capsys, *words: str) -> None:
+    assert import_main([*args, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    for word in words:
+        assert word in err, err
+    left = [p.name for p in out.rglob("*")] if out.exists() else []
+    assert not [n for n in left if n.endswith((".mcap", ".part"))], left
+
+
+def test_bags_that_are_not_the_mappings(sim_trials, tmp_path, capsys):
+    """Missing topic, unknown joint, stamps running backwards, a truncated file, a URDF that does not load, a
+    bad mapping value: one line, exit 2, no trial file."""
+    a = load_trial(sim_trials[0])
+    good = write_bag(tmp_path / "good.bag", a, BagPlan("ros1", dropout=None, duration_s=2.0))
+    out = tmp_path / "out"
+    cases = [
+        ({"wrench": {"source": "ft", "topic": "/ft_sensor/nope"}}, good, ("no topic /ft_sensor/nope", "wrench.topic")),
+        ({"robot": {**franka_mapping(a)["robot"], "joints": [*a.joint_names, "panda_finger_joint1"]}}, good,
+         ("no joint 'panda_finger_joint1'",)),
+        ({"robot": {**{k: v for k, v in franka_mapping(a)["robot"].items() if k != "model"},
+                    "urdf": str(tmp_path / "broken.urdf")}}, good, ("robot.urdf", "does not load")),
+        ({"time": {"rate_hz": "fast"}}, good, ("time.rate_hz",)),
+    ]
+    (tmp_path / "broken.urdf").write_text("<robot name='x'><link name='a'/><joint name='j' type='revolute'>")
+    for k, (extra, bag, words) in enumerate(cases):
+        mapping = _write_mapping(tmp_path, sim_trials[0], name=f"m{k}.yaml", **extra)
+        _expect_refusal([str(bag), "--config", str(mapping)], out, capsys, *words)
+    mapping = _write_mapping(tmp_path, sim_trials[0])
+    backwards = write_bag(tmp_path / "backwards", a, BagPlan("mcap", dropout=None, backwards="/joint_states"))
+    _expect_refusal([str(backwards), "--config", str(mapping)], out, capsys, "stamps run backwards", "/joint_states")
+    for kind, name in (("ros1", "cut.bag"), ("mcap", "cut")):
+        bag = write_bag(tmp_path / name, a, BagPlan(kind, dropout=None))
+        data = next(bag.glob("*.mcap")) if bag.is_dir() else bag
+        data.write_bytes(data.read_bytes()[: data.stat().st_size // 2])
+        _expect_refusal([str(bag), "--config", str(mapping)], out, capsys, str(bag))
+    _expect_refusal([str(tmp_path / "nothing.bag"), "--config", str(mapping)], out, capsys, "no such bag")
+
+
+def test_resampler_hold_linear_and_staleness():
+    """Linear between the samples around a tick, hold of the last one for commands, a gap where the samples are
+    further apart than the staleness, ticks on whole multiples of the period."""
+    streams = {"x": Stream("/x"), "cmd": Stream("/cmd", hold=True)}
+    res = Resampler(streams, dt_ns=10, stale_ns=12, linear=True)
+    ticks = []
+    for ns in range(3, 100, 4):  # /x every 4 ns, value = ns; it drops out from 40 to 70
+        if not 40 <= ns < 70:
+            ticks += res.push("x", ns, np.array([float(ns)]))
+        if ns % 20 == 3:
+            ticks += res.push("cmd", ns - 3, np.array([float(ns - 3)]))
+    ticks += res.flush()
+    by_tick = {tk: v for tk, v in ticks}
+    assert sorted(by_tick) == list(range(10, 100, 10))
+    assert by_tick[10]["x"][0] == pytest.approx(10.0) and by_tick[30]["x"][0] == pytest.approx(30.0)
+    assert by_tick[30]["cmd"][0] == 20.0  # held, never interpolated
+    assert by_tick[40] is None and by_tick[50] is None and by_tick[60] is None  # 39 -> 71: 32 ns apart
+    assert by_tick[80]["x"][0] == pytest.approx(80.0)
