@@ -25,6 +25,10 @@ under ``world/pick_object``, cleared at t = 0, where the closed loop's own drawi
 scene's solids held in the hand appear only then). A pick that failed (no closed loop) replays alone, up to
 its outcome at t = 0.
 
+An imported trial (``kpam2-import``: its metadata's ``imported``) has no object geometry: the robot is its
+own URDF (the metadata's ``robot``; its hand link instead of ``panda_hand`` in the paths), with the keypoint
+frames, the wrench and the series that need no geometry.
+
 A file cut short (killed recorder) replays up to its last whole chunk. Reads trials only through
 ``kpam2_data.trial_arrays.load_trial``.
 """
@@ -45,7 +49,8 @@ from kpam2_data import se3
 from kpam2_data.mcap_format import TrialFileError, trial_stem
 from kpam2_data.tasks import LEGACY_TASK, TaskError, task_of
 from kpam2_data.trial_arrays import TrialArrays, load_trial
-from reports.robot_model import PandaModel, Primitive, frame_poses, load_panda
+from kpam2_data.robot import robot_urdf_path
+from reports.robot_model import PandaModel, Primitive, frame_poses, load_panda, load_urdf_robot
 from reports.tasks import ReportTask, Solids, fitted_frames, keypoint_frames, report_task
 
 TIMELINE = "sim_time"
@@ -121,6 +126,30 @@ def _log_primitives(rec: rr.RecordingStream, path: str, primitives: list[Primiti
         rec.log(f"{path}/collision/{kind}s", shape, static=True)
 
 
+def _log_meshes(rec: rr.RecordingStream, path: str, meshes) -> None:
+    for k, (file, T, scale) in enumerate(meshes):
+        rec.log(f"{path}/collision/mesh{k}", rr.Asset3D(path=file), rr.Transform3D(
+            translation=T[:3, 3], quaternion=se3.rot_to_quat(T[:3, :3]), scale=scale), static=True)
+
+
+def imported(trial: TrialArrays) -> bool:
+    """A trial made from a robot's log (``kpam2-import``): no object geometry, its own robot."""
+    return "imported" in trial.info.trial
+
+
+def robot_of(trial: TrialArrays) -> tuple[PandaModel, np.ndarray]:
+    """The robot a trial's joints drive and T_world_base: the simulator's Panda, or an imported robot's URDF."""
+    robot = trial.info.trial.get("robot") if imported(trial) else None
+    if not robot or robot.get("model") == "panda":
+        return load_panda(dressed=trial.pick is not None), np.eye(4)
+    try:
+        model = load_urdf_robot(robot_urdf_path(robot.get("model", ""), robot.get("urdf", "")), tuple(robot["joints"]),
+                                trial.hand_frame)
+    except Exception as err:  # noqa: BLE001 - a URDF gone or changed since the import
+        raise ReplayError(f"{trial.info.path}: the robot's URDF does not load: {' '.join(str(err).split())[:200]}") from None
+    return model, se3.pose_from_dict(robot["T_world_base"]) if robot.get("T_world_base") else np.eye(4)
+
+
 def _solids(s: Solids):
     quats = [se3.rot_to_quat(T[:3, :3]) for T in s.poses]
     centers = s.poses[:, :3, 3]
@@ -134,16 +163,17 @@ def _solids(s: Solids):
 def _log_static_scene(rec: rr.RecordingStream, trial: TrialArrays, panda: PandaModel, parts: ReportTask) -> None:
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     for link in panda.links:
-        _log_primitives(rec, f"world/robot/{link}", panda.primitives[link])
+        _log_primitives(rec, f"world/robot/{link}", panda.primitives.get(link, []))
+        _log_meshes(rec, f"world/robot/{link}", panda.meshes.get(link, []))
     held = len(trial) > 0  # a pick that failed holds nothing: no frame or solid in the hand
-    for path, (parent, child) in keypoint_frames(parts.spec).items():
-        if held or parent != "panda_hand":
+    for path, (parent, child) in keypoint_frames(parts.spec, trial.hand_frame).items():
+        if held or parent != trial.hand_frame:
             rec.log(path, _transform(trial.static(parent, child)), rr.TransformAxes3D(AXIS_LENGTH, show_frame=True),
                     static=True)
     for path, (parent, child) in fitted_frames(parts.spec, trial.static_frames).items():
         rec.log(path, _transform(trial.static(parent, child)), rr.TransformAxes3D(AXIS_LENGTH, show_frame=True),
                 static=True)
-    for path, solids in parts.scene(trial).items():
+    for path, solids in ({} if imported(trial) else parts.scene(trial)).items():
         if trial.pick is not None and path.startswith(HAND_PATH):  # not in the hand before the pick
             if held:
                 rec.set_time(TIMELINE, duration=0.0)
@@ -165,9 +195,15 @@ def _summary_markdown(trial: TrialArrays, parts: ReportTask) -> str:
         f"- task: {parts.name}, agent: {meta.get('agent')}, category: {meta.get('category')}, "
         f"instance: {instance.get('instance_id')} ({instance.get('split')})",
         _replayed_line(trial),
-        *parts.summary_lines(trial),
+        *(_imported_lines(trial) if imported(trial) else parts.summary_lines(trial)),
     ]
     return "\n".join(lines) + "\n"
+
+
+def _imported_lines(trial: TrialArrays) -> list[str]:
+    source = trial.info.trial["imported"]
+    return [f"- imported from {source.get('bag')} (episode {source.get('episode')}), action "
+            f"{source.get('action_source')}, wrench from {source.get('wrench_source')}; no object geometry"]
 
 
 def _replayed_line(trial: TrialArrays) -> str:
@@ -184,11 +220,21 @@ def _log_time_series(rec: rr.RecordingStream, trial: TrialArrays, parts: ReportT
     series = {
         "plots/force": (trial.wrench_keypoint[:, :3], ["fx", "fy", "fz"]),
         "plots/torque": (trial.wrench_keypoint[:, 3:], ["tx", "ty", "tz"]),
-        **parts.series(trial),
+        **_task_series(trial, parts),
     }
     for path, (values, names) in series.items():
         rec.log(path, rr.SeriesLines(names=names), static=True)
         rec.send_columns(path, indexes=times, columns=rr.Scalars.columns(scalars=values))
+
+
+def _task_series(trial: TrialArrays, parts: ReportTask) -> dict:
+    """The task's own time series; an imported trial has those that need no ground truth or geometry."""
+    if not imported(trial):
+        return parts.series(trial)
+    try:
+        return parts.series(trial)
+    except (TrialFileError, KeyError, TypeError, ValueError):
+        return {}
 
 
 def _log_phases(rec: rr.RecordingStream, trial: TrialArrays) -> None:
@@ -236,7 +282,7 @@ def _log_pick(rec: rr.RecordingStream, trial: TrialArrays, panda: PandaModel, pa
 def log_trial(rec: rr.RecordingStream, trial: TrialArrays, fps: float = 30.0, progress: bool = True) -> Replay:
     """Log one trial into ``rec`` (any sink). Returns what was logged."""
     parts = _report_parts(trial)
-    panda = load_panda(dressed=trial.pick is not None)
+    panda, T_world_base = robot_of(trial)
     _log_static_scene(rec, trial, panda, parts)
     pick_frames = _log_pick(rec, trial, panda, parts, fps) if trial.pick is not None else 0
     _log_phases(rec, trial)
@@ -247,11 +293,11 @@ def log_trial(rec: rr.RecordingStream, trial: TrialArrays, fps: float = 30.0, pr
     frames = display_frames(trial.t, fps)
     # the fingers as recorded per tick (/gripper/joint_states), else where a pick closed them, else the grasp's
     fingers = trial.fingers[frames] if trial.fingers is not None else (trial.info.trial.get("pick") or {}).get("finger_positions")
-    links = frame_poses(panda, trial.q[frames], panda.links, fingers)
+    links = {k: T_world_base @ v for k, v in frame_poses(panda, trial.q[frames], panda.links, fingers).items()}
     T_world_tip = trial.tool_in_world(parts.spec.agent_keypoint)[frames]
     R_world_nominal = trial.static("world", "nominal")[:3, :3]
     force_world = trial.wrench_keypoint[frames, :3] @ R_world_nominal.T
-    updates = parts.scene_updates(trial, frames)
+    updates = iter(()) if imported(trial) else parts.scene_updates(trial, frames)
     update = next(updates, None)
     for k, i in enumerate(tqdm(frames, desc=f"replay {trial.info.path.name}", unit="frame", disable=not progress)):
         rec.set_time(TIMELINE, duration=trial.t[i])

@@ -209,3 +209,48 @@ def franka_mapping(a: TrialArrays, target: str = "tf", **extra) -> dict:
     }
     mapping.update(extra)
     return mapping
+
+
+UR5_JOINTS = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint", "wrist_2_joint", "wrist_3_joint")
+
+
+def write_ur_bag(path: Path, seconds: float = 3.0, seed: int = 0) -> Path:
+    """A UR5 log as ur_robot_driver publishes it (ROS 2 mcap): /joint_states at 500 Hz in the driver's joint
+    order (not the URDF's), the tool F/T on /force_torque_sensor_broadcaster/wrench at 500 Hz (frame
+    tool0), no command topic; the arm sways about a pose above the table and presses down 5 N halfway."""
+    rng = np.random.default_rng(seed)
+    ts = typestore_for("mcap")
+    T = ts.types
+    out = _Out(path, "mcap", ts)
+    order = (2, 1, 0, 3, 4, 5)  # the driver lists elbow_joint first
+    q0 = np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0])
+    for k in range(int(seconds * 500) + 1):
+        t = k / 500
+        ns = T0_NS + int(round(t * 1e9)) + int(rng.integers(-20_000, 20_000))
+        q = q0 + 0.1 * np.sin(2 * np.pi * 0.5 * t + np.arange(6))
+        qd = 0.1 * np.pi * np.cos(2 * np.pi * 0.5 * t + np.arange(6))
+        header = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9),
+                                         frame_id="")
+        out.add("/joint_states", "sensor_msgs/msg/JointState", ns + 300_000, T["sensor_msgs/msg/JointState"](
+            header=header, name=[UR5_JOINTS[i] for i in order], position=q[list(order)], velocity=qd[list(order)],
+            effort=np.zeros(6)))
+        fz = 5.0 if t > seconds / 2 else 0.0
+        V = T["geometry_msgs/msg/Vector3"]
+        out.add("/force_torque_sensor_broadcaster/wrench", "geometry_msgs/msg/WrenchStamped", ns + 400_000,
+                T["geometry_msgs/msg/WrenchStamped"](header=T["std_msgs/msg/Header"](stamp=header.stamp, frame_id="tool0"),
+                                                   wrench=T["geometry_msgs/msg/Wrench"](force=V(0.0, 0.0, fz), torque=V(0.0, 0.0, 0.0))))
+    out.close()
+    return path
+
+
+def ur_mapping() -> dict:
+    """The README's UR example mapping, for the bag of ``write_ur_bag``."""
+    return {
+        "task": "peg_hole", "category": "real_pegs", "agent": "teleop",
+        "robot": {"model": "ur5", "joints": list(UR5_JOINTS), "joint_state_topic": "/joint_states", "hand_link": "tool0"},
+        "tool": {"p_peg_end": {"link": "tool0", "position": [0.0, 0.0, 0.12], "quaternion_xyzw": [1.0, 0.0, 0.0, 0.0]}},
+        "targets": {"p_hole_top": {"position": [0.4, 0.1, 0.05], "quaternion_xyzw": [0.0, 0.0, 0.0, 1.0]}},
+        "wrench": {"source": "ft", "topic": "/force_torque_sensor_broadcaster/wrench", "tare": {"first_s": 0.5}},
+        "time": {"source": "header", "rate_hz": 125, "interpolation": "linear", "max_staleness_s": 0.01},
+        "outcomes": {"success": True},
+    }

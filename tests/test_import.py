@@ -240,3 +240,63 @@ def test_resampler_hold_linear_and_staleness():
     assert by_tick[30]["cmd"][0] == 20.0  # held, never interpolated
     assert by_tick[40] is None and by_tick[50] is None and by_tick[60] is None  # 39 -> 71: 32 ns apart
     assert by_tick[80]["x"][0] == pytest.approx(80.0)
+
+
+def test_ur_log_imports_and_replays_from_its_own_urdf(tmp_path):
+    """A UR5 log (ur_robot_driver topics, the driver's joint order, a tool F/T tared over its first 0.5 s, no
+    command: the twist is derived): the tool keypoint is the URDF's tool0 through Pinocchio, the wrench is
+    the sensor's moved to it, and the replay draws the UR5's own meshes and the frames under its tool0."""
+    import pinocchio as pin
+
+    from bag_helpers import UR5_JOINTS, ur_mapping, write_ur_bag
+    from kpam2_data.robot import robot_urdf_path
+    from reports.replay import main as replay_main
+    from rrd_helpers import rrd_chunks, verify
+
+    bag = write_ur_bag(tmp_path / "ur_bag")
+    mapping = tmp_path / "ur.yaml"
+    mapping.write_text(yaml.safe_dump(ur_mapping()))
+    assert import_main([str(bag), "--config", str(mapping), "--out", str(tmp_path / "out"), "--quiet"]) == 0
+    (path,) = (tmp_path / "out").glob("*.mcap")
+    b = load_trial(path)
+    assert b.info.status == "success" and b.hand_frame == "tool0" and b.joint_names == list(UR5_JOINTS)
+    assert np.allclose(np.diff(b.t), 0.008) and np.isnan(b.tau_ext).all()  # 125 Hz; no joint torque sensor
+    model = pin.buildModelFromUrdf(str(robot_urdf_path("ur5")))
+    data = model.createData()
+    k = len(b.t) // 3
+    pin.framesForwardKinematics(model, data, b.q[k])  # the URDF's joint order is the mapping's here
+    T_tip = data.oMf[model.getFrameId("tool0")].homogeneous @ se3.make_T(np.diag([1.0, -1.0, -1.0]), [0, 0, 0.12])
+    np.testing.assert_allclose(b.tool_in_world("p_peg_end")[k], T_tip, atol=1e-9)
+    # pressing 5 N along tool0's z: the tool keypoint (z flipped) feels -5 N along its own z, in nominal axes
+    R_nom_tip = se3.T_inv(b.static("world", "nominal"))[:3, :3] @ b.tool_in_world("p_peg_end")[:, :3, :3]
+    late = b.t > 1.6
+    in_tip = np.einsum("nji,nj->ni", R_nom_tip[late], b.wrench_keypoint[late, :3])
+    np.testing.assert_allclose(in_tip, np.tile([0, 0, -5.0], (late.sum(), 1)), atol=1e-6)
+    assert np.abs(b.wrench_keypoint[b.t < 1.4]).max() < 1e-9  # tared over the first 0.5 s
+    out = tmp_path / "ur.rrd"
+    assert replay_main([str(path), "--out", str(out), "--quiet"]) == 0
+    verify(out)
+    rows = rrd_chunks(out)
+    assert {"/world/robot/shoulder_link", "/world/robot/tool0", "/world/robot/tool0/p_peg_end",
+            "/world/robot/wrist_3_link/collision/mesh0"} <= set(rows)
+
+
+@pytest.mark.slow
+def test_imported_episode_exports_and_trains_with_stock_lerobot(printed_successes, stock_lerobot_train, tmp_path):
+    """A successful trial, published as a bag and imported, is a LeRobotDataset episode of the same length
+    and layout as the original's, and LeRobot's own ``lerobot-train`` trains on it."""
+    from kpam2_data.lerobot_export import main as export_main
+
+    trial = printed_successes[0]
+    bag = write_bag(tmp_path / "bag", load_trial(trial), BagPlan("mcap", dropout=None))
+    mapping = _write_mapping(tmp_path, trial, outcomes={"csv": str(_outcomes_csv(tmp_path, [trial], ["bag"]))})
+    assert import_main([str(bag), "--config", str(mapping), "--out", str(tmp_path / "imported"), "--quiet"]) == 0
+    for name, runs in (("orig", trial), ("imported", tmp_path / "imported")):
+        assert export_main([str(runs), "--task", "peg_hole", "--out", str(tmp_path / f"ds_{name}"), "--repo-id",
+                            f"local/{name}", "--fps", "50", "--quiet"]) == 0
+    info = {name: yaml.safe_load((tmp_path / f"ds_{name}" / "meta" / "info.json").read_text())
+            for name in ("orig", "imported")}
+    assert info["imported"]["total_episodes"] == 1
+    assert abs(info["imported"]["total_frames"] - info["orig"]["total_frames"]) <= 1  # t = 0 one tick later at most
+    assert info["imported"]["features"] == info["orig"]["features"]
+    stock_lerobot_train("local/imported", tmp_path / "ds_imported", tmp_path / "train")

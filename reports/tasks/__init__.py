@@ -18,6 +18,7 @@ import numpy as np
 import pandas as pd
 
 from kpam2_data.registry import register
+from kpam2_data.robot import HAND_FRAME
 from kpam2_data.tasks import TaskError, TaskSpec, task_spec
 from kpam2_data.trial_arrays import TrialArrays
 from kpam2_data.trial_metrics import CONTACT_FORCE_N
@@ -50,16 +51,15 @@ class Curve:
     stem: str  # figure file stem
 
 
-def keypoint_frames(spec: TaskSpec) -> dict[str, tuple[str, str]]:
+def keypoint_frames(spec: TaskSpec, hand: str = HAND_FRAME) -> dict[str, tuple[str, str]]:
     """Entity path -> ``/tf_static`` (parent, child) of the frames a replay draws: the nominal frame, each
     target keypoint (true and perceived) in the world and each tool keypoint (true and perceived) in the
-    hand."""
+    hand (the trial's hand frame: the Panda's, or an imported robot's tool link)."""
     frames = {"world/nominal": ("world", "nominal")}
     for kp in spec.target_keypoints:
         frames |= {f"world/{kp}": ("world", kp), f"world/{kp}_perceived": ("world", f"{kp}_perceived")}
     for kp in spec.tool_keypoints:
-        frames |= {f"world/robot/panda_hand/{kp}": ("panda_hand", kp),
-                   f"world/robot/panda_hand/{kp}_perceived": ("panda_hand", f"{kp}_perceived")}
+        frames |= {f"world/robot/{hand}/{kp}": (hand, kp), f"world/robot/{hand}/{kp}_perceived": (hand, f"{kp}_perceived")}
     return frames
 
 
