@@ -241,16 +241,3 @@ def write_ur_bag(path: Path, seconds: float = 3.0, seed: int = 0) -> Path:
                                                    wrench=T["geometry_msgs/msg/Wrench"](force=V(0.0, 0.0, fz), torque=V(0.0, 0.0, 0.0))))
     out.close()
     return path
-
-
-def ur_mapping() -> dict:
-    """The README's UR example mapping, for the bag of ``write_ur_bag``."""
-    return {
-        "task": "peg_hole", "category": "real_pegs", "agent": "teleop",
-        "robot": {"model": "ur5", "joints": list(UR5_JOINTS), "joint_state_topic": "/joint_states", "hand_link": "tool0"},
-        "tool": {"p_peg_end": {"link": "tool0", "position": [0.0, 0.0, 0.12], "quaternion_xyzw": [1.0, 0.0, 0.0, 0.0]}},
-        "targets": {"p_hole_top": {"position": [0.4, 0.1, 0.05], "quaternion_xyzw": [0.0, 0.0, 0.0, 1.0]}},
-        "wrench": {"source": "ft", "topic": "/force_torque_sensor_broadcaster/wrench", "tare": {"first_s": 0.5}},
-        "time": {"source": "header", "rate_hz": 125, "interpolation": "linear", "max_staleness_s": 0.01},
-        "outcomes": {"success": True},
-    }

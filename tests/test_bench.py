@@ -73,3 +73,9 @@ def test_train_beside_bench(printed_runs, tmp_path):
     assert export_main([str(printed_runs), "--out", str(dataset), "--repo-id", "local/bench", "--quiet"]) == 0
     out = run_bench("train_beside.py", str(dataset), "--steps", "2")
     figures(out, *(rf"{what}.*{NUMBER} s.*x{NUMBER}" for what in ("alone", "two at once", "spinning")))
+
+
+def test_import_rate_bench(tmp_path):
+    out = run_bench("import_rate.py", "--sizes-mb", "1,3", "--seconds", "2", "--data", str(tmp_path))
+    figures(out, rf"\| {NUMBER} MB \| {NUMBER} \|", rf"ratio import/bare at the largest bag: {NUMBER}",
+            rf"peak memory of the import, largest bag / smallest: {NUMBER}")

@@ -5,7 +5,7 @@ line and exit 2, leaving no trial file."""
 from __future__ import annotations
 
 import csv
-import shutil
+import re
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +16,9 @@ import yaml
 from bag_helpers import T0_NS, BagPlan, franka_mapping, write_bag
 from kpam2_data import se3
 from kpam2_data.mcap_format import read_trial_info
+from kpam2_data.tasks import task_spec
 from kpam2_data.trial_arrays import load_trial
+from recorders.bag_mapping import parse_mapping
 from recorders.bag_streams import Resampler, Stream
 from recorders.cli import main as record_main
 from recorders.import_cli import main as import_main
@@ -242,20 +244,39 @@ def test_resampler_hold_linear_and_staleness():
     assert by_tick[80]["x"][0] == pytest.approx(80.0)
 
 
+def readme_mappings() -> dict[str, dict]:
+    """The example mappings of the README's "Importing robot logs", by robot model."""
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = readme.split("## Importing robot logs", 1)[1].split("\n## ", 1)[0]
+    blocks = [yaml.safe_load(b) for b in re.findall(r"```yaml\n(.*?)```", section, flags=re.S)]
+    return {b["robot"]["model"]: b for b in blocks}
+
+
+def test_readme_mappings_are_valid(tmp_path):
+    """Both README examples parse and their robots load, with every link they name."""
+    from recorders.bag_import import Kinematics
+
+    found = readme_mappings()
+    assert sorted(found) == ["panda", "ur5"]
+    for raw in found.values():
+        m = parse_mapping(raw, tmp_path)
+        Kinematics(m, task_spec(m.task))
+
+
 def test_ur_log_imports_and_replays_from_its_own_urdf(tmp_path):
     """A UR5 log (ur_robot_driver topics, the driver's joint order, a tool F/T tared over its first 0.5 s, no
     command: the twist is derived): the tool keypoint is the URDF's tool0 through Pinocchio, the wrench is
     the sensor's moved to it, and the replay draws the UR5's own meshes and the frames under its tool0."""
     import pinocchio as pin
 
-    from bag_helpers import UR5_JOINTS, ur_mapping, write_ur_bag
+    from bag_helpers import UR5_JOINTS, write_ur_bag
     from kpam2_data.robot import robot_urdf_path
     from reports.replay import main as replay_main
     from rrd_helpers import rrd_chunks, verify
 
     bag = write_ur_bag(tmp_path / "ur_bag")
     mapping = tmp_path / "ur.yaml"
-    mapping.write_text(yaml.safe_dump(ur_mapping()))
+    mapping.write_text(yaml.safe_dump(readme_mappings()["ur5"]))  # the README's UR example, as it stands
     assert import_main([str(bag), "--config", str(mapping), "--out", str(tmp_path / "out"), "--quiet"]) == 0
     (path,) = (tmp_path / "out").glob("*.mcap")
     b = load_trial(path)
