@@ -22,7 +22,7 @@ def wilson_interval(failures: int, trials: int, z: float = 1.96) -> tuple[float,
 
 def finished(df: pd.DataFrame) -> pd.DataFrame:
     """Trials with an outcome (an incomplete or an unlabeled trial is neither a success nor a failure)."""
-    return df[df["status"].isin(("success", "failed"))]
+    return df[~df["status"].isin(("incomplete", "unlabeled"))]
 
 
 def ratio_text(k: int, n: int) -> str:

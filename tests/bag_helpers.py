@@ -121,7 +121,7 @@ def write_bag(path: Path, a: TrialArrays, plan: BagPlan, seed: int = 0, repeats:
     def late(ns: int, stream: int = 0) -> int:
         """The log time of a message stamped ``ns``: a random latency later, after the stream's previous one
         (one topic's messages reach the recorder in order)."""
-        log = max(int(ns + rng.uniform(*plan.latency_s) * 1e9), last_log.get(stream, 0) + 1)
+        log = max(ns + int(rng.uniform(*plan.latency_s) * 1e9), last_log.get(stream, 0) + 1)
         last_log[stream] = log
         return log
 

@@ -321,3 +321,27 @@ def test_imported_episode_exports_and_trains_with_stock_lerobot(printed_successe
     assert abs(info["imported"]["total_frames"] - info["orig"]["total_frames"]) <= 1  # t = 0 one tick later at most
     assert info["imported"]["features"] == info["orig"]["features"]
     stock_lerobot_train("local/imported", tmp_path / "ds_imported", tmp_path / "train")
+
+
+def test_log_times_and_csv_episodes(sim_trials, tmp_path):
+    """``time.source: log`` samples on the bag's log times (here equal to the stamps: the same trial as with
+    header stamps), and a CSV of time ranges cuts one bag into its episodes, outcomes by flag."""
+    a = load_trial(sim_trials[0])
+    bag = write_bag(tmp_path / "bag", a, BagPlan("mcap", dropout=None, jitter_s=0.0, latency_s=(0.0, 0.0)))
+    ranges = tmp_path / "ranges.csv"
+    ranges.write_text("bag,start_s,end_s,episode\nbag,0.0,2.0,first\nbag,3.0,5.0,second\nother,0.0,1.0,nope\n")
+    trials = {}
+    for source in ("header", "log"):
+        mapping = _write_mapping(tmp_path, sim_trials[0], name=f"{source}.yaml",
+                                 time={"source": source, "rate_hz": 100, "max_staleness_s": 0.02},
+                                 episodes={"split": {"csv": str(ranges)}}, outcomes={"success": False, "reason": "timeout"})
+        out = tmp_path / source
+        assert import_main([str(bag), "--config", str(mapping), "--out", str(out), "--quiet"]) == 0
+        trials[source] = {p.name: load_trial(p) for p in sorted(out.glob("*.mcap"))}
+    assert sorted(trials["log"]) == ["peg_hole_printed_kpam2_first.mcap", "peg_hole_printed_kpam2_second.mcap"]
+    for name, b in trials["log"].items():
+        h = trials["header"][name]
+        assert b.info.status == "failed" and b.info.outcome["reason"] == "timeout"
+        assert 1.95 <= b.t[-1] <= 2.0 and len(b.t) == len(h.t)
+        np.testing.assert_allclose(b.state, h.state, atol=1e-6)
+        np.testing.assert_allclose(b.wrench_keypoint, h.wrench_keypoint, atol=1e-3)
