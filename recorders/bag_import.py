@@ -35,7 +35,7 @@ from recorders.bag_episodes import Episodes, Outcomes
 from recorders.bag_mapping import Mapping
 from recorders.bag_robot import ArmKinematics
 from recorders.bag_streams import Resampler, StampError
-from recorders.bag_topics import STAMPED6, BagError, joint_state_cdr, samples, stamped6_cdr, stream_readers
+from recorders.bag_topics import STAMPED6, BagError, joint_state_cdr, stamped6_cdr, stream_readers
 
 IMPORT_VERSION = 1
 _I3 = np.eye(3)
@@ -85,18 +85,22 @@ class EpisodeWriter:
         self.tare = m.tare
         self.ticks = self.gaps = 0
         self.gap_spans: list[list[float]] = []
+        self.pending_gaps: list[float] = []
         self.last_t = 0.0
         self.last_twist = np.zeros(6)
 
     # -- per tick ----------------------------------------------------------------------------------
     def tick(self, tk: int, values: dict | None) -> None:
         if values is None:
-            if self.t0_ns is not None:
-                self._gap((tk - self.t0_ns) / 1e9)
+            if self.t0_ns is not None:  # a gap counts once a tick follows it: trailing ones end the episode
+                self.pending_gaps.append((tk - self.t0_ns) / 1e9)
             return
         if self.t0_ns is None:
             self.t0_ns = tk
             self._first(values)
+        for t_gap in self.pending_gaps:
+            self._gap(t_gap)
+        self.pending_gaps = []
         t = (tk - self.t0_ns) / 1e9
         self.buffer.append((t, self._compute(values)))
         if self.writer is None:
@@ -286,6 +290,8 @@ def trial_metadata(m: Mapping, bag: Path, episode: str, index: int, topics: list
         "imported": {"version": IMPORT_VERSION, "kpam2_version": version, "bag": str(bag), "episode": episode,
                      "topics": topics, "mapping_file": "" if mapping_file is None else str(mapping_file),
                      "mapping": m.raw, "action_source": "commanded" if m.twist is not None else "derived",
+                     # wrench-action tasks without a commanded wrench: the measured one is the label
+                     "wrench_action_source": "commanded" if m.wrench_cmd is not None else "measured",
                      "wrench_source": m.wrench_source, "time_source": m.time_source, "rate_hz": m.rate_hz,
                      "interpolation": m.interpolation, "max_staleness_s": m.max_staleness_s},
     }
@@ -351,7 +357,8 @@ def _first_line(err: Exception) -> str:
 class _Import:
     """The state of one bag's import: the open episode and those closed but waiting for their outcome."""
 
-    def __init__(self, bag: Path, m: Mapping, out: Path, mapping_file: Path | None, topics: list[str], start_ns: int):
+    def __init__(self, bag: Path, m: Mapping, out: Path, mapping_file: Path | None, topics: list[str], start_ns: int,
+                 taken: set[Path]):
         self.bag, self.m, self.out, self.mapping_file, self.topics = bag, m, out, mapping_file, topics
         self.spec = task_spec(m.task)
         self.kin = Kinematics(m, self.spec)
@@ -361,7 +368,7 @@ class _Import:
         self.name: str | None = None
         self.open: tuple[EpisodeWriter, int] | None = None
         self.waiting: list[tuple[EpisodeWriter, str, int]] = []
-        self.paths: set[Path] = set()
+        self.paths = taken  # the trial files of this run so far: two bags of one name get two files
 
     def tick(self, tk: int, values: dict | None) -> None:
         self.result.ticks += values is not None
@@ -383,7 +390,8 @@ class _Import:
         while path in self.paths:
             path, k = self.out / f"{stem}_{k}.mcap", k + 1
         self.paths.add(path)
-        meta = trial_metadata(m, self.bag, name, len(self.paths) - 1, self.topics, self.mapping_file)
+        meta = trial_metadata(m, self.bag, name, len(self.result.trials) + len(self.waiting), self.topics,
+                              self.mapping_file)
         return EpisodeWriter(m, self.spec, self.kin, path, meta)
 
     def _close(self, tk: int) -> None:
@@ -408,18 +416,21 @@ class _Import:
 
 
 def import_bag(bag: str | Path, m: Mapping, out: Path, mapping_file: Path | None = None,
-               progress=None) -> ImportResult:
+               progress=None, taken: set[Path] | None = None) -> ImportResult:
     """Import one bag into trial files under ``out``. Raises ``BagError`` or ``MappingError`` (one line);
-    an episode being written when that happens leaves no file."""
+    an episode being written when that happens leaves no file. ``taken``: trial files already written by
+    this run (a name in it gets a suffix), updated."""
     bag = Path(bag)
     reader = _open(bag)
     try:
         _check_topics(bag, reader.topics, m)
         streams, readers = stream_readers(m)
         wanted = set(readers) | set(_roles(m))
-        run = _Import(bag, m, out, mapping_file, sorted(wanted & set(reader.topics)), reader.start_time)
+        run = _Import(bag, m, out, mapping_file, sorted(wanted & set(reader.topics)), reader.start_time,
+                      set() if taken is None else taken)
         out.mkdir(parents=True, exist_ok=True)
         res = Resampler(streams, m.dt_ns, int(round(m.max_staleness_s * 1e9)), m.interpolation == "linear")
+        header_time = m.time_source == "header"
         try:
             for topic, ns, msg in _messages(bag, reader, wanted):
                 run.result.messages += 1
@@ -427,9 +438,11 @@ def import_bag(bag: str | Path, m: Mapping, out: Path, mapping_file: Path | None
                     run.episodes.event(ns, msg)
                 elif topic == m.outcome_topic and m.outcome_kind == "topic":
                     run.outcomes.event(ns, msg)
-                if topic in readers:
-                    for key, sample_ns, value in samples(readers, topic, ns, msg, m.time_source == "header"):
-                        for tk, values in res.push(key, sample_ns, value):
+                reads = readers.get(topic)
+                if reads is not None:
+                    # each sample stamped by its header where it has one and the mapping asks, else the log time
+                    for key, sample_ns, value in reads.read(msg):
+                        for tk, values in res.push(key, sample_ns if header_time and sample_ns is not None else ns, value):
                             run.tick(tk, values)
                 if progress is not None and run.result.messages % 200_000 == 0:
                     progress(run.result.messages, reader.message_count)

@@ -5,7 +5,7 @@ the bag's own definitions, custom types included)."""
 from __future__ import annotations
 
 import struct
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -60,6 +60,8 @@ class JointOrder:
         self._names: list[str] | None = None
         self._idx: np.ndarray | None = None
         self._seen: tuple[str, ...] | None = None
+        self._fused_key: tuple | None = None
+        self._fused: np.ndarray | None = None
 
     def index(self, names) -> np.ndarray:
         if names is self._seen:  # the fast path's names: one tuple per distinct list
@@ -72,6 +74,12 @@ class JointOrder:
                 raise BagError(f"{self.topic}: no joint {missing[0]!r} in the message's names {names}")
             self._names, self._idx = names, np.array([names.index(j) for j in self.joints])
         return self._idx
+
+    def fused(self, idx: np.ndarray, starts: tuple[int, ...]) -> np.ndarray:
+        """The indices of the joints' position, velocity and effort in a packed JointState (``FastJointState``)."""
+        if self._fused_key != (id(idx), starts):
+            self._fused_key, self._fused = (id(idx), starts), np.concatenate([idx + k for k in starts])
+        return self._fused
 
     def pick(self, values, idx: np.ndarray) -> np.ndarray:
         values = np.asarray(values, dtype=float)
@@ -94,6 +102,9 @@ def stream_readers(m: Mapping) -> tuple[dict[str, Stream], dict[str, Reader]]:
 
     def joints(msg):
         idx = order.index(msg.name)
+        packed = getattr(msg, "packed", None)
+        if packed is not None:  # position, velocity, effort of the mapping's joints in one gather
+            return [("joints", stamp_ns(msg), packed[order.fused(idx, msg.starts)])]
         return [("joints", stamp_ns(msg), np.concatenate([order.pick(msg.position, idx), order.pick(msg.velocity, idx),
                                                          order.pick(msg.effort, idx)]))]
 
@@ -168,13 +179,6 @@ def _pose_reader(m: Mapping, topic: str):
     return read
 
 
-def samples(readers: dict[str, Reader], topic: str, log_ns: int, msg, header_time: bool) -> Iterator[tuple[str, int, np.ndarray]]:
-    """The stream samples of one message, stamped with its header (where it has one and the mapping asks) or
-    its log time."""
-    for key, ns, value in readers[topic].read(msg):
-        yield key, (ns if header_time and ns is not None else log_ns), value
-
-
 # -- a fast path for the 1 kHz topic -------------------------------------------------------------------
 _U32 = struct.Struct("<I")
 _STAMP = struct.Struct("<iI")
@@ -201,6 +205,8 @@ class FastJointState:
     position: np.ndarray
     velocity: np.ndarray
     effort: np.ndarray
+    packed: np.ndarray | None = None  # the three arrays' float64s in one view, where all three are full
+    starts: tuple[int, int, int] = (0, 0, 0)  # where each begins in ``packed``
 
 
 _NAMES: dict[bytes, tuple[str, ...]] = {}  # the encoded name sequences seen -> the names
@@ -237,13 +243,20 @@ def joint_state_cdr(raw) -> FastJointState | None:
             if len(_NAMES) < 64:
                 _NAMES[block] = names
         _LAST[:] = [block, names]
-    arrays = []
+    blocks = []  # (offset, count) of position, velocity, effort
     for _ in range(3):
         o = aligned(o, 4)
         (count,) = _U32.unpack_from(b, o)
         o = aligned(o + 4, 8) if count else o + 4
-        arrays.append(np.frombuffer(b, dtype="<f8", count=count, offset=o))
+        blocks.append((o, count))
         o += 8 * count
+    (o1, n1), (o2, n2), (o3, n3) = blocks
+    if n1 and n1 == n2 == n3:  # one read of the three (8-aligned alike: 8-byte steps apart)
+        packed = np.frombuffer(b, dtype="<f8", count=(o3 + 8 * n3 - o1) // 8, offset=o1)
+        starts = (0, (o2 - o1) // 8, (o3 - o1) // 8)
+        arrays = [packed[k:k + n1] for k in starts]
+        return FastJointState(_Header(_Stamp(sec, nanosec), frame), names, *arrays, packed, starts)
+    arrays = [np.frombuffer(b, dtype="<f8", count=count, offset=off) for off, count in blocks]
     return FastJointState(_Header(_Stamp(sec, nanosec), frame), names, *arrays)
 
 

@@ -36,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
     mapping_file = Path(args.config)
     m = load_mapping(mapping_file)
     out = Path(args.out)
-    total = 0
+    total, taken = 0, set()
     for bag in args.bags:
         start = time.monotonic()
 
@@ -44,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
             if not args.quiet:
                 print(f"kpam2-import: {bag}: {done:,} of {of:,} messages", file=sys.stderr, flush=True)
 
-        result = import_bag(Path(bag), m, out, mapping_file, progress)
+        result = import_bag(Path(bag), m, out, mapping_file, progress, taken)
         total += len(result.trials)
         if not args.quiet:
             print(f"kpam2-import: {bag}: {len(result.trials)} trial(s), {result.ticks:,} ticks, {result.gaps:,} gap "

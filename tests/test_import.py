@@ -345,3 +345,35 @@ def test_log_times_and_csv_episodes(sim_trials, tmp_path):
         assert 1.95 <= b.t[-1] <= 2.0 and len(b.t) == len(h.t)
         np.testing.assert_allclose(b.state, h.state, atol=1e-6)
         np.testing.assert_allclose(b.wrench_keypoint, h.wrench_keypoint, atol=1e-3)
+
+
+def test_fast_decoders_agree_with_rosbags():
+    """The JointState and Wrench/TwistStamped read straight off CDR are what rosbags deserializes, whatever the
+    frame, the names and which arrays are empty."""
+    from bag_helpers import typestore_for
+    from recorders.bag_topics import joint_state_cdr, stamped6_cdr, vec6
+
+    ts = typestore_for("mcap")
+    T = ts.types
+    rng = np.random.default_rng(0)
+    for frame, names, sizes in (("", ["a", "bb", "joint_ccc"], (3, 3, 3)), ("base_link_x", ["j1"], (1, 0, 0)),
+                                ("f", ["x", "yy"], (2, 2, 0)), ("", [], (0, 0, 0))):
+        header = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=1700000123, nanosec=456789),
+                                          frame_id=frame)
+        msg = T["sensor_msgs/msg/JointState"](header=header, name=names, position=rng.normal(size=sizes[0]),
+                                              velocity=rng.normal(size=sizes[1]), effort=rng.normal(size=sizes[2]))
+        raw = ts.serialize_cdr(msg, "sensor_msgs/msg/JointState")
+        ours, theirs = joint_state_cdr(raw), ts.deserialize_cdr(raw, "sensor_msgs/msg/JointState")
+        assert list(ours.name) == list(theirs.name)
+        assert (ours.header.stamp.sec, ours.header.stamp.nanosec, ours.header.frame_id) == \
+            (theirs.header.stamp.sec, theirs.header.stamp.nanosec, theirs.header.frame_id)
+        for field in ("position", "velocity", "effort"):
+            np.testing.assert_array_equal(getattr(ours, field), getattr(theirs, field))
+        for msgtype, inner, a, b in (("geometry_msgs/msg/WrenchStamped", "wrench", "force", "torque"),
+                                     ("geometry_msgs/msg/TwistStamped", "twist", "linear", "angular")):
+            V = T["geometry_msgs/msg/Vector3"]
+            kind = T[msgtype.replace("Stamped", "")]
+            m6 = T[msgtype](header, kind(**{a: V(*rng.normal(size=3)), b: V(*rng.normal(size=3))}))
+            raw = ts.serialize_cdr(m6, msgtype)
+            np.testing.assert_array_equal(stamped6_cdr(raw).values, vec6(ts.deserialize_cdr(raw, msgtype), inner, a, b))
+            assert stamped6_cdr(raw).header.frame_id == frame
