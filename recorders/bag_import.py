@@ -53,7 +53,10 @@ class ImportResult:
 
 def bag_name(path: Path) -> str:
     """A bag's name: the file's without its suffix, or a ROS 2 bag folder's."""
-    return path.name if path.is_dir() else path.name.split(".")[0]
+    for suffix in (".bag", ".mcap", ".db3"):
+        if not path.is_dir() and path.name.endswith(suffix):
+            return path.name[: -len(suffix)]
+    return path.name
 
 
 class Kinematics:
@@ -90,7 +93,8 @@ class EpisodeWriter:
         self.last_twist = np.zeros(6)
 
     # -- per tick ----------------------------------------------------------------------------------
-    def tick(self, tk: int, values: dict | None) -> None:
+    def tick(self, tk: int, values: dict | None, phase: str = "") -> None:
+        """One resampled tick (None: a gap), and the phase the log gave at it ("": none)."""
         if values is None:
             if self.t0_ns is not None:  # a gap counts once a tick follows it: trailing ones end the episode
                 self.pending_gaps.append((tk - self.t0_ns) / 1e9)
@@ -102,7 +106,7 @@ class EpisodeWriter:
             self._gap(t_gap)
         self.pending_gaps = []
         t = (tk - self.t0_ns) / 1e9
-        self.buffer.append((t, self._compute(values)))
+        self.buffer.append((t, {**self._compute(values), "phase": phase}))
         if self.writer is None:
             if self.tare is None and self.m.tare_first_s and t < self.m.tare_first_s:
                 return
@@ -219,6 +223,8 @@ class EpisodeWriter:
             w.wrench("/action/keypoint_wrench", t, "nominal", tick.get("wrench_cmd", wrench_kp))
         w.keypoint_state(t, spec.state_names, self._state_vector(tools, wrench_kp))
         w.tf(t, [("world", m.hand_link, tick["T_world_hand"])])
+        if tick["phase"]:
+            w.phase(t, tick["phase"])  # written where it changes
         self.ticks += 1
         self.last_t = t
 
@@ -304,6 +310,7 @@ _TYPES = {"joint_state_topic": ("sensor_msgs/msg/JointState",),
           "action.wrench.topic": ("geometry_msgs/msg/WrenchStamped", "geometry_msgs/msg/Wrench"),
           "targets.pose_topic": ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/Pose"),
           "episodes.split.topic": ("std_msgs/msg/Bool", "std_msgs/msg/String"),
+          "phase_topic": ("std_msgs/msg/String",),
           "outcomes.topic": ("std_msgs/msg/Bool", "std_msgs/msg/String")}
 
 
@@ -322,6 +329,8 @@ def _roles(m: Mapping) -> dict[str, str]:
         roles[m.split_topic] = "episodes.split.topic"
     if m.outcome_kind == "topic":
         roles[m.outcome_topic] = "outcomes.topic"
+    if m.phase_topic:
+        roles[m.phase_topic] = "phase_topic"
     return roles
 
 
@@ -369,19 +378,23 @@ class _Import:
         self.open: tuple[EpisodeWriter, int] | None = None
         self.waiting: list[tuple[EpisodeWriter, str, int]] = []
         self.paths = taken  # the trial files of this run so far: two bags of one name get two files
+        self.phases: list[tuple[int, str]] = []  # phase_topic: (ns, text) not yet reached by a tick
+        self.phase = ""
 
     def tick(self, tk: int, values: dict | None) -> None:
         self.result.ticks += values is not None
         self.result.gaps += values is None
         name = self.episodes.at(tk)
         if name != self.name:
-            self._close(tk)
+            self._close()
             self.name = name
             if name is not None:
                 self._finish_waiting(tk)
                 self.open = (self._writer(name), tk)
+        while self.phases and self.phases[0][0] <= tk:
+            self.phase = self.phases.pop(0)[1]
         if self.open is not None:
-            self.open[0].tick(tk, values)
+            self.open[0].tick(tk, values, self.phase)
 
     def _writer(self, name: str) -> EpisodeWriter:
         m = self.m
@@ -394,7 +407,7 @@ class _Import:
                               self.mapping_file)
         return EpisodeWriter(m, self.spec, self.kin, path, meta)
 
-    def _close(self, tk: int) -> None:
+    def _close(self) -> None:
         if self.open is not None:
             self.waiting.append((self.open[0], self.name, self.open[1]))
             self.open = None
@@ -407,7 +420,7 @@ class _Import:
         self.waiting = []
 
     def finish(self) -> None:
-        self._close(0)
+        self._close()
         self._finish_waiting(math.inf)
 
     def discard(self) -> None:
@@ -438,6 +451,8 @@ def import_bag(bag: str | Path, m: Mapping, out: Path, mapping_file: Path | None
                     run.episodes.event(ns, msg)
                 elif topic == m.outcome_topic and m.outcome_kind == "topic":
                     run.outcomes.event(ns, msg)
+                if topic == m.phase_topic and m.phase_topic:
+                    run.phases.append((ns, str(msg.data)))
                 reads = readers.get(topic)
                 if reads is not None:
                     # each sample stamped by its header where it has one and the mapping asks, else the log time

@@ -30,6 +30,8 @@ A YAML file, read with ``yaml.safe_load`` and validated here; every error is one
 - ``episodes``: ``split: bag`` (one per bag), ``{topic: T}`` (std_msgs Bool: true starts, false ends; String:
   a non-empty text starts an episode of that name, an empty one ends it) or ``{csv: FILE}`` (``bag, start_s,
   end_s[, episode]``, seconds from the bag's start).
+- ``phase_topic`` (optional): a std_msgs String topic whose text is the phase from then on (the report's last
+  phase; a place dataset's ``release`` label once it reads ``release``), written to /agent/phase.
 - ``outcomes``: ``{csv: FILE}`` (``episode, success[, reason, progress]``), ``{topic: T}`` (std_msgs Bool, or
   String ``success`` / ``failure: <reason>``), or ``{success: true|false, reason: R}`` for every episode;
   none: the trials are ``unlabeled``.
@@ -102,6 +104,7 @@ class Mapping:
     outcome_topic: str
     outcome_csv: Path | None
     outcome_flag: tuple[bool, str] | None
+    phase_topic: str
     raw: dict  # the mapping as read, for the provenance
 
     @property
@@ -307,4 +310,5 @@ def parse_mapping(raw: dict, base: Path) -> Mapping:
         tare_first_s=first_s, external_torque=ext, twist=twist, wrench_cmd=wrench_cmd,
         world_frame=str(_get(raw, "world_frame", "", str, "world")), time_source=time_source, rate_hz=rate,
         interpolation=interp, max_staleness_s=stale, split=split, split_topic=split_topic, split_csv=split_csv,
-        outcome_kind=okind, outcome_topic=otopic, outcome_csv=ocsv, outcome_flag=oflag, raw=raw)
+        outcome_kind=okind, outcome_topic=otopic, outcome_csv=ocsv, outcome_flag=oflag,
+        phase_topic=str(_get(raw, "phase_topic", "", str, "")), raw=raw)

@@ -166,23 +166,27 @@ def test_episodes_split_by_topic_with_outcome_topic(sim_trials, tmp_path):
         conns = {c.topic: writer.add_connection(c.topic, c.msgtype, typestore=ts) for c in reader.connections}
         ep = writer.add_connection("/episode", "std_msgs/msg/String", typestore=ts)
         res = writer.add_connection("/outcome", "std_msgs/msg/String", typestore=ts)
+        phase = writer.add_connection("/phase", "std_msgs/msg/String", typestore=ts)
         String = ts.types["std_msgs/msg/String"]
         events = [(T0_NS, ep, "approach"), (T0_NS + 2_000_000_000, res, "success"),
                   (T0_NS + 3_000_000_000, ep, "press"), (T0_NS + 5_500_000_000, res, "failure: timeout"),
-                  (T0_NS + 5_600_000_000, ep, "")]
+                  (T0_NS + 5_600_000_000, ep, ""), (T0_NS, phase, "move"), (T0_NS + 1_000_000_000, phase, "touch")]
         pending = sorted([(ns, 1, conns[c.topic], raw) for c, ns, raw in reader.messages()] +
                          [(ns, 0, conn, ts.serialize_cdr(String(data=text), "std_msgs/msg/String"))
                           for ns, conn, text in events], key=lambda r: (r[0], r[1]))
         for ns, _, conn, raw in pending:
             writer.write(conn, ns, raw)
     mapping = _write_mapping(tmp_path, sim_trials[0], episodes={"split": {"topic": "/episode"}},
-                             outcomes={"topic": "/outcome"})
+                             outcomes={"topic": "/outcome"}, phase_topic="/phase")
     assert import_main([str(both), "--config", str(mapping), "--out", str(tmp_path / "out"), "--quiet"]) == 0
     files = {p.name: read_trial_info(p) for p in (tmp_path / "out").glob("*.mcap")}
     assert sorted(files) == ["peg_hole_printed_kpam2_approach.mcap", "peg_hole_printed_kpam2_press.mcap"]
     first, second = files["peg_hole_printed_kpam2_approach.mcap"], files["peg_hole_printed_kpam2_press.mcap"]
     assert (first.status, second.status, second.outcome["reason"]) == ("success", "failed", "timeout")
     assert 2.9 < first.duration <= 3.0 and 2.5 < second.duration <= 2.6
+    phases = load_trial(first.path).phases  # the phase topic's texts, where they changed
+    assert [p for _, p, _ in phases] == ["move", "touch"] and phases[1][0] == pytest.approx(0.99)
+    assert [p for _, p, _ in load_trial(second.path).phases] == ["touch"]
 
 
 def _expect_refusal(args: list[str], out: Path, capsys, *words: str) -> None:
