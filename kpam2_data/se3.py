@@ -190,6 +190,31 @@ def transform_wrench(T_a_b: np.ndarray, wrench_b: np.ndarray) -> np.ndarray:
     return np.concatenate([f, tau])
 
 
+def transform_wrenches(T_a_b: np.ndarray, wrenches_b: np.ndarray) -> np.ndarray:
+    """``transform_wrench`` of N wrenches (N, 6) through N transforms (N, 4, 4), in one go."""
+    R, p = T_a_b[:, :3, :3], T_a_b[:, :3, 3]
+    f = np.einsum("nij,nj->ni", R, wrenches_b[:, :3])
+    tau = np.einsum("nij,nj->ni", R, wrenches_b[:, 3:]) + np.cross(p, f)
+    return np.concatenate([f, tau], axis=1)
+
+
+def rotate_6s(R: np.ndarray, v6: np.ndarray) -> np.ndarray:
+    """``rotate_6`` of N twists or wrenches (N, 6) by one rotation (3, 3) or N of them (N, 3, 3)."""
+    if R.ndim == 2:
+        return np.concatenate([v6[:, :3] @ R.T, v6[:, 3:] @ R.T], axis=1)
+    return np.concatenate([np.einsum("nij,nj->ni", R, v6[:, :3]), np.einsum("nij,nj->ni", R, v6[:, 3:])], axis=1)
+
+
+def T_invs(T: np.ndarray) -> np.ndarray:
+    """``T_inv`` of N transforms (N, 4, 4)."""
+    out = np.zeros_like(T)
+    Rt = np.transpose(T[:, :3, :3], (0, 2, 1))
+    out[:, :3, :3] = Rt
+    out[:, :3, 3] = -np.einsum("nij,nj->ni", Rt, T[:, :3, 3])
+    out[:, 3, 3] = 1.0
+    return out
+
+
 def rotate_6(R: np.ndarray, v6: np.ndarray) -> np.ndarray:
     """Re-express a twist or wrench in a rotated frame without moving its reference point."""
     return np.concatenate([R @ v6[:3], R @ v6[3:]])

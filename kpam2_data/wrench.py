@@ -30,3 +30,11 @@ def estimate_wrench_from_joint_torques(J_keypoint: np.ndarray, tau_external: np.
     J = np.asarray(J_keypoint, dtype=float)
     A = J @ J.T + damping * np.eye(J.shape[0])
     return np.linalg.solve(A, J @ np.asarray(tau_external, dtype=float))
+
+
+def estimate_wrenches_from_joint_torques(J_keypoint: np.ndarray, tau_external: np.ndarray,
+                                         damping: float = 1e-6) -> np.ndarray:
+    """``estimate_wrench_from_joint_torques`` of N ticks at once: Jacobians (N, 6, n), torques (N, n) -> (N, 6)."""
+    J = np.asarray(J_keypoint, dtype=float)
+    A = J @ np.transpose(J, (0, 2, 1)) + damping * np.eye(J.shape[1])
+    return np.linalg.solve(A, np.einsum("nij,nj->ni", J, np.asarray(tau_external, dtype=float))[..., None])[..., 0]

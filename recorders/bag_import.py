@@ -30,7 +30,7 @@ from kpam2_data.nominal import NominalFrame
 from kpam2_data.robot import robot_urdf_path
 from kpam2_data.state import KeypointObservation
 from kpam2_data.tasks import TaskSpec, task_spec
-from kpam2_data.wrench import estimate_wrench_from_joint_torques, wrench_at_keypoint
+from kpam2_data.wrench import estimate_wrenches_from_joint_torques
 from recorders.bag_episodes import Episodes, Outcomes
 from recorders.bag_mapping import Mapping
 from recorders.bag_robot import ArmKinematics
@@ -76,15 +76,23 @@ class Kinematics:
         return self.links[name]
 
 
+#: ticks computed together: the virtual sensor, eq. (1), the state and the derived twist are array maths over
+#: a batch (numpy's per-call cost, paid once a batch instead of once a tick); the kinematics stay per tick.
+BATCH = 100
+
+
 class EpisodeWriter:
-    """One episode: its ticks computed and written to ``<out>/<name>.mcap`` (``.part`` until finished)."""
+    """One episode: its ticks computed and written to ``<out>/<name>.mcap`` (``.part`` until finished).
+
+    Each tick's kinematics are taken as it comes (``_row``); the rest is computed and written a batch at a
+    time (``_flush``), the last row kept back where a derived twist needs the tick after it."""
 
     def __init__(self, m: Mapping, spec: TaskSpec, kin: Kinematics, path: Path, meta: dict):
         self.m, self.spec, self.kin, self.path, self.meta = m, spec, kin, path, meta
         self.dt = m.dt_ns / 1e9
         self.t0_ns: int | None = None
         self.writer: TrialWriter | None = None
-        self.buffer: list[tuple[float, dict]] = []  # ticks waiting: the tare window, or the next for a derived twist
+        self.rows: list[dict] = []  # ticks not yet written: the tare window, a batch, the next for a derived twist
         self.tare = m.tare
         self.ticks = self.gaps = 0
         self.gap_spans: list[list[float]] = []
@@ -106,13 +114,13 @@ class EpisodeWriter:
             self._gap(t_gap)
         self.pending_gaps = []
         t = (tk - self.t0_ns) / 1e9
-        self.buffer.append((t, {**self._compute(values), "phase": phase}))
+        self.rows.append({**self._row(values), "t": t, "phase": phase})
         if self.writer is None:
             if self.tare is None and self.m.tare_first_s and t < self.m.tare_first_s:
                 return
             self._start()
-        while len(self.buffer) > (1 if self.m.twist is None else 0):
-            self._write(*self.buffer.pop(0), self.buffer[0] if self.buffer else None)
+        if len(self.rows) > BATCH:
+            self._flush(final=False)
 
     def _gap(self, t: float) -> None:
         self.gaps += 1
@@ -149,8 +157,8 @@ class EpisodeWriter:
             out[name] = self.kin.arm.T_world(self.kin.tool[name]) if s.kind == "link" else _T(values[f"tf:{s.name}"])
         return out
 
-    def _compute(self, values: dict) -> dict:
-        """One tick's trial quantities (world and nominal), from the resampled values."""
+    def _row(self, values: dict) -> dict:
+        """One tick's kinematics (world) and its commands (nominal), from the resampled values."""
         m, spec, kin, nj = self.m, self.spec, self.kin, len(self.m.joints)
         js = values["joints"]
         kin.arm.update(js[:nj])
@@ -158,15 +166,14 @@ class EpisodeWriter:
         tools = self._tools(values, T_world_hand)
         agent = spec.agent_keypoint
         needs_J = agent in kin.tool and (m.external_torque is not None or m.wrench_source == "joint_torque")
-        J = kin.arm.jacobian_world(kin.tool[agent]) if needs_J else None
-        tick = {"js": js, "T_world_hand": T_world_hand, "tools": tools, "ext": values.get("ext"),
-                "wrench_raw": values.get("wrench"), "J": J,
-                "T_world_sensor": kin.arm.T_world(kin.sensor) if m.wrench_source == "ft" else None}
+        row = {"js": js, "T_world_hand": T_world_hand, "tools": tools, "ext": values.get("ext"),
+               "wrench_raw": values.get("wrench"), "J": kin.arm.jacobian_world(kin.tool[agent]) if needs_J else None,
+               "T_world_sensor": kin.arm.T_world(kin.sensor) if m.wrench_source == "ft" else None}
         if "twist_cmd" in values:
-            tick["twist"] = self._commanded_twist(values["twist_cmd"], tools, js[:nj])
+            row["twist"] = self._commanded_twist(values["twist_cmd"], tools, js[:nj])
         if "wrench_cmd" in values:
-            tick["wrench_cmd"] = self._to_nominal(values["wrench_cmd"], m.wrench_cmd.frame, js[:nj])
-        return tick
+            row["wrench_cmd"] = self._to_nominal(values["wrench_cmd"], m.wrench_cmd.frame, js[:nj])
+        return row
 
     def _axes(self, frame: str, key: str) -> np.ndarray:
         if frame == "world":
@@ -176,7 +183,7 @@ class EpisodeWriter:
         return self.kin.arm.T_world(self.kin.link(frame, key))[:3, :3]
 
     def _to_nominal(self, v6: np.ndarray, frame: str, q: np.ndarray) -> np.ndarray:
-        """A command in ``frame``'s axes (the arm at ``q``, as ``_compute`` left it) in nominal axes."""
+        """A command in ``frame``'s axes (the arm at ``q``, as ``_row`` left it) in nominal axes."""
         return se3.rotate_6(self.R_nominal_world @ self._axes(frame, "action.wrench.frame"), v6)
 
     def _commanded_twist(self, v6: np.ndarray, tools: dict, q: np.ndarray) -> np.ndarray:
@@ -194,68 +201,87 @@ class EpisodeWriter:
     def _start(self) -> None:
         if self.tare is None and self.m.tare_first_s:
             key = "wrench_raw" if self.m.wrench_source == "ft" else "ext"
-            self.tare = np.mean([tick[key] for _, tick in self.buffer], axis=0)
+            self.tare = np.mean([row[key] for row in self.rows], axis=0)
         topics = tuple(t for t in self.spec.extra_topics if t != "/task/truth")
         meta = {**self.meta, "wrench_tare": self.tare,
                 "imported": {**self.meta["imported"], "t0_stamp_ns": self.t0_ns}}  # the stamp of t = 0
         self.writer = TrialWriter(self.path, meta, topics, self.spec.progress)
         self.writer.tf(0.0, self.static, topic="/tf_static")
 
-    def _write(self, t: float, tick: dict, following: tuple[float, dict] | None) -> None:
+    def _flush(self, final: bool) -> None:
+        """Compute and write the rows held: all of them at the end, else all but the last where a derived
+        twist needs the tick after it."""
+        keep = 0 if final or self.m.twist is not None else 1
+        rows = self.rows[:len(self.rows) - keep]
+        if not rows:
+            return
+        self.rows = self.rows[len(rows):]
         m, spec, w, nj = self.m, self.spec, self.writer, len(self.m.joints)
-        tools, agent = tick["tools"], spec.agent_keypoint
-        T_world_kp = tools[agent]
-        wrench_kp = self._virtual_sensor(tick, T_world_kp)
-        twist = tick.get("twist")
-        if twist is None:
-            twist = self._derived_twist(t, T_world_kp, following)
-        js = tick["js"]
-        w.joint_state(t, m.joints, js[:nj], js[nj:2 * nj], js[2 * nj:])
-        if tick["ext"] is not None:
-            w.external_torque(t, m.joints, tick["ext"])
-            if tick["J"] is not None:
-                w.wrench("/wrench_estimate", t, "world", estimate_wrench_from_joint_torques(tick["J"], tick["ext"]))
-        if tick["wrench_raw"] is not None:
-            w.wrench("/wrist_wrench", t, "ft_sensor", tick["wrench_raw"])
-        w.wrench("/keypoint_wrench", t, "nominal", wrench_kp)
-        w.twist("/action/keypoint_twist", t, "nominal", twist)
-        if spec.action == "wrench_twist":
-            w.wrench("/action/keypoint_wrench", t, "nominal", tick.get("wrench_cmd", wrench_kp))
-        w.keypoint_state(t, spec.state_names, self._state_vector(tools, wrench_kp))
-        w.tf(t, [("world", m.hand_link, tick["T_world_hand"])])
-        if tick["phase"]:
-            w.phase(t, tick["phase"])  # written where it changes
-        self.ticks += 1
-        self.last_t = t
+        T_kp = np.stack([r["tools"][spec.agent_keypoint] for r in rows])
+        wrench_kp = self._virtual_sensor(rows, T_kp)
+        twist = np.stack([r["twist"] for r in rows]) if m.twist is not None else self._derived_twist(rows, T_kp)
+        state = self._state_vectors(rows, wrench_kp)
+        with_ext = rows[0]["ext"] is not None
+        if with_ext and rows[0]["J"] is not None:  # eq. (1) on the untared torques, world axes (as the simulator logs it)
+            estimate = estimate_wrenches_from_joint_torques(np.stack([r["J"] for r in rows]), np.stack([r["ext"] for r in rows]))
+        for k, r in enumerate(rows):
+            t, js = r["t"], r["js"]
+            w.joint_state(t, m.joints, js[:nj], js[nj:2 * nj], js[2 * nj:])
+            if with_ext:
+                w.external_torque(t, m.joints, r["ext"])
+                if r["J"] is not None:
+                    w.wrench("/wrench_estimate", t, "world", estimate[k])
+            if r["wrench_raw"] is not None:
+                w.wrench("/wrist_wrench", t, "ft_sensor", r["wrench_raw"])
+            w.wrench("/keypoint_wrench", t, "nominal", wrench_kp[k])
+            w.twist("/action/keypoint_twist", t, "nominal", twist[k])
+            if spec.action == "wrench_twist":
+                w.wrench("/action/keypoint_wrench", t, "nominal", r.get("wrench_cmd", wrench_kp[k]))
+            w.keypoint_state(t, spec.state_names, state[k])
+            w.tf(t, [("world", m.hand_link, r["T_world_hand"])])
+            if r["phase"]:
+                w.phase(t, r["phase"])  # written where it changes
+        self.ticks += len(rows)
+        self.last_t = rows[-1]["t"]
 
-    def _state_vector(self, tools: dict[str, np.ndarray], wrench_kp: np.ndarray) -> np.ndarray:
-        """``KeypointObservation.state_vector`` of the tools (nominal frame), the targets and the wrench."""
+    def _state_vectors(self, rows: list[dict], wrench_kp: np.ndarray) -> np.ndarray:
+        """``KeypointObservation.state_vector`` per row: the tools (nominal frame: position, then the 6D
+        rotation code of ``se3.rot_to_6d``), the targets, the wrench."""
         parts = []
         for name in self.spec.tool_keypoints:
-            T = self.T_nominal_world @ tools[name]
-            parts += [T[:3, 3], T[:3, 0], T[:3, 1]]  # position, then the 6D rotation code (se3.rot_to_6d)
-        return np.concatenate([*parts, self.target_state, wrench_kp])
+            T = self.T_nominal_world @ np.stack([r["tools"][name] for r in rows])
+            parts += [T[:, :3, 3], T[:, :3, 0], T[:, :3, 1]]
+        return np.concatenate([*parts, np.broadcast_to(self.target_state, (len(rows), len(self.target_state))), wrench_kp],
+                              axis=1)
 
-    def _virtual_sensor(self, tick: dict, T_world_kp: np.ndarray) -> np.ndarray:
-        """The contact wrench at the agent keypoint, nominal axes: the tared F/T moved there, or eq. (1)."""
+    def _virtual_sensor(self, rows: list[dict], T_kp: np.ndarray) -> np.ndarray:
+        """The contact wrench at the agent keypoint per row, nominal axes: the tared F/T moved there, or eq. (1)."""
+        tare = 0.0 if self.tare is None else self.tare
         if self.m.wrench_source == "joint_torque":
-            tare = 0.0 if self.tare is None else self.tare
-            return se3.rotate_6(self.R_nominal_world, estimate_wrench_from_joint_torques(tick["J"], tick["ext"] - tare))
-        raw = tick["wrench_raw"] - (0.0 if self.tare is None else self.tare)
-        w_kp = wrench_at_keypoint(se3.T_inv(tick["T_world_sensor"]) @ T_world_kp, raw)
-        return se3.rotate_6(self.R_nominal_world @ T_world_kp[:3, :3], w_kp)
+            f = estimate_wrenches_from_joint_torques(np.stack([r["J"] for r in rows]),
+                                                     np.stack([r["ext"] for r in rows]) - tare)
+            return se3.rotate_6s(self.R_nominal_world, f)
+        raw = np.stack([r["wrench_raw"] for r in rows]) - tare
+        T_kp_sensor = se3.T_invs(T_kp) @ np.stack([r["T_world_sensor"] for r in rows])
+        w_kp = se3.transform_wrenches(T_kp_sensor, raw)  # wrench_at_keypoint, expressed in the keypoint frame
+        return se3.rotate_6s(self.R_nominal_world @ T_kp[:, :3, :3], w_kp)
 
-    def _derived_twist(self, t: float, T_world_kp: np.ndarray, following) -> np.ndarray:
-        """The keypoint's motion to the next tick as the twist that made it (the last tick holds the one before)."""
-        if following is None:
-            return self.last_twist
-        t1, nxt = following
-        T1 = nxt["tools"][self.spec.agent_keypoint]
-        dt = t1 - t
-        v = (T1[:3, 3] - T_world_kp[:3, 3]) / dt
-        w = se3.so3_log(T1[:3, :3] @ T_world_kp[:3, :3].T) / dt
-        self.last_twist = se3.rotate_6(self.R_nominal_world, np.concatenate([v, w]))
-        return self.last_twist
+    def _derived_twist(self, rows: list[dict], T_kp: np.ndarray) -> np.ndarray:
+        """The keypoint's motion to the next tick as the twist that made it, nominal axes (the last tick of the
+        episode holds the one before)."""
+        following = self.rows[0] if self.rows else None  # the tick after this batch, kept back
+        T_next = np.concatenate([T_kp[1:], [following["tools"][self.spec.agent_keypoint]]]) if following else T_kp[1:]
+        t = np.array([r["t"] for r in rows] + ([following["t"]] if following else []))
+        dt = np.diff(t)[:, None]
+        twist = np.zeros((0, 6))
+        if len(T_next):
+            v = (T_next[:, :3, 3] - T_kp[:len(T_next), :3, 3]) / dt
+            w = np.stack([se3.so3_log(Rb @ Ra.T) for Ra, Rb in zip(T_kp[:len(T_next), :3, :3], T_next[:, :3, :3])]) / dt
+            twist = se3.rotate_6s(self.R_nominal_world, np.concatenate([v, w], axis=1))
+        if len(twist) < len(rows):  # the episode's last tick
+            twist = np.concatenate([twist, [twist[-1] if len(twist) else self.last_twist]])
+        self.last_twist = twist[-1]
+        return twist
 
     def finish(self, outcome: tuple[bool | None, str, float] | None) -> Path | None:
         """Write what is left and the outcome (None: unlabeled); None where the episode had no tick."""
@@ -263,8 +289,7 @@ class EpisodeWriter:
             return None
         if self.writer is None:
             self._start()
-        while self.buffer:
-            self._write(*self.buffer.pop(0), self.buffer[0] if self.buffer else None)
+        self._flush(final=True)
         success, reason, progress = outcome if outcome is not None else (None, UNLABELED, math.nan)
         gaps = {"ticks": self.gaps, "spans_s": self.gap_spans[:20]}
         return self.writer.finish({"success": success, "reason": reason, self.spec.progress: progress,
