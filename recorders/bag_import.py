@@ -143,7 +143,7 @@ class EpisodeWriter:
         self.target_state = KeypointObservation(0.0, targets_nominal, np.zeros(6)).pose_vector()  # fixed all episode
         kin.arm.update(values["joints"][:len(m.joints)])
         T_world_hand = kin.arm.T_world(kin.hand)
-        tools = self._tools(values, T_world_hand)
+        tools = self._tools(values)
         self.T_hand_tool = {n: se3.T_inv(T_world_hand) @ T for n, T in tools.items()}
         self.static = [("world", "nominal", self.nominal.T_world_nominal)]
         for n, kp in targets.items():
@@ -151,7 +151,8 @@ class EpisodeWriter:
         for n, T in self.T_hand_tool.items():
             self.static += [(m.hand_link, n, T), (m.hand_link, f"{n}_perceived", T)]
 
-    def _tools(self, values: dict, T_world_hand: np.ndarray) -> dict[str, np.ndarray]:
+    def _tools(self, values: dict) -> dict[str, np.ndarray]:
+        """The tool keypoints in the world at this tick (the arm at the tick's joints: ``ArmKinematics.update``)."""
         out = {}
         for name, s in self.m.tool.items():
             out[name] = self.kin.arm.T_world(self.kin.tool[name]) if s.kind == "link" else _T(values[f"tf:{s.name}"])
@@ -163,16 +164,16 @@ class EpisodeWriter:
         js = values["joints"]
         kin.arm.update(js[:nj])
         T_world_hand = kin.arm.T_world(kin.hand)
-        tools = self._tools(values, T_world_hand)
+        tools = self._tools(values)
         agent = spec.agent_keypoint
         needs_J = agent in kin.tool and (m.external_torque is not None or m.wrench_source == "joint_torque")
         row = {"js": js, "T_world_hand": T_world_hand, "tools": tools, "ext": values.get("ext"),
                "wrench_raw": values.get("wrench"), "J": kin.arm.jacobian_world(kin.tool[agent]) if needs_J else None,
                "T_world_sensor": kin.arm.T_world(kin.sensor) if m.wrench_source == "ft" else None}
         if "twist_cmd" in values:
-            row["twist"] = self._commanded_twist(values["twist_cmd"], tools, js[:nj])
+            row["twist"] = self._commanded_twist(values["twist_cmd"], tools)
         if "wrench_cmd" in values:
-            row["wrench_cmd"] = self._to_nominal(values["wrench_cmd"], m.wrench_cmd.frame, js[:nj])
+            row["wrench_cmd"] = self._to_nominal(values["wrench_cmd"], m.wrench_cmd.frame)
         return row
 
     def _axes(self, frame: str, key: str) -> np.ndarray:
@@ -182,11 +183,11 @@ class EpisodeWriter:
             return self.nominal.T_world_nominal[:3, :3]
         return self.kin.arm.T_world(self.kin.link(frame, key))[:3, :3]
 
-    def _to_nominal(self, v6: np.ndarray, frame: str, q: np.ndarray) -> np.ndarray:
-        """A command in ``frame``'s axes (the arm at ``q``, as ``_row`` left it) in nominal axes."""
+    def _to_nominal(self, v6: np.ndarray, frame: str) -> np.ndarray:
+        """A command in ``frame``'s axes (a link's: where ``_row`` put the arm) in nominal axes."""
         return se3.rotate_6(self.R_nominal_world @ self._axes(frame, "action.wrench.frame"), v6)
 
-    def _commanded_twist(self, v6: np.ndarray, tools: dict, q: np.ndarray) -> np.ndarray:
+    def _commanded_twist(self, v6: np.ndarray, tools: dict) -> np.ndarray:
         """A commanded twist moved to the agent keypoint: v_kp = v_point + w x (p_kp - p_point), nominal axes."""
         tw = self.m.twist
         w = se3.rotate_6(self._axes(tw.frame, "action.twist.frame"), v6)
