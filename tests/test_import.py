@@ -147,6 +147,31 @@ def test_unlabeled_and_derived_action(sim_trials, tmp_path):
     build_report([tmp_path / "out"], tmp_path / "report", progress=False)
     md = (tmp_path / "report" / "report.md").read_text()
     assert "1 unlabeled" in md and "Unlabeled trials" in md
+    from kpam2_data.lerobot_export import ExportError, export, trial_files
+
+    with pytest.raises(ExportError, match="1 unlabeled"):  # never a demonstration
+        export(trial_files([str(tmp_path / "out")]), tmp_path / "ds", "local/x", 50, progress=False)
+
+
+def test_tool_keypoint_from_tf_and_robot_from_a_urdf_path(sim_trials, tmp_path):
+    """A tool keypoint may be a /tf frame (here the hand as the bag's /tf gives it at 100 Hz) and the robot a
+    URDF given by its path: the same poses as the original trial's."""
+    from kpam2_data.robot import robot_urdf_path
+
+    a = load_trial(sim_trials[0])
+    bag = write_bag(tmp_path / "bag", a, BagPlan("mcap", dropout=None))
+    raw = franka_mapping(a)
+    raw["robot"] = {**{k: v for k, v in raw["robot"].items() if k != "model"}, "urdf": str(robot_urdf_path("panda"))}
+    raw["tool"] = {"p_peg_end": {"tf": "panda_hand"}}
+    raw["action"] = {"twist": {**raw["action"]["twist"], "point": "panda_hand"}}
+    mapping = tmp_path / "tf.yaml"
+    mapping.write_text(yaml.safe_dump(raw))
+    assert import_main([str(bag), "--config", str(mapping), "--out", str(tmp_path / "out"), "--quiet"]) == 0
+    b = load_trial(next((tmp_path / "out").glob("*.mcap")))
+    ia, ib = _matched(a, b)
+    np.testing.assert_allclose(b.tool_in_world("p_peg_end")[ib, :3, 3], a.T_world_hand[ia, :3, 3], atol=1e-4)
+    np.testing.assert_allclose(b.T_world_hand[ib], a.T_world_hand[ia], atol=1e-4)  # FK of the URDF given by path
+    assert b.info.trial["robot"]["urdf"].endswith("panda.urdf")
 
 
 def test_episodes_split_by_topic_with_outcome_topic(sim_trials, tmp_path):
