@@ -270,7 +270,32 @@ def load_mapping(path: str | Path) -> Mapping:
     return parse_mapping(raw, path.parent)
 
 
+#: the keys a mapping (and each of its sections) may have: anything else is a typo, refused by name.
+KNOWN_KEYS = {
+    "": ("task", "category", "agent", "world_frame", "robot", "tool", "targets", "wrench", "external_torque", "action",
+         "time", "episodes", "outcomes", "phase_topic"),
+    "robot": ("model", "urdf", "joints", "joint_state_topic", "hand_link", "base"),
+    "wrench": ("source", "topic", "sensor", "tare"),
+    "external_torque": ("topic", "field"),
+    "action": ("twist", "wrench"),
+    "time": ("source", "rate_hz", "interpolation", "max_staleness_s"),
+    "episodes": ("split",),
+}
+
+
+def _check_keys(raw: dict) -> None:
+    for section, known in KNOWN_KEYS.items():
+        part = raw if not section else raw.get(section)
+        if not isinstance(part, dict):
+            continue
+        unknown = sorted(set(map(str, part)) - set(known))
+        if unknown:
+            where = f"{section}.{unknown[0]}" if section else unknown[0]
+            _fail(where, f"unknown (known{' in ' + section if section else ''}: {', '.join(known)})")
+
+
 def parse_mapping(raw: dict, base: Path) -> Mapping:
+    _check_keys(raw)
     try:
         spec = task_spec(str(_get(raw, "task", "", str)))
     except TaskError as err:

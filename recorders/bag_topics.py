@@ -100,6 +100,14 @@ def stream_readers(m: Mapping) -> tuple[dict[str, Stream], dict[str, Reader]]:
     readers: dict[str, Reader] = {}
     order = JointOrder(m.joints, m.joint_state_topic)
 
+    def add(topic: str, read) -> None:
+        """A topic's reader; a topic with two roles (joint states whose efforts are the external torques) feeds both."""
+        if topic in readers:
+            first = readers[topic].read
+            readers[topic] = Reader(topic, lambda msg: first(msg) + read(msg))
+        else:
+            readers[topic] = Reader(topic, read)
+
     def joints(msg):
         idx = order.index(msg.name)
         packed = getattr(msg, "packed", None)
@@ -109,30 +117,30 @@ def stream_readers(m: Mapping) -> tuple[dict[str, Stream], dict[str, Reader]]:
                                                          order.pick(msg.effort, idx)]))]
 
     streams["joints"] = Stream(m.joint_state_topic)
-    readers[m.joint_state_topic] = Reader(m.joint_state_topic, joints)
+    add(m.joint_state_topic, joints)
     if m.wrench_source == "ft":
         streams["wrench"] = Stream(m.wrench_topic)
-        readers[m.wrench_topic] = Reader(m.wrench_topic, lambda msg: [("wrench", stamp_ns(msg), vec6(msg, "wrench", "force", "torque"))])
+        add(m.wrench_topic, lambda msg: [("wrench", stamp_ns(msg), vec6(msg, "wrench", "force", "torque"))])
     if m.external_torque is not None:
         streams["ext"] = Stream(m.external_torque.topic)
-        readers[m.external_torque.topic] = Reader(m.external_torque.topic, _external_torque(m, JointOrder(m.joints, m.external_torque.topic)))
+        add(m.external_torque.topic, _external_torque(m, JointOrder(m.joints, m.external_torque.topic)))
     if m.twist is not None:
         streams["twist_cmd"] = Stream(m.twist.topic, hold=True)
-        readers[m.twist.topic] = Reader(m.twist.topic, lambda msg: [("twist_cmd", stamp_ns(msg), vec6(msg, "twist", "linear", "angular"))])
+        add(m.twist.topic, lambda msg: [("twist_cmd", stamp_ns(msg), vec6(msg, "twist", "linear", "angular"))])
     if m.wrench_cmd is not None:
         streams["wrench_cmd"] = Stream(m.wrench_cmd.topic, hold=True)
-        readers[m.wrench_cmd.topic] = Reader(m.wrench_cmd.topic, lambda msg: [("wrench_cmd", stamp_ns(msg), vec6(msg, "wrench", "force", "torque"))])
+        add(m.wrench_cmd.topic, lambda msg: [("wrench_cmd", stamp_ns(msg), vec6(msg, "wrench", "force", "torque"))])
     frames = {s.name: s for s in (*m.tool.values(), *m.targets.values()) if s.kind == "tf"}
     latched_frames = {s.name for s in m.targets.values() if s.kind == "tf"}
     for name in frames:
         streams[f"tf:{name}"] = Stream(f"/tf frame {name}", pose=True, latched=name in latched_frames)
     if frames:
         for topic in ("/tf", "/tf_static"):
-            readers[topic] = Reader(topic, _tf_reader(m, frames, streams, static=topic == "/tf_static"))
+            add(topic, _tf_reader(m, frames, streams, static=topic == "/tf_static"))
     for name, s in m.targets.items():
         if s.kind == "pose_topic":
             streams[f"pose:{s.name}"] = Stream(s.name, pose=True, latched=True)
-            readers[s.name] = Reader(s.name, _pose_reader(m, s.name))
+            add(s.name, _pose_reader(m, s.name))
     return streams, readers
 
 

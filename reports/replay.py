@@ -47,9 +47,9 @@ from tqdm import tqdm
 
 from kpam2_data import se3
 from kpam2_data.mcap_format import TrialFileError, trial_stem
+from kpam2_data.robot import robot_urdf_path
 from kpam2_data.tasks import LEGACY_TASK, TaskError, task_of
 from kpam2_data.trial_arrays import TrialArrays, load_trial
-from kpam2_data.robot import robot_urdf_path
 from reports.robot_model import PandaModel, Primitive, frame_poses, load_panda, load_urdf_robot
 from reports.tasks import ReportTask, Solids, fitted_frames, keypoint_frames, report_task
 
@@ -139,15 +139,16 @@ def imported(trial: TrialArrays) -> bool:
 
 def robot_of(trial: TrialArrays) -> tuple[PandaModel, np.ndarray]:
     """The robot a trial's joints drive and T_world_base: the simulator's Panda, or an imported robot's URDF."""
-    robot = trial.info.trial.get("robot") if imported(trial) else None
+    robot = (trial.info.trial.get("robot") if imported(trial) else None) or {}
+    T_world_base = se3.pose_from_dict(robot["T_world_base"]) if robot.get("T_world_base") else np.eye(4)
     if not robot or robot.get("model") == "panda":
-        return load_panda(dressed=trial.pick is not None), np.eye(4)
+        return load_panda(dressed=trial.pick is not None), T_world_base
     try:
         model = load_urdf_robot(robot_urdf_path(robot.get("model", ""), robot.get("urdf", "")), tuple(robot["joints"]),
                                 trial.hand_frame)
     except Exception as err:  # noqa: BLE001 - a URDF gone or changed since the import
         raise ReplayError(f"{trial.info.path}: the robot's URDF does not load: {' '.join(str(err).split())[:200]}") from None
-    return model, se3.pose_from_dict(robot["T_world_base"]) if robot.get("T_world_base") else np.eye(4)
+    return model, T_world_base
 
 
 def _solids(s: Solids):
@@ -229,11 +230,11 @@ def _log_time_series(rec: rr.RecordingStream, trial: TrialArrays, parts: ReportT
 
 def _task_series(trial: TrialArrays, parts: ReportTask) -> dict:
     """The task's own time series; an imported trial has those that need no ground truth or geometry."""
-    if not imported(trial):
-        return parts.series(trial)
     try:
         return parts.series(trial)
     except (TrialFileError, KeyError, TypeError, ValueError):
+        if not imported(trial):
+            raise
         return {}
 
 

@@ -237,6 +237,7 @@ def test_bags_that_are_not_the_mappings(sim_trials, tmp_path, capsys):
         ({"robot": {**{k: v for k, v in franka_mapping(a)["robot"].items() if k != "model"},
                     "urdf": str(tmp_path / "broken.urdf")}}, good, ("robot.urdf", "does not load")),
         ({"time": {"rate_hz": "fast"}}, good, ("time.rate_hz",)),
+        ({"outcome": {"success": True}}, good, ("'outcome'", "unknown")),  # a typo of outcomes
     ]
     (tmp_path / "broken.urdf").write_text("<robot name='x'><link name='a'/><joint name='j' type='revolute'>")
     for k, (extra, bag, words) in enumerate(cases):
