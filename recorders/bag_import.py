@@ -1,7 +1,8 @@
 """ROS bags in: a robot's log becomes kpam2 trial files (``kpam2-import``; ``recorders.import_cli``).
 
-A bag (ROS 1 ``.bag``, a ROS 2 bag folder in sqlite3 or mcap storage, or a bare ``.mcap``) is read through
-rosbags' ``AnyReader``, message by message in log order, with the types its own definitions give. The
+A bag (ROS 1 ``.bag``, a ROS 2 bag folder in sqlite3 or mcap storage, or a bare ``.mcap``) is read message by
+message in log order, with the types its own definitions give: ROS 2 through rosbags' ``AnyReader``, ROS 1 a
+chunk at a time (``recorders.bag_ros1``). The
 mapping (``recorders.bag_mapping``) says which topics hold the joints, the wrench, the commands and the
 keypoints; ``recorders.bag_streams`` resamples them onto the agent's ticks (gaps are skipped, not guessed);
 each tick is then what the simulator's trial loop records (``recorders.mcap_recorder``), computed the same
@@ -34,6 +35,7 @@ from kpam2_data.wrench import estimate_wrenches_from_joint_torques
 from recorders.bag_episodes import Episodes, Outcomes
 from recorders.bag_mapping import Mapping
 from recorders.bag_robot import ArmKinematics
+from recorders.bag_ros1 import Ros1Stream
 from recorders.bag_streams import Resampler, StampError
 from recorders.bag_topics import STAMPED6, BagError, joint_state_cdr, stamped6_cdr, stream_readers
 
@@ -377,6 +379,8 @@ def _open(bag: Path):
     if not bag.exists():
         raise BagError(f"{bag}: no such bag")
     try:
+        if bag.is_file() and bag.suffix == ".bag":  # ROS 1: a chunk at a time (rosbags' reader holds every index)
+            return Ros1Stream(bag)
         reader = AnyReader([bag])
         reader.open()
     except Exception as err:  # noqa: BLE001 - rosbags raises its own errors, sqlite3's and OSError
