@@ -52,6 +52,11 @@ def agent_label(trial: dict) -> str:
     options = (trial.get("config") or {}).get("agent_options") or {}
     if options:
         spec += " (" + ", ".join(f"{k}={v}" for k, v in sorted(options.items())) + ")"
+    # The same agent on another virtual sensor (eq. 1 on the joint torques, issue 32) is another row of Table I:
+    # the comparison the paper's joint-torque claim needs, never a mix of the two.
+    sensor = (trial.get("config") or {}).get("sensor") or (trial.get("imported") or {}).get("wrench_source")
+    if sensor == "joint_torque":
+        spec += " [joint_torque]"
     # Corrective data is another pipeline: perturbed execution, or another agent run in shadow.
     if trial.get("perturbed"):
         spec += " [perturbed]"
