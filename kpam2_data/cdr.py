@@ -21,7 +21,6 @@ from kpam2_data.mcap_schema import _f64
 ENCAPSULATION = b"\x00\x01\x00\x00"
 _U32 = struct.Struct("<I")
 _STAMP = struct.Struct("<iI")
-_STRINGS: dict[tuple[str, ...], bytes] = {}  # string sequences as encoded from a 4-aligned start
 
 
 class CdrBuffer:
@@ -50,20 +49,9 @@ class CdrBuffer:
         self.raw += b"\x00"
 
     def strings(self, texts: Sequence[str]) -> None:
-        """A string sequence. Its bytes from a 4-aligned start do not depend on where it starts, and the same
-        names go out every tick (joints, the state's): each sequence is encoded once."""
-        self.align(4)
-        key = tuple(texts)
-        block = _STRINGS.get(key)
-        if block is None:
-            part = CdrBuffer()
-            part.u32(len(key))
-            for text in key:
-                part.string(text)
-            block = bytes(part.raw[len(ENCAPSULATION):])
-            if len(_STRINGS) < 256:
-                _STRINGS[key] = block
-        self.raw += block
+        self.u32(len(texts))
+        for text in texts:
+            self.string(text)
 
     def header(self, ns: int, frame_id: str) -> None:
         """``std_msgs/Header``: stamp (int32 sec, uint32 nanosec) and frame_id."""
