@@ -6,7 +6,17 @@
 
 - for each lag of ``history`` (s): the wrench that long ago (``wrench.fx@-0.1s`` ...) and how far the agent
   keypoint has moved since (``dp.x@-0.1s`` ..., m, nominal axes): a short memory of contact and motion;
+- with ``fine`` (m): each of those displacements again as ``tanh(dp / fine)`` (``fine.dp.x@-0.1s`` ...):
+  the sub-millimetre steps a contact search decides on (a peg dipping 0.1 mm into an opening) are of
+  order one there, where divided by the spread of whole motions (centimetres) they vanish;
 - with ``elapsed``: the time since the closed loop began (``elapsed``, s), the clock a real runner has;
+- with ``contacts``: a memory of touches read off the wrench: whether the tool is in contact now
+  (``contact.on``: the force's norm rose past ``CONTACT_ON`` and has not stayed under ``CONTACT_OFF`` for
+  ``CONTACT_OFF_TIME``),
+  how many contacts have begun (``contact.count``), how long since contact began or ended
+  (``contact.time``, s) and how far the agent keypoint has moved since the current or last contact began
+  (``contact.dp.x`` ..., m, nominal axes). A search that presses, lifts and presses again is a sequence of
+  contacts: their count and the slide since the last one began are what one tick of poses cannot show;
 - with ``phases`` (a vocabulary of the labelling agent's phase names): a learned mode. The action gains
   one dimension per phase (``phase.<name>``: the policy predicts the expert's phase, one-hot), and the
   observation holds the policy's memory of its own predictions: the phase of the previous frame
@@ -33,6 +43,8 @@ import numpy as np
 from kpam2_data.state import WRENCH_NAMES
 
 FEATURES_FILE = "meta/kpam2_features.json"
+CONTACT_ON, CONTACT_OFF = 1.5, 0.6  # N of the virtual sensor's force: a contact begins above, ends below (hysteresis)
+CONTACT_OFF_TIME = 0.1  # s under CONTACT_OFF that ends a contact: a touch bouncing off is one contact
 
 
 @dataclass(frozen=True)
@@ -40,10 +52,14 @@ class FeatureConfig:
     history: tuple[float, ...] = ()  # s back: the wrench then and the agent keypoint's displacement since
     elapsed: bool = False  # the time since t = 0 as a feature
     phases: tuple[str, ...] = ()  # the phase vocabulary of a learned mode (empty: none)
+    contacts: bool = False  # the memory of touches (contact.on, .count, .time, .dp.*)
+    fine: float = 0.0  # m: the lags' displacements also as tanh(dp / fine) (0: not)
 
     def __post_init__(self):
         if any(not np.isfinite(h) or h <= 0 for h in self.history):
             raise ValueError("history lags must be positive seconds")
+        if not np.isfinite(self.fine) or self.fine < 0 or (self.fine > 0 and not self.history):
+            raise ValueError("the fine scale must be a non-negative length, with history lags to apply it to")
 
     def as_dict(self) -> dict:
         return {**asdict(self), "history": list(self.history), "phases": list(self.phases)}
@@ -52,15 +68,20 @@ class FeatureConfig:
     def from_dict(cls, d: dict | None) -> FeatureConfig:
         d = d or {}
         return cls(history=tuple(float(h) for h in d.get("history", ())), elapsed=bool(d.get("elapsed", False)),
-                   phases=tuple(str(p) for p in d.get("phases", ())))
+                   phases=tuple(str(p) for p in d.get("phases", ())), contacts=bool(d.get("contacts", False)),
+                   fine=float(d.get("fine", 0.0)))
 
 
 def env_names(config: FeatureConfig) -> tuple[str, ...]:
     names = list(WRENCH_NAMES)
     for h in config.history:
         names += [f"{n}@-{h:g}s" for n in WRENCH_NAMES] + [f"dp.{a}@-{h:g}s" for a in "xyz"]
+        if config.fine:
+            names += [f"fine.dp.{a}@-{h:g}s" for a in "xyz"]
     if config.elapsed:
         names.append("elapsed")
+    if config.contacts:
+        names += ["contact.on", "contact.count", "contact.time"] + [f"contact.dp.{a}" for a in "xyz"]
     if config.phases:
         names += [f"phase_now.{p}" for p in config.phases] + [f"phase_count.{p}" for p in config.phases]
         names.append("phase_time")
@@ -101,6 +122,21 @@ class FeatureBuilder:
         self.wrenches: list[np.ndarray] = []
         self.phase, self.phase_start, self.last_t = None, 0.0, 0.0
         self.counts = np.zeros(len(self.config.phases), dtype=np.float32)
+        self.in_contact, self.contact_count, self.contact_change, self.below_since = False, 0, 0.0, None
+        self.contact_p0: np.ndarray | None = None
+
+    def _contacts(self, t: float, p: np.ndarray, wrench: np.ndarray) -> np.ndarray:
+        """The memory of touches, this frame's wrench included."""
+        force = float(np.linalg.norm(wrench[:3]))
+        if not self.in_contact and force > CONTACT_ON:
+            self.in_contact, self.contact_change, self.contact_p0 = True, t, p
+            self.contact_count += 1
+        elif self.in_contact:
+            self.below_since = (self.below_since if self.below_since is not None else t) if force < CONTACT_OFF else None
+            if self.below_since is not None and t - self.below_since >= CONTACT_OFF_TIME - 1e-9:
+                self.in_contact, self.contact_change, self.below_since = False, self.below_since, None
+        dp = p - self.contact_p0 if self.contact_p0 is not None else np.zeros(3, dtype=np.float32)
+        return np.concatenate([[float(self.in_contact), self.contact_count, t - self.contact_change], dp])
 
     def _mode(self, t: float, previous: str | None) -> list[np.ndarray]:
         """The memory of the phases up to the previous frame (``previous``: that frame's phase)."""
@@ -127,8 +163,12 @@ class FeatureBuilder:
         for lag in self.lags:
             k = max(0, len(self.positions) - 1 - lag)
             parts += [self.wrenches[k], p - self.positions[k]]
+            if self.config.fine:
+                parts.append(np.tanh((p - self.positions[k]) / self.config.fine))
         if self.config.elapsed:
             parts.append(np.array([t], dtype=np.float32))
+        if self.config.contacts:
+            parts.append(self._contacts(t, p, wrench))
         if self.config.phases:
             parts += self._mode(t, previous_phase)
         return pose, np.concatenate(parts).astype(np.float32)

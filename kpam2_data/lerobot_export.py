@@ -12,7 +12,8 @@ named from the task's spec (``kpam2_data.tasks``):
 - ``observation.state``: the task's oriented keypoints in the nominal frame (position, m, and the first
   two columns of the rotation matrix), ``spec.pose_names`` (peg-hole: ``p_peg_end``, ``p_hole_top``);
 - ``observation.environment_state``: the virtual-sensor wrench at the agent keypoint (N, N m), nominal axes,
-  then the history and clock features of ``--history`` / ``--elapsed`` (``kpam2_data.imitation_features``,
+  then the history, clock and contact features of ``--history`` / ``--elapsed`` / ``--contacts``
+  (``kpam2_data.imitation_features``,
   the same code the learned agent runs; the config is ``meta/kpam2_features.json``);
 - ``action``: ``spec.learned_action_names``: the commanded twist of the agent keypoint (m/s, rad/s), then
   for wrench-action tasks (wiping) the commanded keypoint wrench (N, N m), nominal axes, and for tasks
@@ -329,6 +330,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--history", default="", metavar="S[,S...]",
                    help="add the wrench and the keypoint's displacement this many seconds back, e.g. 0.1,0.3")
     p.add_argument("--elapsed", action="store_true", help="add the time since the closed loop began")
+    p.add_argument("--fine", type=float, default=0.0, metavar="M",
+                   help="also each --history displacement as tanh(dp / M), e.g. 0.0005: sub-millimetre steps of order one")
+    p.add_argument("--contacts", action="store_true",
+                   help="add a memory of touches read off the wrench: in contact, how many, since when, the slide since")
     p.add_argument("--phases", action="store_true",
                    help="a learned mode: the labelling agent's phase as extra action dimensions and the policy's "
                         "memory of its own phases in the observation (kpam2_data.imitation_features)")
@@ -340,18 +345,25 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def parse_features(history: str, elapsed: bool, phases: bool = False, like: str | None = None) -> FeatureConfig:
+def parse_features(history: str, elapsed: bool, phases: bool = False, like: str | None = None,
+                   contacts: bool = False, fine: float = 0.0) -> FeatureConfig:
     if like is not None:
-        if history or elapsed or phases:
-            raise ExportError("--features-like takes the features from that dataset: drop --history, --elapsed, --phases")
+        if history or elapsed or phases or contacts or fine:
+            raise ExportError("--features-like takes the features from that dataset: drop --history, --elapsed, "
+                              "--phases, --contacts, --fine")
         if not (Path(like) / "meta" / "info.json").is_file():
             raise ExportError(f"--features-like {like}: not a LeRobot dataset (no meta/info.json)")
         return read_feature_config(Path(like))
     try:
         lags = tuple(float(h) for h in history.split(",") if h.strip())
-        return FeatureConfig(history=lags, elapsed=elapsed, phases=("*",) if phases else ())
     except ValueError:
         raise ExportError(f"--history '{history}': expected positive seconds, e.g. 0.1,0.3") from None
+    try:
+        return FeatureConfig(history=lags, elapsed=elapsed, phases=("*",) if phases else (), contacts=contacts,
+                             fine=fine)
+    except ValueError as err:
+        flags = f"--history '{history}'" + (f" --fine {fine:g}" if fine else "")
+        raise ExportError(f"{flags}: {err}") from None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -363,7 +375,8 @@ def main(argv: list[str] | None = None) -> int:
             raise ExportError("--fps must be positive")
         if out.exists():
             raise ExportError(f"{out} already exists: choose a new --out (LeRobot never writes into an existing dataset)")
-        feature_config = parse_features(args.history, args.elapsed, args.phases, args.features_like)
+        feature_config = parse_features(args.history, args.elapsed, args.phases, args.features_like, args.contacts,
+                                        args.fine)
         files = trial_files(args.runs)
         summary = export(files, out, args.repo_id, args.fps, progress=not args.quiet, feature_config=feature_config,
                          task=args.task, category=args.category, agent=args.agent, split=args.split,

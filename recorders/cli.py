@@ -62,7 +62,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--perturb", default=None, metavar="on|KEY=VALUE,...",
                    help="corrective data: execute the agent's twist plus a piecewise-constant perturbation, log the "
                         "clean command as the label (recorders.corrective.PerturbConfig: linear_xy, linear_z, "
-                        "angular, hold, duty; 'on' for the defaults)")
+                        "angular, hold, duty, source; 'on' for the defaults; source=shadow: the perturbed holds "
+                        "execute the --shadow agent's command, DAgger's mixture)")
     p.add_argument("--shadow", default=None, metavar="AGENT",
                    help="corrective data: run AGENT (e.g. kpam2) in shadow of --agent on the same observations and "
                         "log its command as the label; it is never executed")
@@ -121,7 +122,7 @@ def trial_slug(config) -> str:
     if config.perturb is not None:
         slug += "-perturbed"
     if config.shadow:
-        slug += f"-shadow-{_slug(config.shadow)}"
+        slug += f"-shadow-{agent_slug(config.shadow)}"
     return slug
 
 
@@ -150,7 +151,7 @@ def build_config(args):
         make_agent(args.agent, options, args.task, args.category)
     except (AgentError, TypeError) as err:
         raise UsageError(str(err)) from None
-    perturb, shadow_options = corrective_options(args)
+    perturb, shadow_options = corrective_options(args, options)
     for name, value, lo in (("--trials", args.trials, 1), ("--workers", args.workers, 1)):
         if value < lo:
             raise UsageError(f"{name} must be at least {lo}")
@@ -179,10 +180,11 @@ def build_config(args):
     return config, instances, errors_mm
 
 
-def corrective_options(args):
+def corrective_options(args, agent_options: dict):
     """``--perturb`` and ``--shadow`` (with its options), checked: ``(PerturbConfig | None, shadow options)``."""
     from policies.agents import AgentError, make_agent
     from recorders.corrective import parse_perturb
+    from recorders.episode import shadow_rate_error
 
     perturb = None
     if args.perturb is not None:
@@ -197,9 +199,14 @@ def corrective_options(args):
         if args.shadow == args.agent:
             raise UsageError("--shadow: the shadow agent is the driving agent itself")
         try:
-            make_agent(args.shadow, options, args.task, args.category)
+            shadow = make_agent(args.shadow, options, args.task, args.category)
         except (AgentError, TypeError) as err:
             raise UsageError(f"--shadow: {err}") from None
+        why = shadow_rate_error(make_agent(args.agent, agent_options, args.task, args.category), shadow)
+        if why:
+            raise UsageError(why)
+    if perturb is not None and perturb.source == "shadow" and not args.shadow:
+        raise UsageError("--perturb source=shadow needs --shadow (the agent whose command the perturbed holds execute)")
     return perturb, options
 
 

@@ -80,6 +80,8 @@ class TrialConfig:
                 d.pop(key)
         if d["sensor"] == "wrist_ft":  # the default, as in every file before the option: not written
             d.pop("sensor")
+        if self.perturb is not None:
+            d["perturb"] = self.perturb.as_metadata()
         d["perception"] = self.perception.as_metadata()
         task_config = self.task_config if self.task_config is not None else make_sim_task(self.task).config
         d.update(asdict(task_config))
@@ -336,7 +338,7 @@ def _agent_tick(ep: Episode, actor, config: TrialConfig, t: float, tare, q_limit
         return obs, None, None, ("sim_fault", "agent returned a non-finite action")
     driving = actor is ep.agent  # not the runner's own release and retreat
     shadow = ep.shadow.act(obs) if ep.shadow is not None and driving else None
-    executed = ep.perturbation(obs.t, out) if ep.perturbation is not None and driving else out
+    executed = ep.perturbation(obs.t, out, shadow) if ep.perturbation is not None and driving else out
     ep.actuation.command(executed, ep.nominal, ep.task.spec)
     evaluation = ep.task.evaluate(scene, ep.setup)
     recorder.agent_tick({
@@ -353,15 +355,24 @@ def _agent_tick(ep: Episode, actor, config: TrialConfig, t: float, tare, q_limit
 
 def make_shadow(config: TrialConfig, driver):
     """The shadow agent (``config.shadow``), ticking at the driver's rate: it sees the observations the
-    driver sees, when the driver sees them."""
+    driver sees, when the driver sees them. A shadow whose rate is its own (a learned agent's, its dataset's
+    fps) must tick at the driver's: ``shadow_rate_error`` says so before a trial runs."""
     if not config.shadow:
         return None
     options = dict(config.shadow_options)
     probe = make_agent(config.shadow, options, config.task, config.category)
-    if "rate_hz" in probe.config_dict() and "rate_hz" not in options:
+    if hasattr(probe.config, "rate_hz") and "rate_hz" not in options:
         options["rate_hz"] = float(driver.rate_hz)
         return make_agent(config.shadow, options, config.task, config.category)
     return probe
+
+
+def shadow_rate_error(driver, shadow) -> str | None:
+    """Why ``shadow`` cannot run in shadow of ``driver`` (None: it can): it ticks at a rate of its own."""
+    if hasattr(shadow.config, "rate_hz") or abs(float(shadow.rate_hz) - float(driver.rate_hz)) < 1e-9:
+        return None
+    return (f"--shadow ticks at {shadow.rate_hz:g} Hz (its own rate), the driving agent at {driver.rate_hz:g} Hz: "
+            f"set --agent-option rate_hz={shadow.rate_hz:g}")
 
 
 def _pick_samples(ep: Episode, t_end: float) -> tuple[np.ndarray, list] | None:

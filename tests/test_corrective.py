@@ -5,7 +5,7 @@ datasets, ACT training, and the learned agent in a closed-loop trial.
 - a shadow expert (``--shadow kpam2``) labels a learned agent's trial with what kpam2 commands on the same
   observations, and ``kpam2-export --labeler kpam2`` aggregates those trials with the expert's own;
 - the observation the learned agent builds at run time is the exported frame of that trial, bit for bit,
-  history, clock and learned mode included.
+  history (fine scale too), clock, contact memory and learned mode included.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from recorders.cli import main as record_main
 offline_quiet_lerobot()
 pytestmark = pytest.mark.slow
 FPS = 50
-FEATURES = ["--history", "0.1,0.3", "--elapsed", "--phases"]
+FEATURES = ["--history", "0.1,0.3", "--elapsed", "--phases", "--contacts", "--fine", "0.0005"]
 
 
 def _record(out: Path, *args: str) -> Path:
@@ -138,6 +138,27 @@ def test_shadow_expert_labels_a_learned_trial_and_the_runtime_observation_is_the
     stock_lerobot_train("local/agg", root, tmp_path / "stock")  # the aggregated dataset trains with stock LeRobot
 
 
+def test_mixed_rollouts_execute_the_learner_in_some_holds_and_log_the_experts_label(policy, tmp_path, capsys):
+    assert record_main(["--agent", "kpam2", "--shadow", f"lerobot:{policy}", "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err.strip()  # a learned shadow ticks at its dataset's rate, so must the driver
+    assert f"the driving agent at 100 Hz: set --agent-option rate_hz={FPS}" in err and "\n" not in err
+    args = ["--agent", "kpam2", "--agent-option", f"rate_hz={FPS}", "--shadow", f"lerobot:{policy}", "--seed", "4",
+            "--time-limit", "2", "--perturb", "source=shadow,duty=0.5,hold=0.2"]
+    a, b = _record(tmp_path / "a", *args), _record(tmp_path / "b", *args)
+    assert "-perturbed-shadow-lerobot-act-last-" in a.name and filecmp.cmp(a, b, shallow=False)
+    topics = ("/action/keypoint_twist", "/action/executed_twist", "/shadow/keypoint_twist")
+    _, t, v, _ = load_vectors(a, topics)
+    label, executed, learner = (v[k] for k in topics)
+    ran_learner = np.all(np.isclose(executed, learner, atol=1e-12), axis=1)
+    ran_expert = np.all(np.isclose(executed, label, atol=1e-12), axis=1)
+    assert np.all(ran_learner | ran_expert) and 0.1 < ran_learner.mean() < 0.9
+    holds = np.floor(t / 0.2 + 1e-6).astype(int)
+    for h in np.unique(holds):  # whole holds: the learner's or the expert's
+        assert ran_learner[holds == h].all() or ran_expert[holds == h].all()
+    ours, logged = _relabel(a, "/action/keypoint_twist", {"rate_hz": float(FPS)})
+    assert np.allclose(ours, logged, atol=1e-9)  # the label is kpam2's own command on what it saw
+
+
 @pytest.mark.parametrize("args, message", [
     (["--perturb", "linear_xy=fast"], "--perturb linear_xy: 'fast' is not a number"),
     (["--perturb", "speed=1"], "expected KEY=VALUE with KEY one of"),
@@ -145,6 +166,8 @@ def test_shadow_expert_labels_a_learned_trial_and_the_runtime_observation_is_the
     (["--shadow", "nobody"], "--shadow: unknown agent 'nobody'"),
     (["--shadow-option", "tilt_deg=5"], "--shadow-option needs --shadow"),
     (["--shadow", "kpam2"], "the shadow agent is the driving agent itself"),
+    (["--perturb", "source=learner"], "--perturb source: 'learner' is not one of noise, shadow"),
+    (["--perturb", "source=shadow"], "--perturb source=shadow needs --shadow"),
 ])
 def test_bad_corrective_options_are_one_line(args, message, tmp_path, capsys):
     assert record_main(["--agent", "kpam2", "--out", str(tmp_path / "x"), *args]) == 2
@@ -156,10 +179,53 @@ def test_bad_export_features_are_one_line(expert, tmp_path, capsys):
     assert export_main([str(expert), "--out", str(tmp_path / "d"), "--repo-id", "local/d", "--history", "0.1,-2"]) == 2
     err = capsys.readouterr().err.strip()
     assert "--history '0.1,-2'" in err and "\n" not in err and not (tmp_path / "d").exists()
+    assert export_main([str(expert), "--out", str(tmp_path / "d"), "--repo-id", "local/d", "--fine", "-1",
+                        "--history", "0.1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--fine -1: the fine scale must be" in err and "\n" not in err and not (tmp_path / "d").exists()
     assert export_main([str(expert), "--out", str(tmp_path / "d"), "--repo-id", "local/d", "--features-like",
                         str(expert)]) == 2
     err = capsys.readouterr().err.strip()
     assert "not a LeRobot dataset" in err and "\n" not in err and not (tmp_path / "d").exists()
+
+
+def test_the_contact_memory_counts_touches_and_a_bounce_is_one():
+    from kpam2_data.imitation_features import FeatureBuilder, FeatureConfig, env_names
+
+    config = FeatureConfig(contacts=True)
+    names = env_names(config)
+    builder = FeatureBuilder(config, 50.0)
+    force = [0.2] * 5 + [3.0] * 10 + [0.1] * 2 + [3.0] * 10 + [0.1] * 10 + [2.0] * 3  # touch, bounce, lift, touch
+    rows = []
+    for k, f in enumerate(force):
+        pose = np.zeros(9, dtype=np.float32)
+        pose[0] = 0.001 * k  # the keypoint slides 1 mm per frame along x
+        rows.append(builder.step(k / 50.0, pose, np.array([0, 0, f, 0, 0, 0], dtype=np.float32))[1])
+    mem = {n: np.array([r[names.index(n)] for r in rows]) for n in ("contact.on", "contact.count", "contact.time",
+                                                                    "contact.dp.x")}
+    assert mem["contact.count"].tolist() == [0] * 5 + [1] * 32 + [2] * 3  # the 2-frame bounce (40 ms) is no new contact
+    assert mem["contact.on"].tolist() == [0] * 5 + [1] * 27 + [0] * 5 + [1] * 3  # off 0.1 s after it fell
+    assert np.allclose(mem["contact.time"][[4, 5, 20, 27, 32, 36, 37]], [0.08, 0.0, 0.3, 0.44, 0.1, 0.18, 0.0], atol=1e-6)
+    assert np.allclose(mem["contact.dp.x"][[4, 5, 30, 37, 39]], [0.0, 0.0, 0.025, 0.0, 0.002], atol=1e-6)
+    assert FeatureConfig.from_dict(config.as_dict()) == config
+
+
+def test_fine_displacements_are_the_lags_displacements_squashed_at_their_scale():
+    from kpam2_data.imitation_features import FeatureBuilder, FeatureConfig, env_names
+
+    config = FeatureConfig(history=(0.1,), fine=0.0005)
+    names = env_names(config)
+    builder = FeatureBuilder(config, 50.0)
+    for k in range(10):
+        pose = np.zeros(9, dtype=np.float32)
+        pose[2] = -0.0001 * k  # sinking 0.1 mm per frame
+        env = builder.step(k / 50.0, pose, np.zeros(6, dtype=np.float32))[1]
+    dz = env[names.index("dp.z@-0.1s")]
+    assert np.isclose(dz, -0.0005, atol=1e-7)  # 5 frames back
+    assert np.isclose(env[names.index("fine.dp.z@-0.1s")], np.tanh(dz / 0.0005), atol=1e-6)
+    assert FeatureConfig.from_dict(config.as_dict()) == config
+    with pytest.raises(ValueError, match="fine scale"):
+        FeatureConfig(fine=0.001)  # no lags to apply it to
 
 
 def test_transition_weights_mark_the_frames_around_each_change_of_the_labelled_phase():
