@@ -6,6 +6,7 @@
   (``policies.controller.KeypointImpedance``) turns the twist and wrench into joint torques, which the
   arm applies as they are.
 Both read the encoders as the 1 kHz loop of a real arm does (``Sensors``), never the simulator's state.
+The kind is the task's, unless the agent declares its own (``AgentBase.actuation``).
 """
 
 from __future__ import annotations
@@ -72,8 +73,9 @@ class TorqueActuation:
         self._control()
 
 
-def make_actuation(spec: TaskSpec, scene, controller: JointSpaceController, sensors: Sensors, relinearize_every: int,
+def make_actuation(kind: str, scene, controller: JointSpaceController, sensors: Sensors, relinearize_every: int,
                    q_start: np.ndarray):
-    if spec.action == "wrench_twist":
+    """The actuation of action kind ``kind`` (``TaskSpec.action``, or the agent's own ``actuation``)."""
+    if kind == "wrench_twist":
         return TorqueActuation(scene, controller, sensors, q_start)
     return VelocityActuation(scene, controller, sensors, relinearize_every)

@@ -194,8 +194,8 @@ def set_up(config: TrialConfig, instances: list[Instance], rng: np.random.Genera
     if isinstance(started, StartFailure):
         return NotStarted(task, setup, agent, started)
     sensors = Sensors(started.scene, config.sensor_noise, rng)
-    actuation = make_actuation(task.spec, started.scene, started.controller, sensors, config.relinearize_every,
-                               setup.q_start)
+    actuation = make_actuation(agent.actuation or task.spec.action, started.scene, started.controller, sensors,
+                               config.relinearize_every, setup.q_start)
     nominal = NominalFrame.for_task(setup.targets_perceived[task.spec.target_keypoints[0]], task.spec.nominal)
     targets = {n: nominal.keypoint_to_nominal(kp) for n, kp in setup.targets_perceived.items()}
     return Episode(task, setup, agent, started.controller, started.scene, actuation, sensors, nominal, targets,

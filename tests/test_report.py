@@ -510,6 +510,18 @@ def test_wiping_report_reads_the_truth_while_wiping(wiping_trials, tmp_path):
         label = next(f"{lo:g}-{hi:g}" for lo, hi in ((0, 3), (3, 6), (6, 10)) if tilt <= hi)
         assert any(row[3] == label for row in tilts), (tilt, tilts)
     assert sum(int(row[4].split("/")[1].split()[0]) for row in tilts) == 2
+    # and by the plan's vertical error, here from the file's /tf_static (the table reads the metadata)
+    gaps = _table_rows(contact, "Failure rate by the vertical detection error (board height and grasp, mm above the "
+                                "true board where a plan on the perceived surface puts the felt)")
+    for f in files.values():
+        a = load_trial(f)
+        edge, seen = a.static("world", "p_board_edge"), a.static("world", "p_board_edge_perceived")
+        grasp, grasp_seen = a.static("panda_hand", "p_center"), a.static("panda_hand", "p_center_perceived")
+        gap = 1000 * (edge[:3, 2] @ (seen[:3, 3] - edge[:3, 3]) + grasp_seen[:3, 2] @ (grasp[:3, 3] - grasp_seen[:3, 3]))
+        edges = (-np.inf, -6, -3, 0, 3, 6, np.inf)
+        label = next(f"{lo:g} to {hi:g}" for lo, hi in zip(edges[:-1], edges[1:]) if gap <= hi)
+        assert any(row[3] == label for row in gaps), (gap, gaps)
+    assert sum(int(row[4].split("/")[1].split()[0]) for row in gaps) == 2
 
 
 @pytest.mark.slow

@@ -80,8 +80,8 @@ def test_the_judge_agrees_with_the_logged_geometry_and_the_virtual_sensor(kpam2_
 
 @pytest.mark.slow
 def test_a_hovering_eraser_never_pressed_and_one_off_the_edge_is_off_edge(tmp_path):
-    hover = _record(tmp_path / "hover", "--agent", "open_loop", "--agent-option", "press_depth=-0.015", "--seed", "2",
-                    "--time-limit", "12")
+    hover = _record(tmp_path / "hover", "--agent", "open_loop", "--agent-option", "soft_press=true", "--agent-option",
+                    "press_depth=-0.015", "--seed", "2", "--time-limit", "12")
     out = read_trial_info(hover).outcome
     assert out["reason"] == "lost_contact" and "never pressed" in out["detail"], out
     assert load_trial(hover).truth_of("normal_force").max() < 0.5
@@ -92,6 +92,23 @@ def test_a_hovering_eraser_never_pressed_and_one_off_the_edge_is_off_edge(tmp_pa
     a = load_trial(outside)
     wiping = a.truth_of("wiping") > 0.5
     assert a.truth_of("front_edge_offset")[wiping][-1] < -0.02  # outside the board, past the tolerance
+
+
+@pytest.mark.slow
+def test_open_loop_wiping_runs_its_plan_on_the_perceived_surface_with_no_press(tmp_path):
+    """The paper's baseline: p_front planned onto the perceived edge and surface, replayed on the joint servo.
+    Where the detection puts the board too high the eraser never presses (seed 5's first draw)."""
+    path = _record(tmp_path / "ol", "--agent", "open_loop", "--seed", "5", "--time-limit", "12")
+    info = read_trial_info(path)
+    assert info.trial["agent_config"]["soft_press"] is False
+    assert info.outcome["reason"] == "lost_contact", info.outcome
+    a = load_trial(path)
+    wipe_start = next(t for t, phase, _ in a.phases if phase == "wipe")
+    wiping = a.t >= wipe_start
+    height = a.state[:, a.state_names.index("p_center.z")] - a.state[:, a.state_names.index("p_board_edge.z")]
+    assert np.all(np.abs(height[wiping]) < 0.001)  # on the perceived surface: no press planned below it
+    assert a.truth_of("normal_force")[wiping].max() < 5.0  # the true board lies lower: it never pressed
+    assert a.wrench_cmd is not None and not np.any(a.wrench_cmd)  # no force commanded, none fed back
 
 
 @pytest.mark.slow

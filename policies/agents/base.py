@@ -9,7 +9,8 @@ trained on.
 An agent's abilities beyond the interface are declared, not probed: ``AgentBase`` holds every one with its
 default (nothing needed, nothing fitted), and the trial loop reads them as attributes. Agents with prior
 knowledge or perception of their own (the 6-DoF-pose baselines ``pose_icp``) override ``for_category``,
-``needs_cloud`` / ``needs_table_cloud`` with ``perceive_table``, and ``fitted_frames``.
+``needs_cloud`` / ``needs_table_cloud`` with ``perceive_table``, and ``fitted_frames``; an agent without
+force control on a force task (open-loop wiping) sets ``actuation``.
 """
 
 from __future__ import annotations
@@ -48,6 +49,9 @@ class AgentBase:
     needs_cloud: bool = False
     #: before the pick, ``perceive_table`` is given the camera's capture of the table and the detections
     needs_table_cloud: bool = False
+    #: the interface its actions go to: None, the task's (``TaskSpec.action``); ``"twist"``, the joint servo
+    #: of eq. (2) even where the task's own is the torque interface (an agent with no force control)
+    actuation: str | None = None
 
     def __init__(self, config):
         self.config = config

@@ -37,7 +37,11 @@ def _make(config: OpenLoopConfig, spec: str) -> OpenLoopAgent:
 @dataclass(frozen=True)
 class OpenLoopWipingConfig:
     rate_hz: float = 100.0
-    press_depth: float = 0.0125  # m below the perceived edge's height: 10 N at the impedance's 800 N/m, on a level board
+    # The paper's baseline: the plan on the perceived surface, run by the stiff joint servo. ``soft_press``:
+    # the plan press_depth below it on the keypoint impedance instead, a press that forgives a vertical error
+    # (the baseline before the paper's was followed: it fails far fewer trials than the paper's).
+    soft_press: bool = False
+    press_depth: float = 0.0125  # m below the perceived edge's height with soft_press: 10 N at the impedance's 800 N/m
     descend_time: float = 4.0  # s from the start pose to the pressing height, and level
     hold_time: float = 0.5  # s before the strokes
     stroke_length: float = 0.15  # m, as the kpam2 wiping agent
@@ -46,20 +50,27 @@ class OpenLoopWipingConfig:
 
 
 class OpenLoopWipingAgent(AgentBase):
-    """The open-loop wiping baseline of paper Sec. V-C: it replays a ``p_center`` trajectory planned once,
-    at the start, and never looks at the sensors again. The plan uses the board's keypoint as kPAM (1.0)
-    does, as a point with a heading: strokes along the perceived edge's heading, ``press_depth`` below its
-    height, the felt level (nominal z is up). Its twist is the plan's derivative, fed forward, so the
-    impedance's reference runs the plan exactly; it commands no wrench (pure impedance)."""
+    """The open-loop wiping baseline of paper Sec. V-C: it replays a ``p_front`` trajectory planned once,
+    at the start, and never looks at the sensors again: down onto the perceived edge and surface, level,
+    then strokes along the perceived edge's heading. The plan uses the board's keypoint as kPAM (1.0) does,
+    as a point with a heading. Its twist is the plan's derivative, fed to the joint servo (eq. 2, as the
+    peg-hole agents): no force feedback and no press, so "if the perception is off vertically, the eraser
+    either does not touch the board or pushes into it" (the paper). With ``soft_press`` the plan is
+    ``press_depth`` lower and runs on the task's keypoint impedance (pure impedance, no wrench commanded)."""
 
     name = "open_loop"
+
+    def __init__(self, config: OpenLoopWipingConfig):
+        super().__init__(config)
+        self.actuation = None if config.soft_press else "twist"
 
     def reset(self, obs: KeypointObservation) -> None:
         c = self.config
         center = obs["p_center"]
         edge = obs["p_board_edge"].position
         offset = center.position - obs["p_front"].position  # p_front on the edge: p_center this far inside
-        target = np.array([center.position[0], edge[1] + offset[1], edge[2] - c.press_depth])
+        depth = c.press_depth if c.soft_press else 0.0
+        target = np.array([center.position[0], edge[1] + offset[1], edge[2] - depth])  # level: p_front as high as p_center
         self.v_descend = (target - center.position) / c.descend_time
         # Level: the felt's z up, its x kept on the heading it has (no rotation about the vertical).
         self.w_descend = se3.so3_log(self._level(center.rotation) @ center.rotation.T) / c.descend_time

@@ -19,6 +19,8 @@ from reports.tasks import Curve, ReportTask, Solids, register_report_task
 
 #: board tilt bins (deg) of the failure-by-tilt table: level-ish, moderate, steep within the 10-degree range.
 TILT_BINS_DEG = (0.0, 3.0, 6.0, 10.0)
+#: bins (mm) of the plan's vertical error: into the true board (-) or above it (+), a few millimetres apart.
+GAP_BINS_MM = (-np.inf, -6.0, -3.0, 0.0, 3.0, 6.0, np.inf)
 BOARD_COLOR = (240, 240, 235)
 ERASER_COLOR = (60, 60, 70)
 INK_COLOR = (30, 60, 200)
@@ -47,6 +49,30 @@ def _geometry(trial: TrialArrays) -> tuple[dict, dict]:
     if not isinstance(eraser, dict) or not isinstance(board, dict):
         raise TrialFileError(f"{trial.info.path}: trial metadata lacks the wiping geometry ('instance', 'board')")
     return eraser, board
+
+
+def _pose_columns(done: pd.DataFrame, key: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """(N, 3) positions and (N, 3, 3) rotations of the flattened metadata pose ``key`` (quaternion x, y, z, w)."""
+    cols = [f"{key}.position.{i}" for i in range(3)] + [f"{key}.quaternion_xyzw.{i}" for i in range(4)]
+    if any(c not in done for c in cols):
+        return None
+    values = np.column_stack([number(done, c).to_numpy() for c in cols])
+    rotations = np.array([se3.quat_to_rot(q) if np.all(np.isfinite(q)) else np.full((3, 3), np.nan) for q in values[:, 3:]])
+    return values[:, :3], rotations
+
+
+def vertical_error_mm(done: pd.DataFrame) -> pd.Series | None:
+    """Per trial (mm), how far above the true board (negative: into it) a plan that sets the perceived
+    ``p_center`` on the perceived surface puts the true one: the perceived edge's height over the true
+    board plane, plus the grasp's error along the felt's normal (trial metadata ``board_pose``,
+    ``grasp_pose`` and their ``_perceived``). What an open-loop plan is left with; kpam2 presses it away."""
+    poses = [_pose_columns(done, k) for k in ("board_pose", "board_pose_perceived", "grasp_pose", "grasp_pose_perceived")]
+    if any(p is None for p in poses):
+        return None
+    (p_edge, R_edge), (p_edge_seen, _), (p_grasp, _), (p_grasp_seen, R_grasp_seen) = poses
+    board = np.einsum("ni,ni->n", R_edge[:, :, 2], p_edge_seen - p_edge)
+    tool = np.einsum("ni,ni->n", R_grasp_seen[:, :, 2], p_grasp - p_grasp_seen)
+    return pd.Series(1000.0 * (board + tool), index=done.index)
 
 
 def _lacks(trial: TrialArrays, err: Exception) -> TrialFileError:
@@ -85,6 +111,15 @@ def _ink(cells: np.ndarray, erased: np.ndarray, cell: float) -> Solids:
 def _boxes(boxes: list[tuple[np.ndarray, np.ndarray]], color) -> Solids:
     return Solids("box", np.array([size for size, _ in boxes]), np.array([T for _, T in boxes]),
                   np.array([color] * len(boxes)))
+
+
+def _binned(done: pd.DataFrame, values: pd.Series, edges, labels: list[str], column: str) -> pd.DataFrame:
+    """Failure rates per group and bin of ``values``, the bins in their order (not their labels')."""
+    bins = pd.cut(values, edges, labels=labels, include_lowest=True).astype(str)
+    rates = failure_rates(done.assign(**{column: bins}), [*GROUP, column])
+    order = rates[column].map({label: i for i, label in enumerate(labels)}).fillna(len(labels))
+    rates = rates.assign(_order=order).sort_values([*GROUP, "_order"], kind="stable")
+    return rates[[*GROUP, column, "#failure/#trial (rate)", "95% interval"]].reset_index(drop=True)
 
 
 @register_report_task("wiping")
@@ -163,14 +198,20 @@ class WipingReport(ReportTask):
                 "successes": len(done), "duration s (median)": stat(done, np.median)}
 
     def extra_tables(self, done: pd.DataFrame) -> list[tuple[str, pd.DataFrame]]:
-        """Failure rate by the board's true tilt: where a plan without force feedback is expected to fail."""
-        if "board_tilt_deg" not in done or done["board_tilt_deg"].isna().all():
-            return []
-        labels = [f"{lo:g}-{hi:g}" for lo, hi in zip(TILT_BINS_DEG[:-1], TILT_BINS_DEG[1:])]
-        bins = pd.cut(number(done, "board_tilt_deg"), TILT_BINS_DEG, labels=labels, include_lowest=True).astype(str)
-        rates = failure_rates(done.assign(**{"board tilt (deg)": bins}), [*GROUP, "board tilt (deg)"])
-        return [("Failure rate by board tilt", rates[[*GROUP, "board tilt (deg)", "#failure/#trial (rate)",
-                                                      "95% interval"]])]
+        """Failure rate by the board's true tilt and by the plan's vertical error: where a plan without force
+        feedback is expected to fail (the paper: above the board it never touches, below it pushes in)."""
+        tables = []
+        if "board_tilt_deg" in done and not done["board_tilt_deg"].isna().all():
+            labels = [f"{lo:g}-{hi:g}" for lo, hi in zip(TILT_BINS_DEG[:-1], TILT_BINS_DEG[1:])]
+            tables.append(("Failure rate by board tilt",
+                           _binned(done, number(done, "board_tilt_deg"), TILT_BINS_DEG, labels, "board tilt (deg)")))
+        gap = vertical_error_mm(done)
+        if gap is not None and gap.notna().any():
+            labels = [f"{lo:g} to {hi:g}" for lo, hi in zip(GAP_BINS_MM[:-1], GAP_BINS_MM[1:])]
+            tables.append(("Failure rate by the vertical detection error (board height and grasp, mm above the "
+                           "true board where a plan on the perceived surface puts the felt)",
+                           _binned(done, gap, GAP_BINS_MM, labels, "vertical error (mm)")))
+        return tables
 
     def failure_text(self) -> str:
         return (f"Least normal force: the lowest {FORCE_WINDOW_S * 1000:g} ms moving mean of the felt's true normal "
