@@ -25,7 +25,7 @@ def _median(values: pd.Series) -> str:
     return f"{np.median(values):.1f}" if len(values) else "-"
 
 
-def _row(group: pd.DataFrame) -> dict:
+def draw_row(group: pd.DataFrame) -> dict:
     ok = group[group["success"] == True]  # noqa: E712 - True/False objects
     peak = number(ok, "metrics.peak_contact_force_n")
     offline = number(group, OFFLINE).dropna()
@@ -35,17 +35,24 @@ def _row(group: pd.DataFrame) -> dict:
             "offline action error (mm/s, median)": f"{offline.iloc[0]:.1f}" if len(offline) else "-"}
 
 
-def _pairs(done: pd.DataFrame):
-    """(task, category, learned agent, its trials, the expert's trials) on the draws both ran."""
+def paired_draws(done: pd.DataFrame, others: pd.DataFrame, base_of):
+    """(task, category, agent, its trials, the base agent's trials) on the draws both ran, for each agent of
+    ``others``; ``base_of(agent)`` names the agent it is set beside."""
     if "agent_spec" not in done or not all(c in done for c in DRAW):
         return
-    learned = done[done["agent_spec"].astype(str).str.startswith("lerobot:")]
-    expert = done[done["agent"] == EXPERT]
-    for (task, category, agent), mine in learned.groupby(["task", "category", "agent"], sort=True):
-        theirs = expert[(expert["task"] == task) & (expert["category"] == category)]
-        common = mine[DRAW].merge(theirs[DRAW]).drop_duplicates()
+    for (task, category, agent), mine in others.groupby(["task", "category", "agent"], sort=True):
+        base = done[(done["agent"] == base_of(agent)) & (done["task"] == task) & (done["category"] == category)]
+        common = mine[DRAW].merge(base[DRAW]).drop_duplicates()
         if len(common):
-            yield task, category, agent, mine.merge(common), theirs.merge(common)
+            yield task, category, agent, mine.merge(common), base.merge(common)
+
+
+def _pairs(done: pd.DataFrame):
+    """(task, category, learned agent, its trials, the expert's trials) on the draws both ran."""
+    if "agent_spec" not in done:
+        return
+    learned = done[done["agent_spec"].astype(str).str.startswith("lerobot:")]
+    yield from paired_draws(done, learned, lambda agent: EXPERT)
 
 
 def learned_vs_expert(df: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame] | None:
@@ -54,7 +61,7 @@ def learned_vs_expert(df: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame] | N
     rows, per_instance = [], []
     for task, category, agent, mine, theirs in _pairs(finished(df)):
         for name, group in ((agent, mine), (EXPERT, theirs)):
-            rows.append({"task": task, "category": category, "learned agent": agent, "agent": name, **_row(group)})
+            rows.append({"task": task, "category": category, "learned agent": agent, "agent": name, **draw_row(group)})
             for inst, g in group.groupby("instance.instance_id", sort=True):
                 per_instance.append({"task": task, "category": category, "instance": inst, "learned agent": agent,
                                      "agent": EXPERT if name == EXPERT else "learned",

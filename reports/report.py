@@ -18,6 +18,7 @@ from kpam2_data.tasks import LEGACY_TASK
 from reports import plots, summary
 from reports.collect import Unreadable, find_trial_files, read_infos
 from reports.learned import learned_vs_expert
+from reports.sensing import wrist_vs_joint_torque
 from reports.metrics import metrics_for
 from reports.render import Section, write_html, write_markdown
 from reports.tasks import ReportTask, report_task_or_generic
@@ -119,6 +120,11 @@ def report_sections(df: pd.DataFrame, infos: list[TrialInfo], unreadable: list[U
             "teacher-forced on held-out expert episodes (kpam2-train --eval): small there and large failures "
             "here means a policy that fits and drifts.",
             tables=[("", learned[0]), ("Per instance", learned[1])]))
+    sensing = wrist_vs_joint_torque(df)
+    if sensing is not None:
+        sections.append(Section("Wrist F/T vs joint-torque sensing", "The same agent on the virtual sensor from eq. (1) "
+                                "(the external joint torques) and from the wrist F/T, on the same draws.",
+                                tables=[("", sensing)]))
     sections.append(failures_section(df))
     sections.extend(contact_sections(df, infos, metrics))
     sections.append(problems_section(df, unreadable))

@@ -547,3 +547,22 @@ def test_the_recorders_metrics_are_the_decoded_ones_and_a_fresh_report_decodes_n
     assert result.trials == 3 and result.metrics_computed == 0 and not list(root.glob("*.metrics.json"))
     df = pd.read_csv(tmp_path / "report" / "trials.csv")
     assert not [c for c in df.columns if c.startswith("outcome.metrics")]
+
+
+@pytest.mark.slow
+def test_wrist_and_joint_torque_sensing_stand_side_by_side_on_the_same_draws(tmp_path):
+    root = tmp_path / "runs"
+    common = ["--category", "lego", "--agent", "kpam2", "--seed", "3", "--time-limit", "2", "--quiet", "--no-table"]
+    assert record_main([*common, "--trials", "2", "--out", str(root / "wrist")]) == 0
+    out = tmp_path / "report"
+    assert report_main([str(root), "--out", str(out), "--quiet"]) == 0
+    assert "Wrist F/T vs joint-torque sensing" not in (out / "report.md").read_text()  # no pair: no section
+    assert record_main([*common, "--trials", "1", "--sensor", "joint_torque", "--out", str(root / "eq1")]) == 0
+    shutil.rmtree(out)
+    assert report_main([str(root), "--out", str(out), "--quiet"]) == 0
+    table = [line for line in _section((out / "report.md").read_text(), "Wrist F/T vs joint-torque sensing").splitlines()
+             if line.startswith("|")][2:]
+    rows = [[c.strip() for c in line.strip("|").split("|")] for line in table]
+    # one draw in common (seed 3, index 0): both rows count just it, the wrist trial of index 1 is left out
+    assert [r[:5] for r in rows] == [["peg_hole", "lego", "kpam2", "joint torques, eq. (1)", "1/1 (100%)"],
+                                     ["peg_hole", "lego", "kpam2", "wrist F/T", "1/1 (100%)"]]
