@@ -42,3 +42,15 @@ def failure_rates(df: pd.DataFrame, by: list[str]) -> pd.DataFrame:
                      "95% interval": f"{lo:.0%} - {hi:.0%}"})
     return pd.DataFrame(rows, columns=[*by, "failures", "trials", "failure_rate", "wilson_low", "wilson_high",
                                        "#failure/#trial (rate)", "95% interval"])
+
+
+def binned_rates(df: pd.DataFrame, values: pd.Series, edges, labels: list[str], column: str,
+                 by: list[str]) -> pd.DataFrame:
+    """Failure rates per group of ``by`` and bin of ``values`` (``edges``, named ``labels``, in ``column``),
+    the bins in their order, not their labels'; a trial without a value is left out."""
+    keep = values.notna()
+    bins = pd.cut(values[keep], edges, labels=labels, include_lowest=True).astype(str)
+    rates = failure_rates(df[keep].assign(**{column: bins}), [*by, column])
+    order = rates[column].map({label: i for i, label in enumerate(labels)}).fillna(len(labels))
+    rates = rates.assign(_order=order).sort_values([*by, "_order"], kind="stable")
+    return rates[[*by, column, "#failure/#trial (rate)", "95% interval"]].reset_index(drop=True)

@@ -566,3 +566,29 @@ def test_wrist_and_joint_torque_sensing_stand_side_by_side_on_the_same_draws(tmp
     # one draw in common (seed 3, index 0): both rows count just it, the wrist trial of index 1 is left out
     assert [r[:5] for r in rows] == [["peg_hole", "lego", "kpam2", "joint torques, eq. (1)", "1/1 (100%)"],
                                      ["peg_hole", "lego", "kpam2", "wrist F/T", "1/1 (100%)"]]
+
+
+@pytest.mark.slow
+def test_usb_failures_are_binned_by_the_hole_error_along_the_ports_short_side(tmp_path):
+    from kpam2_data.trial_arrays import load_trial
+
+    root = tmp_path / "runs"
+    common = ["--category", "usb", "--agent", "kpam2", "--seed", "4", "--time-limit", "1", "--quiet", "--no-table"]
+    assert record_main([*common, "--trials", "3", "--out", str(root / "one")]) == 0
+    assert record_main([*common, "--trials", "2", "--two-step", "--out", str(root / "two")]) == 0
+    out = tmp_path / "report"
+    assert report_main([str(root), "--out", str(out), "--quiet"]) == 0
+    rows = _table_rows(_section((out / "report.md").read_text(), "Contact and insertion"),
+                       "Failure rate by the hole detection's error along a rectangular opening's short side")
+    expected = {}
+    for f in sorted(root.rglob("*.mcap")):  # from the file's /tf_static and the instance's size, not the metadata poses
+        a = load_trial(f)
+        hole, seen = a.static("world", "p_hole_top"), a.static("world", "p_hole_top_perceived")
+        inst = a.info.trial["instance"]
+        axis = hole[:3, 1] if inst["hole_y"] <= inst["hole_x"] else hole[:3, 0]
+        error = abs(axis @ (seen[:3, 3] - hole[:3, 3])) * 1000
+        assert error <= a.info.trial["config"]["perception"]["effective_error"] * 1000 + 1e-6
+        key = (f"{a.info.trial['config']['perception']['effective_error'] * 1000:g}", f"{int(error)}-{int(error) + 1}")
+        expected[key] = expected.get(key, 0) + 1
+    got = {(r[3], r[4]): int(r[5].split("/")[1].split()[0]) for r in rows}
+    assert got == expected and sum(got.values()) == 5

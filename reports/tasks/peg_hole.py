@@ -10,7 +10,8 @@ from kpam2_data.fixture import hole_fixture_boxes, peg_solid
 from kpam2_data.mcap_format import TrialFileError
 from kpam2_data.trial_arrays import TrialArrays
 from kpam2_data.trial_metrics import CONTACT_FORCE_N, SURFACE_BAND_M
-from reports.columns import number, per_group, present, stat
+from reports.columns import GROUP, number, per_group, pose_columns, present, stat
+from reports.rates import binned_rates
 from reports.tasks import CURVE_SAMPLE, Curve, ReportTask, Solids, contact_columns, fitted_frames, register_report_task
 
 PEG_COLOR = (50, 100, 230)
@@ -18,6 +19,23 @@ FIXTURE_COLOR = (205, 75, 75)
 PEG_PATH = "world/robot/panda_hand/p_peg_end/peg"
 FIXTURE_PATH = "world/p_hole_top/fixture"
 TEMPLATE_COLOR = (150, 150, 150)  # the 6-DoF-pose baseline's template, where its fit put it
+#: bins (mm) of the hole detection's error along a rectangular opening's short side (the paper: about 3 mm
+#: along a USB port's short side and a one-step detection fails).
+SHORT_SIDE_BINS_MM = (0.0, 1.0, 2.0, 3.0, 4.0, 5.0, np.inf)
+
+
+def short_side_error_mm(done: pd.DataFrame) -> pd.Series | None:
+    """Per trial of a rectangular opening (``instance.shape`` rect), the perceived hole top's distance from
+    the true one along the opening's short side (mm, from ``hole_pose`` and ``hole_pose_perceived``; the
+    short side is the hole frame's y where ``instance.hole_y`` <= ``instance.hole_x``, else x); NaN for other holes."""
+    true, seen = pose_columns(done, "hole_pose"), pose_columns(done, "hole_pose_perceived")
+    if true is None or seen is None or "instance.shape" not in done:
+        return None
+    (p, R), (p_seen, _) = true, seen
+    short = np.where((number(done, "instance.hole_y") <= number(done, "instance.hole_x")).to_numpy(), 1, 0)
+    axis = R[np.arange(len(done)), :, short]
+    error = np.abs(np.einsum("ni,ni->n", axis, p_seen - p)) * 1000.0
+    return pd.Series(np.where((done["instance.shape"] == "rect").to_numpy(), error, np.nan), index=done.index)
 
 
 def _boxes(boxes: list[tuple[np.ndarray, np.ndarray]], color) -> Solids:
@@ -85,6 +103,17 @@ class PegHoleReport(ReportTask):
                     "time to insert s (min-max)": f"{insert.min():.1f}-{insert.max():.1f}" if len(insert) else "-"}
 
         return per_group(done, row)
+
+    def extra_tables(self, done: pd.DataFrame) -> list[tuple[str, pd.DataFrame]]:
+        """Failure rate by the hole detection's error along a rectangular opening's short side (USB ports)."""
+        error = short_side_error_mm(done)
+        if error is None or error.isna().all():
+            return []
+        labels = [f"{lo:g}-{hi:g}" for lo, hi in zip(SHORT_SIDE_BINS_MM[:-1], SHORT_SIDE_BINS_MM[1:])]
+        column = "short-side error (mm)"
+        return [("Failure rate by the hole detection's error along a rectangular opening's short side",
+                 binned_rates(done, error, SHORT_SIDE_BINS_MM, labels, column, [*GROUP, "perception_error_mm"])
+                 .rename(columns={"perception_error_mm": "detection error (mm)"}))]
 
     def failure_text(self) -> str:
         return ("Closest approach: least distance of the true peg tip from the true hole axis over the ticks where "

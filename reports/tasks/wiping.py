@@ -13,8 +13,8 @@ from kpam2_data.mcap_format import TrialFileError
 from kpam2_data.trial_arrays import TrialArrays
 from kpam2_data.trial_metrics import FORCE_WINDOW_S
 from kpam2_data.wiping import board_box, eraser_boxes, erase, ink_cells
-from reports.columns import GROUP, number, per_group, present, stat
-from reports.rates import failure_rates
+from reports.columns import GROUP, number, per_group, pose_columns, present, stat
+from reports.rates import binned_rates
 from reports.tasks import Curve, ReportTask, Solids, register_report_task
 
 #: board tilt bins (deg) of the failure-by-tilt table: level-ish, moderate, steep within the 10-degree range.
@@ -51,22 +51,12 @@ def _geometry(trial: TrialArrays) -> tuple[dict, dict]:
     return eraser, board
 
 
-def _pose_columns(done: pd.DataFrame, key: str) -> tuple[np.ndarray, np.ndarray] | None:
-    """(N, 3) positions and (N, 3, 3) rotations of the flattened metadata pose ``key`` (quaternion x, y, z, w)."""
-    cols = [f"{key}.position.{i}" for i in range(3)] + [f"{key}.quaternion_xyzw.{i}" for i in range(4)]
-    if any(c not in done for c in cols):
-        return None
-    values = np.column_stack([number(done, c).to_numpy() for c in cols])
-    rotations = np.array([se3.quat_to_rot(q) if np.all(np.isfinite(q)) else np.full((3, 3), np.nan) for q in values[:, 3:]])
-    return values[:, :3], rotations
-
-
 def vertical_error_mm(done: pd.DataFrame) -> pd.Series | None:
     """Per trial (mm), how far above the true board (negative: into it) a plan that sets the perceived
     ``p_center`` on the perceived surface puts the true one: the perceived edge's height over the true
     board plane, plus the grasp's error along the felt's normal (trial metadata ``board_pose``,
     ``grasp_pose`` and their ``_perceived``). What an open-loop plan is left with; kpam2 presses it away."""
-    poses = [_pose_columns(done, k) for k in ("board_pose", "board_pose_perceived", "grasp_pose", "grasp_pose_perceived")]
+    poses = [pose_columns(done, k) for k in ("board_pose", "board_pose_perceived", "grasp_pose", "grasp_pose_perceived")]
     if any(p is None for p in poses):
         return None
     (p_edge, R_edge), (p_edge_seen, _), (p_grasp, _), (p_grasp_seen, R_grasp_seen) = poses
@@ -111,15 +101,6 @@ def _ink(cells: np.ndarray, erased: np.ndarray, cell: float) -> Solids:
 def _boxes(boxes: list[tuple[np.ndarray, np.ndarray]], color) -> Solids:
     return Solids("box", np.array([size for size, _ in boxes]), np.array([T for _, T in boxes]),
                   np.array([color] * len(boxes)))
-
-
-def _binned(done: pd.DataFrame, values: pd.Series, edges, labels: list[str], column: str) -> pd.DataFrame:
-    """Failure rates per group and bin of ``values``, the bins in their order (not their labels')."""
-    bins = pd.cut(values, edges, labels=labels, include_lowest=True).astype(str)
-    rates = failure_rates(done.assign(**{column: bins}), [*GROUP, column])
-    order = rates[column].map({label: i for i, label in enumerate(labels)}).fillna(len(labels))
-    rates = rates.assign(_order=order).sort_values([*GROUP, "_order"], kind="stable")
-    return rates[[*GROUP, column, "#failure/#trial (rate)", "95% interval"]].reset_index(drop=True)
 
 
 @register_report_task("wiping")
@@ -204,13 +185,14 @@ class WipingReport(ReportTask):
         if "board_tilt_deg" in done and not done["board_tilt_deg"].isna().all():
             labels = [f"{lo:g}-{hi:g}" for lo, hi in zip(TILT_BINS_DEG[:-1], TILT_BINS_DEG[1:])]
             tables.append(("Failure rate by board tilt",
-                           _binned(done, number(done, "board_tilt_deg"), TILT_BINS_DEG, labels, "board tilt (deg)")))
+                           binned_rates(done, number(done, "board_tilt_deg"), TILT_BINS_DEG, labels, "board tilt (deg)",
+                                        GROUP)))
         gap = vertical_error_mm(done)
         if gap is not None and gap.notna().any():
             labels = [f"{lo:g} to {hi:g}" for lo, hi in zip(GAP_BINS_MM[:-1], GAP_BINS_MM[1:])]
             tables.append(("Failure rate by the vertical detection error (board height and grasp, mm above the "
                            "true board where a plan on the perceived surface puts the felt)",
-                           _binned(done, gap, GAP_BINS_MM, labels, "vertical error (mm)")))
+                           binned_rates(done, gap, GAP_BINS_MM, labels, "vertical error (mm)", GROUP)))
         return tables
 
     def failure_text(self) -> str:
