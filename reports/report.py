@@ -18,6 +18,7 @@ from kpam2_data.tasks import LEGACY_TASK
 from reports import plots, summary
 from reports.collect import Unreadable, find_trial_files, read_infos
 from reports.learned import learned_vs_expert
+from reports.pose_baseline import template_vs_others
 from reports.sensing import wrist_vs_joint_torque
 from reports.metrics import metrics_for
 from reports.render import Section, write_html, write_markdown
@@ -111,6 +112,17 @@ def report_sections(df: pd.DataFrame, infos: list[TrialInfo], unreadable: list[U
             tables=[("", sweep[[*summary.GROUP, "perception_error_mm", "#failure/#trial (rate)", "95% interval"]]
                      .rename(columns={"perception_error_mm": "perception error (mm)"}))],
             figures=[("failure_vs_perception_error", plots.failure_rate_vs_error(sweep))]))
+    sections.extend(comparison_sections(df))
+    sections.append(failures_section(df))
+    sections.extend(contact_sections(df, infos, metrics))
+    sections.append(problems_section(df, unreadable))
+    return sections
+
+
+def comparison_sections(df: pd.DataFrame) -> list[Section]:
+    """Agents set beside each other on what tells them apart, each where its trials are there: learned agents
+    and the expert on the same draws, the two virtual sensors, the pose baseline on its template's instance."""
+    sections = []
     learned = learned_vs_expert(df)
     if learned is not None:
         sections.append(Section(
@@ -125,9 +137,13 @@ def report_sections(df: pd.DataFrame, infos: list[TrialInfo], unreadable: list[U
         sections.append(Section("Wrist F/T vs joint-torque sensing", "The same agent on the virtual sensor from eq. (1) "
                                 "(the external joint torques) and from the wrist F/T, on the same draws.",
                                 tables=[("", sensing)]))
-    sections.append(failures_section(df))
-    sections.extend(contact_sections(df, infos, metrics))
-    sections.append(problems_section(df, unreadable))
+    pose = template_vs_others(df)
+    if pose is not None:
+        sections.append(Section(
+            "Pose baseline: its template's instance vs the others",
+            "Every agent of a category where the 6-DoF-pose baseline ran, on the instance its template is (same "
+            "shape, peg cross-section, length and hole depth) and on the other instances (paper Table II: a plan "
+            "for one instance fails on the others; keypoints do not).", tables=[("", pose)]))
     return sections
 
 

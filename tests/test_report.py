@@ -592,3 +592,30 @@ def test_usb_failures_are_binned_by_the_hole_error_along_the_ports_short_side(tm
         expected[key] = expected.get(key, 0) + 1
     got = {(r[3], r[4]): int(r[5].split("/")[1].split()[0]) for r in rows}
     assert got == expected and sum(got.values()) == 5
+
+
+@pytest.mark.slow
+def test_the_pose_baseline_reads_on_its_templates_instance_and_on_the_others(tmp_path):
+    import yaml
+
+    root = tmp_path / "runs"
+    common = ["--category", "printed", "--split", "train", "--trials", "4", "--seed", "3", "--time-limit", "1", "--quiet",
+              "--no-table"]
+    for agent in ("pose_icp", "kpam2"):
+        assert record_main([*common, "--agent", agent, "--out", str(root / agent)]) == 0
+    out = tmp_path / "report"
+    assert report_main([str(root), "--out", str(out), "--quiet"]) == 0
+    table = [line for line in _section((out / "report.md").read_text(), "Pose baseline: its template's instance vs the "
+                                       "others").splitlines() if line.startswith("|")][2:]
+    got = {(r[2], r[3]): r[4] for r in ([c.strip() for c in line.strip("|").split("|")] for line in table)}
+    # the printed template is square_20 of objects.yaml (the same side, length and depth): read from the two files
+    here = Path(__file__).resolve().parents[1]
+    template = yaml.safe_load((here / "policies" / "agents" / "pose_templates.yaml").read_text())["printed"]
+    own = [i["id"] for i in yaml.safe_load((here / "sim_dart" / "objects.yaml").read_text())["categories"]["printed"]["instances"]
+           if all(i.get(k) == template[k] for k in ("shape", "side", "length", "depth"))]
+    ids = [read_trial_info(f).trial["instance"]["instance_id"] for f in sorted((root / "pose_icp").glob("*.mcap"))]
+    n_own = sum(i in own for i in ids)
+    assert own == ["square_20"] and 0 < n_own < 4
+    for agent in ("pose_icp", "kpam2"):
+        assert got[(agent, "the template's")] == f"{n_own}/{n_own} (100%)"  # 1 s: every trial a timeout
+        assert got[(agent, "the others")] == f"{4 - n_own}/{4 - n_own} (100%)"

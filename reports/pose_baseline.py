@@ -1,0 +1,54 @@
+"""The 6-DoF-pose baseline on its template's own instance against the others (paper Table II's argument):
+it plans for one instance of each category, whatever it meets, so it should succeed on that instance and
+fail where the geometry differs; kpam2, planning in keypoints, should not care. An agent's template is in
+its trial metadata (``agent_config.template_geometry``, the geometry dict of an instance,
+``kpam2_data.fixture.peg_hole_geometry``); the instance it is the template of is the trial's ``instance``
+with the same shape, peg cross-section, peg length and hole depth.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from reports.columns import GROUP, number
+from reports.rates import binned_rates, finished
+
+TEMPLATE = "agent_config.template_geometry"
+MATCH = ("peg_d", "peg_x", "peg_y", "peg_length", "depth")  # what makes an instance the template's (metres)
+TOLERANCE = 1e-6  # m
+
+
+def _templates(done: pd.DataFrame) -> dict[tuple[str, str], dict]:
+    """(task, category) -> the geometry of the template the pose agents there used (the first trial's)."""
+    cols = [c for c in done.columns if c.startswith(f"{TEMPLATE}.")]
+    out = {}
+    for (task, category), group in done.groupby(["task", "category"], sort=True):
+        rows = group.dropna(subset=[f"{TEMPLATE}.shape"]) if f"{TEMPLATE}.shape" in group else group.iloc[:0]
+        if len(rows):
+            out[(task, category)] = {c[len(TEMPLATE) + 1:]: v for c, v in rows.iloc[0][cols].items() if pd.notna(v)}
+    return out
+
+
+def on_template_instance(done: pd.DataFrame, geometry: dict) -> pd.Series:
+    """Whether each trial's instance is the template's own (its shape, and every MATCH value it has)."""
+    same = done.get("instance.shape", pd.Series(None, index=done.index)) == geometry["shape"]
+    for key in MATCH:
+        if key in geometry:
+            same &= (number(done, f"instance.{key}") - geometry[key]).abs() < TOLERANCE
+    return same
+
+
+def template_vs_others(df: pd.DataFrame) -> pd.DataFrame | None:
+    """Failure rates of every agent of a category where a pose agent ran, on the pose template's own instance
+    and on the others; None where no pose agent's template is a peg-hole instance of the trials."""
+    done = finished(df)
+    templates = _templates(done) if f"{TEMPLATE}.shape" in done else {}
+    parts = []
+    for (task, category), geometry in templates.items():
+        group = done[(done["task"] == task) & (done["category"] == category)]
+        parts.append(group.assign(_other=np.where(on_template_instance(group, geometry), 0.0, 1.0)))
+    if not parts:
+        return None
+    both = pd.concat(parts)
+    return binned_rates(both, both["_other"], (-0.5, 0.5, 1.5), ["the template's", "the others"], "instance", GROUP)
