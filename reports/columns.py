@@ -7,6 +7,8 @@ from collections.abc import Callable
 import numpy as np
 import pandas as pd
 
+from kpam2_data import se3
+
 #: a table row per task x category x agent (Table I's grouping).
 GROUP = ["task", "category", "agent"]
 
@@ -29,8 +31,6 @@ def stat(values: pd.Series, fn) -> str:
 def pose_columns(df: pd.DataFrame, key: str) -> tuple[np.ndarray, np.ndarray] | None:
     """(N, 3) positions and (N, 3, 3) rotations of a flattened metadata pose ``key`` (``key.position.i``,
     ``key.quaternion_xyzw.i``; NaN for a trial without it); None where no trial has it."""
-    from kpam2_data import se3
-
     cols = [f"{key}.position.{i}" for i in range(3)] + [f"{key}.quaternion_xyzw.{i}" for i in range(4)]
     if any(c not in df for c in cols):
         return None

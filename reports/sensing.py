@@ -11,8 +11,7 @@ import pandas as pd
 
 from reports.learned import draw_row, paired_draws
 from reports.rates import finished
-
-JOINT_TORQUE = " [joint_torque]"  # the suffix ``reports.trials_table.agent_label`` gives such an agent
+from reports.trials_table import JOINT_TORQUE
 
 
 def wrist_vs_joint_torque(df: pd.DataFrame) -> pd.DataFrame | None:

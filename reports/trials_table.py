@@ -12,6 +12,8 @@ from kpam2_data.mcap_format import TrialInfo
 from kpam2_data.tasks import task_of
 from reports.tasks import report_task, report_task_names
 
+#: what an agent's label gains on the virtual sensor from eq. (1) (``agent_label``).
+JOINT_TORQUE = " [joint_torque]"
 #: columns every frame has, in this order, before the flattened metadata.
 LEAD_COLUMNS = ("file", "status", "success", "reason", "task", "category", "agent", "seed", "index",
                 "instance.instance_id", "instance.split", "perception_error_mm", "duration_s", "time_to_insert_s")
@@ -56,7 +58,7 @@ def agent_label(trial: dict) -> str:
     # the comparison the paper's joint-torque claim needs, never a mix of the two.
     sensor = (trial.get("config") or {}).get("sensor") or (trial.get("imported") or {}).get("wrench_source")
     if sensor == "joint_torque":
-        spec += " [joint_torque]"
+        spec += JOINT_TORQUE
     # Corrective data is another pipeline: perturbed execution, or another agent run in shadow.
     if trial.get("perturbed"):
         spec += " [perturbed]"
