@@ -14,9 +14,13 @@
   (``contact.on``: the force's norm rose past ``CONTACT_ON`` and has not stayed under ``CONTACT_OFF`` for
   ``CONTACT_OFF_TIME``),
   how many contacts have begun (``contact.count``), how long since contact began or ended
-  (``contact.time``, s) and how far the agent keypoint has moved since the current or last contact began
-  (``contact.dp.x`` ..., m, nominal axes). A search that presses, lifts and presses again is a sequence of
-  contacts: their count and the slide since the last one began are what one tick of poses cannot show;
+  (``contact.time``, s), how far the agent keypoint has moved since the current or last contact began
+  (``contact.dp.x`` ..., m, nominal axes), and where the contacts touched: the lever arm from the agent
+  keypoint to the force's line of action (``r = f x tau / |f|^2``, the point of it nearest the keypoint),
+  averaged over each of the first ``CONTACTS_KEPT`` contacts (``contact1.r.x`` ...) and over the current or
+  last one (``contact.r.x`` ...), m, nominal axes. A search that presses, lifts and presses again is a
+  sequence of contacts: their count, where they touched and the slide since the last one began are what
+  one tick of poses cannot show (a peg-hole expert reads its tool's lowest point off the first presses);
 - with ``phases`` (a vocabulary of the labelling agent's phase names): a learned mode. The action gains
   one dimension per phase (``phase.<name>``: the policy predicts the expert's phase, one-hot), and the
   observation holds the policy's memory of its own predictions: the phase of the previous frame
@@ -45,6 +49,7 @@ from kpam2_data.state import WRENCH_NAMES
 FEATURES_FILE = "meta/kpam2_features.json"
 CONTACT_ON, CONTACT_OFF = 1.5, 0.6  # N of the virtual sensor's force: a contact begins above, ends below (hysteresis)
 CONTACT_OFF_TIME = 0.1  # s under CONTACT_OFF that ends a contact: a touch bouncing off is one contact
+CONTACTS_KEPT = 3  # the first contacts whose lever arms stay in the memory
 
 
 @dataclass(frozen=True)
@@ -82,6 +87,8 @@ def env_names(config: FeatureConfig) -> tuple[str, ...]:
         names.append("elapsed")
     if config.contacts:
         names += ["contact.on", "contact.count", "contact.time"] + [f"contact.dp.{a}" for a in "xyz"]
+        for k in [""] + [str(i + 1) for i in range(CONTACTS_KEPT)]:
+            names += [f"contact{k}.r.{a}" for a in "xyz"]
     if config.phases:
         names += [f"phase_now.{p}" for p in config.phases] + [f"phase_count.{p}" for p in config.phases]
         names.append("phase_time")
@@ -124,6 +131,7 @@ class FeatureBuilder:
         self.counts = np.zeros(len(self.config.phases), dtype=np.float32)
         self.in_contact, self.contact_count, self.contact_change, self.below_since = False, 0, 0.0, None
         self.contact_p0: np.ndarray | None = None
+        self.lever_sums = np.zeros((CONTACTS_KEPT + 1, 4))  # per kept contact, then the last: sum of r, frames
 
     def _contacts(self, t: float, p: np.ndarray, wrench: np.ndarray) -> np.ndarray:
         """The memory of touches, this frame's wrench included."""
@@ -131,12 +139,22 @@ class FeatureBuilder:
         if not self.in_contact and force > CONTACT_ON:
             self.in_contact, self.contact_change, self.contact_p0 = True, t, p
             self.contact_count += 1
+            self.lever_sums[-1] = 0.0
         elif self.in_contact:
             self.below_since = (self.below_since if self.below_since is not None else t) if force < CONTACT_OFF else None
             if self.below_since is not None and t - self.below_since >= CONTACT_OFF_TIME - 1e-9:
                 self.in_contact, self.contact_change, self.below_since = False, self.below_since, None
+        if self.in_contact and force > CONTACT_ON:  # the lever arm of this frame's force
+            f, tau = wrench[:3].astype(float), wrench[3:].astype(float)
+            row = np.append(np.cross(f, tau) / (force * force), 1.0)
+            self.lever_sums[-1] += row
+            if self.contact_count <= CONTACTS_KEPT:
+                self.lever_sums[self.contact_count - 1] += row
         dp = p - self.contact_p0 if self.contact_p0 is not None else np.zeros(3, dtype=np.float32)
-        return np.concatenate([[float(self.in_contact), self.contact_count, t - self.contact_change], dp])
+        n = np.maximum(self.lever_sums[:, 3:], 1.0)
+        levers = self.lever_sums[:, :3] / n  # zero for a contact not (yet) made
+        return np.concatenate([[float(self.in_contact), self.contact_count, t - self.contact_change], dp,
+                               levers[-1], levers[:-1].ravel()])
 
     def _mode(self, t: float, previous: str | None) -> list[np.ndarray]:
         """The memory of the phases up to the previous frame (``previous``: that frame's phase)."""

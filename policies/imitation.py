@@ -62,7 +62,7 @@ class TrainError(Exception):
 STD_FLOORS = (("phase.", 0.1), ("phase_now.", 0.1), ("phase_count.", 0.5), ("phase_time", 0.5), ("dp.", 1e-4),
               ("wrench_cmd.f", 0.5), ("wrench_cmd.t", 0.02), ("wrench.f", 0.5), ("wrench.t", 0.02),
               ("twist.v", 1e-3), ("twist.w", 0.01), ("elapsed", 1.0), ("contact.on", 0.1), ("contact.count", 0.5),
-              ("contact.time", 0.5), ("contact.dp.", 1e-3), ("fine.", 0.1))
+              ("contact.time", 0.5), ("contact.dp.", 1e-3), ("contact", 1e-3), ("fine.", 0.1))
 ROTATION_FLOOR, POSITION_FLOOR = 0.01, 1e-3
 
 

@@ -208,6 +208,15 @@ def test_the_contact_memory_counts_touches_and_a_bounce_is_one():
     assert np.allclose(mem["contact.time"][[4, 5, 20, 27, 32, 36, 37]], [0.08, 0.0, 0.3, 0.44, 0.1, 0.18, 0.0], atol=1e-6)
     assert np.allclose(mem["contact.dp.x"][[4, 5, 30, 37, 39]], [0.0, 0.0, 0.025, 0.0, 0.002], atol=1e-6)
     assert FeatureConfig.from_dict(config.as_dict()) == config
+    # where each contact touched: the lever arm r of tau = r x f (the part across the force), per contact
+    builder = FeatureBuilder(config, 50.0)
+    r1, r2, f = np.array([0.01, -0.02, 0.0]), np.array([-0.03, 0.0, 0.0]), np.array([0.0, 0.0, 3.0])
+    for k, r in enumerate([None] * 3 + [r1] * 10 + [None] * 10 + [r2] * 4):
+        wrench = np.zeros(6, dtype=np.float32) if r is None else np.concatenate([f, np.cross(r, f)]).astype(np.float32)
+        env = builder.step(k / 50.0, np.zeros(9, dtype=np.float32), wrench)[1]
+    arm = {key: env[[names.index(f"{key}.r.{a}") for a in "xyz"]] for key in ("contact", "contact1", "contact2", "contact3")}
+    assert np.allclose(arm["contact1"], r1, atol=1e-6) and np.allclose(arm["contact2"], r2, atol=1e-6)
+    assert np.allclose(arm["contact"], r2, atol=1e-6) and not np.any(arm["contact3"])  # not made yet: zero
 
 
 def test_fine_displacements_are_the_lags_displacements_squashed_at_their_scale():
