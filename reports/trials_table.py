@@ -81,8 +81,11 @@ def trial_row(info: TrialInfo, metrics: dict | None) -> dict:
     }
     row.update(flatten(info.trial))
     row["task"] = task_of(info.trial)
-    if (info.trial.get("config") or {}).get("pick"):  # pick-then-insert is another pipeline: its own rows
+    config = info.trial.get("config") or {}
+    if config.get("pick"):  # pick-then-insert is another pipeline: its own rows
         row["category"] = f"{row.get('category')} (pick)"
+    if (config.get("perception") or {}).get("two_step"):  # so is a second, closer look (one look: 5 mm, two: 2 mm)
+        row["category"] = f"{row.get('category')} (two-step)"
     row["agent_spec"], row["agent"] = row.get("agent"), agent_label(info.trial)
     # The recorder's metrics are the metrics columns (below), not outcome columns.
     row.update(flatten({k: v for k, v in outcome.items() if k != "metrics"}, "outcome"))

@@ -592,6 +592,10 @@ def test_usb_failures_are_binned_by_the_hole_error_along_the_ports_short_side(tm
         expected[key] = expected.get(key, 0) + 1
     got = {(r[3], r[4]): int(r[5].split("/")[1].split()[0]) for r in rows}
     assert got == expected and sum(got.values()) == 5
+    # two-step is another pipeline: its own rows, in Table I too
+    assert {(r[1], r[3]) for r in rows} <= {("usb", "5"), ("usb (two-step)", "2")}
+    table_one = _section((out / "report.md").read_text(), "Table I: #failure/#trial (failure rate)")
+    assert "| peg_hole | usb | kpam2 | 3/3 (100%) |" in table_one and "| peg_hole | usb (two-step) | kpam2 | 2/2 (100%) |" in table_one
 
 
 @pytest.mark.slow
