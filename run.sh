@@ -73,13 +73,15 @@ case "$cmd" in
     for task in wiping place; do
       .venv/bin/kpam2-train "$out/dataset_$task" --policy act --steps "$small_steps" --out "$out/act_$task"
     done
-    echo "== 4/5 evaluate on held-out instances, $n_eval trials per category: learned, kpam2, open-loop, pose_icp (peg-hole, place)"
+    echo "== 4/5 evaluate on held-out instances, $n_eval trials per category: learned, kpam2, open-loop, pose_icp (peg-hole, place), kpam2 on usb with one look"
     for category in printed lego usb; do
       extra=(); [ "$category" = usb ] && extra=(--two-step)
       for agent in "$(model peg_hole)" kpam2 open_loop pose_icp; do
         rec --task peg_hole --category "$category" --agent "$agent" --split heldout --trials "$n_eval" --seed 1000 --out "$out/eval" "${extra[@]}"
       done
     done
+    # kpam2 on usb with one look (5 mm) beside its two-step rows: the paper's reason for the second look
+    rec --task peg_hole --category usb --agent kpam2 --split heldout --trials "$n_eval" --seed 1000 --out "$out/eval"
     for agent in "$(model wiping)" kpam2 open_loop; do
       rec --task wiping --category erasers --agent "$agent" --split heldout --trials "$n_eval" --seed 1000 --out "$out/eval"
     done
