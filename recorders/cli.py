@@ -148,10 +148,10 @@ def build_config(args):
         raise UsageError(f"unknown category '{args.category}' for task '{args.task}' (known: {', '.join(categories) or 'none'})")
     options = dict(_parse_option(o) for o in args.agent_option)
     try:
-        make_agent(args.agent, options, args.task, args.category)
+        driver = make_agent(args.agent, options, args.task, args.category)
     except (AgentError, TypeError) as err:
         raise UsageError(str(err)) from None
-    perturb, shadow_options = corrective_options(args, options)
+    perturb, shadow_options = corrective_options(args, driver)
     for name, value, lo in (("--trials", args.trials, 1), ("--workers", args.workers, 1)):
         if value < lo:
             raise UsageError(f"{name} must be at least {lo}")
@@ -180,8 +180,9 @@ def build_config(args):
     return config, instances, errors_mm
 
 
-def corrective_options(args, agent_options: dict):
-    """``--perturb`` and ``--shadow`` (with its options), checked: ``(PerturbConfig | None, shadow options)``."""
+def corrective_options(args, driver):
+    """``--perturb`` and ``--shadow`` (with its options) for the ``driver`` agent, checked:
+    ``(PerturbConfig | None, shadow options)``."""
     from policies.agents import AgentError, make_agent
     from recorders.corrective import parse_perturb
     from recorders.episode import shadow_rate_error
@@ -202,7 +203,7 @@ def corrective_options(args, agent_options: dict):
             shadow = make_agent(args.shadow, options, args.task, args.category)
         except (AgentError, TypeError) as err:
             raise UsageError(f"--shadow: {err}") from None
-        why = shadow_rate_error(make_agent(args.agent, agent_options, args.task, args.category), shadow)
+        why = shadow_rate_error(driver, shadow)
         if why:
             raise UsageError(why)
     if perturb is not None and perturb.source == "shadow" and not args.shadow:

@@ -37,9 +37,9 @@ def _make(config: OpenLoopConfig, spec: str) -> OpenLoopAgent:
 @dataclass(frozen=True)
 class OpenLoopWipingConfig:
     rate_hz: float = 100.0
-    # The paper's baseline: the plan on the perceived surface, run by the stiff joint servo. ``soft_press``:
-    # the plan press_depth below it on the keypoint impedance instead, a press that forgives a vertical error
-    # (the baseline before the paper's was followed: it fails far fewer trials than the paper's).
+    # The paper's baseline: the plan on the perceived surface, run by the joint servo. ``soft_press``: the plan
+    # press_depth below it on the keypoint impedance instead, a built-in press that forgives a vertical error
+    # (not the paper's baseline: kept to measure what the press is worth).
     soft_press: bool = False
     press_depth: float = 0.0125  # m below the perceived edge's height with soft_press: 10 N at the impedance's 800 N/m
     descend_time: float = 4.0  # s from the start pose to the pressing height, and level
