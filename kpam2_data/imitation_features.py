@@ -12,8 +12,7 @@
 - with ``elapsed``: the time since the closed loop began (``elapsed``, s), the clock a real runner has;
 - with ``contacts``: a memory of touches read off the wrench: whether the tool is in contact now
   (``contact.on``: the force's norm rose past ``CONTACT_ON`` and has not stayed under ``CONTACT_OFF`` for
-  ``CONTACT_OFF_TIME``),
-  how many contacts have begun (``contact.count``), how long since contact began or ended
+  ``CONTACT_OFF_TIME``), how many contacts have begun (``contact.count``), how long since contact began or ended
   (``contact.time``, s), how far the agent keypoint has moved since the current or last contact began
   (``contact.dp.x`` ..., m, nominal axes), and where the contacts touched: the lever arm from the agent
   keypoint to the force's line of action (``r = f x tau / |f|^2``, the point of it nearest the keypoint),
@@ -57,7 +56,7 @@ class FeatureConfig:
     history: tuple[float, ...] = ()  # s back: the wrench then and the agent keypoint's displacement since
     elapsed: bool = False  # the time since t = 0 as a feature
     phases: tuple[str, ...] = ()  # the phase vocabulary of a learned mode (empty: none)
-    contacts: bool = False  # the memory of touches (contact.on, .count, .time, .dp.*)
+    contacts: bool = False  # the memory of touches (contact.on, .count, .time, .dp.*, the lever arms .r.*)
     fine: float = 0.0  # m: the lags' displacements also as tanh(dp / fine) (0: not)
 
     def __post_init__(self):
