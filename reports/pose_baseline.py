@@ -41,13 +41,15 @@ def on_template_instance(done: pd.DataFrame, geometry: dict) -> pd.Series:
 
 def template_vs_others(df: pd.DataFrame) -> pd.DataFrame | None:
     """Failure rates of every agent of a category where a pose agent ran, on the pose template's own instance
-    and on the others; None where no pose agent's template is a peg-hole instance of the trials."""
+    and on the others; None where no trial is on a pose template's own instance."""
     done = finished(df)
     templates = _templates(done) if f"{TEMPLATE}.shape" in done else {}
     parts = []
     for (task, category), geometry in templates.items():
         group = done[(done["task"] == task) & (done["category"] == category)]
-        parts.append(group.assign(_other=np.where(on_template_instance(group, geometry), 0.0, 1.0)))
+        own = on_template_instance(group, geometry)
+        if own.any():  # held-out instances alone say nothing of the template's own
+            parts.append(group.assign(_other=np.where(own, 0.0, 1.0)))
     if not parts:
         return None
     both = pd.concat(parts)

@@ -575,7 +575,8 @@ def test_usb_failures_are_binned_by_the_hole_error_along_the_ports_short_side(tm
     root = tmp_path / "runs"
     common = ["--category", "usb", "--agent", "kpam2", "--seed", "4", "--time-limit", "1", "--quiet", "--no-table"]
     assert record_main([*common, "--trials", "3", "--out", str(root / "one")]) == 0
-    assert record_main([*common, "--trials", "2", "--two-step", "--out", str(root / "two")]) == 0
+    assert record_main([*common, "--trials", "2", "--two-step", "--out", str(root / "one")]) == 0  # one folder, both
+    assert len(list((root / "one").glob("peg_hole_usb_two-step_kpam2_s4_*.mcap"))) == 2
     out = tmp_path / "report"
     assert report_main([str(root), "--out", str(out), "--quiet"]) == 0
     rows = _table_rows(_section((out / "report.md").read_text(), "Contact and insertion"),
@@ -591,7 +592,7 @@ def test_usb_failures_are_binned_by_the_hole_error_along_the_ports_short_side(tm
         key = (f"{a.info.trial['config']['perception']['effective_error'] * 1000:g}", f"{int(error)}-{int(error) + 1}")
         expected[key] = expected.get(key, 0) + 1
     got = {(r[3], r[4]): int(r[5].split("/")[1].split()[0]) for r in rows}
-    assert got == expected and sum(got.values()) == 5
+    assert got == expected and sum(got.values()) == 5  # the two-step batch did not resume the one-look trials
     # two-step is another pipeline: its own rows, in Table I too
     assert {(r[1], r[3]) for r in rows} <= {("usb", "5"), ("usb (two-step)", "2")}
     table_one = _section((out / "report.md").read_text(), "Table I: #failure/#trial (failure rate)")
@@ -623,3 +624,10 @@ def test_the_pose_baseline_reads_on_its_templates_instance_and_on_the_others(tmp
     for agent in ("pose_icp", "kpam2"):
         assert got[(agent, "the template's")] == f"{n_own}/{n_own} (100%)"  # 1 s: every trial a timeout
         assert got[(agent, "the others")] == f"{4 - n_own}/{4 - n_own} (100%)"
+    others = tmp_path / "others"  # without a trial on the template's instance the section says nothing: absent
+    others.mkdir()
+    for f in root.rglob("*.mcap"):
+        if read_trial_info(f).trial["instance"]["instance_id"] not in own:
+            shutil.copy(f, others / f.name)
+    assert report_main([str(others), "--out", str(tmp_path / "r2"), "--quiet"]) == 0
+    assert "Pose baseline" not in (tmp_path / "r2" / "report.md").read_text()
