@@ -19,17 +19,6 @@ MATCH = ("peg_d", "peg_x", "peg_y", "peg_length", "depth")  # what makes an inst
 TOLERANCE = 1e-6  # m
 
 
-def _templates(done: pd.DataFrame) -> dict[tuple[str, str], dict]:
-    """(task, category) -> the geometry of the template the pose agents there used (the first trial's)."""
-    cols = [c for c in done.columns if c.startswith(f"{TEMPLATE}.")]
-    out = {}
-    for (task, category), group in done.groupby(["task", "category"], sort=True):
-        rows = group.dropna(subset=[f"{TEMPLATE}.shape"]) if f"{TEMPLATE}.shape" in group else group.iloc[:0]
-        if len(rows):
-            out[(task, category)] = {c[len(TEMPLATE) + 1:]: v for c, v in rows.iloc[0][cols].items() if pd.notna(v)}
-    return out
-
-
 def on_template_instance(done: pd.DataFrame, geometry: dict) -> pd.Series:
     """Whether each trial's instance is the template's own (its shape, and every MATCH value it has)."""
     same = done.get("instance.shape", pd.Series(None, index=done.index)) == geometry["shape"]
@@ -41,12 +30,19 @@ def on_template_instance(done: pd.DataFrame, geometry: dict) -> pd.Series:
 
 def template_vs_others(df: pd.DataFrame) -> pd.DataFrame | None:
     """Failure rates of every agent of a category where a pose agent ran, on the pose template's own instance
-    and on the others; None where no trial is on a pose template's own instance."""
+    and on the others; None where no trial is on a pose template's own instance. The template is the first
+    pose trial's of the category."""
     done = finished(df)
-    templates = _templates(done) if f"{TEMPLATE}.shape" in done else {}
+    shape = f"{TEMPLATE}.shape"
+    if shape not in done:
+        return None
+    cols = [c for c in done.columns if c.startswith(f"{TEMPLATE}.")]
     parts = []
-    for (task, category), geometry in templates.items():
-        group = done[(done["task"] == task) & (done["category"] == category)]
+    for _, group in done.groupby(["task", "category"], sort=True):
+        posed = group.dropna(subset=[shape])
+        if not len(posed):
+            continue
+        geometry = {c[len(TEMPLATE) + 1:]: v for c, v in posed.iloc[0][cols].items() if pd.notna(v)}
         own = on_template_instance(group, geometry)
         if own.any():  # held-out instances alone say nothing of the template's own
             parts.append(group.assign(_other=np.where(own, 0.0, 1.0)))
