@@ -308,9 +308,9 @@ def _section(md: str, title: str) -> str:
     return md.split(f"## {title}\n")[1].split("\n## ")[0]
 
 
-def _table_rows(text: str, caption: str) -> list[list[str]]:
-    """The body rows of the markdown table under ``**caption**``."""
-    lines = text.split(f"**{caption}**")[1].strip().splitlines()
+def _table_rows(text: str, caption: str = "") -> list[list[str]]:
+    """The body rows of the markdown table under ``**caption**`` (no caption: the text's first table)."""
+    lines = (text.split(f"**{caption}**")[1] if caption else text[text.index("\n|"):]).strip().splitlines()
     rows = []
     for line in lines[2:]:
         if not line.startswith("|"):
@@ -560,9 +560,7 @@ def test_wrist_and_joint_torque_sensing_stand_side_by_side_on_the_same_draws(tmp
     assert record_main([*common, "--trials", "1", "--sensor", "joint_torque", "--out", str(root / "eq1")]) == 0
     shutil.rmtree(out)
     assert report_main([str(root), "--out", str(out), "--quiet"]) == 0
-    table = [line for line in _section((out / "report.md").read_text(), "Wrist F/T vs joint-torque sensing").splitlines()
-             if line.startswith("|")][2:]
-    rows = [[c.strip() for c in line.strip("|").split("|")] for line in table]
+    rows = _table_rows(_section((out / "report.md").read_text(), "Wrist F/T vs joint-torque sensing"))
     # one draw in common (seed 3, index 0): both rows count just it, the wrist trial of index 1 is left out
     assert [r[:5] for r in rows] == [["peg_hole", "lego", "kpam2", "joint torques, eq. (1)", "1/1 (100%)"],
                                      ["peg_hole", "lego", "kpam2", "wrist F/T", "1/1 (100%)"]]
@@ -610,9 +608,8 @@ def test_the_pose_baseline_reads_on_its_templates_instance_and_on_the_others(tmp
         assert record_main([*common, "--agent", agent, "--out", str(root / agent)]) == 0
     out = tmp_path / "report"
     assert report_main([str(root), "--out", str(out), "--quiet"]) == 0
-    table = [line for line in _section((out / "report.md").read_text(), "Pose baseline: its template's instance vs the "
-                                       "others").splitlines() if line.startswith("|")][2:]
-    got = {(r[2], r[3]): r[4] for r in ([c.strip() for c in line.strip("|").split("|")] for line in table)}
+    rows = _table_rows(_section((out / "report.md").read_text(), "Pose baseline: its template's instance vs the others"))
+    got = {(r[2], r[3]): r[4] for r in rows}
     # the printed template is square_20 of objects.yaml (the same side, length and depth): read from the two files
     here = Path(__file__).resolve().parents[1]
     template = yaml.safe_load((here / "policies" / "agents" / "pose_templates.yaml").read_text())["printed"]
