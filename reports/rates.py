@@ -44,6 +44,11 @@ def failure_rates(df: pd.DataFrame, by: list[str]) -> pd.DataFrame:
                                        "#failure/#trial (rate)", "95% interval"])
 
 
+def bin_labels(edges, joiner: str = "-") -> list[str]:
+    """``lo<joiner>hi`` for each pair of neighbouring ``edges`` (``0-3``, ``-6 to -3``, ``6-inf``)."""
+    return [f"{lo:g}{joiner}{hi:g}" for lo, hi in zip(edges[:-1], edges[1:])]
+
+
 def binned_rates(df: pd.DataFrame, values: pd.Series, edges, labels: list[str], column: str,
                  by: list[str]) -> pd.DataFrame:
     """Failure rates per group of ``by`` and bin of ``values`` (``edges``, named ``labels``, in ``column``),

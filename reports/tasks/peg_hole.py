@@ -11,7 +11,7 @@ from kpam2_data.mcap_format import TrialFileError
 from kpam2_data.trial_arrays import TrialArrays
 from kpam2_data.trial_metrics import CONTACT_FORCE_N, SURFACE_BAND_M
 from reports.columns import GROUP, number, per_group, pose_columns, present, stat
-from reports.rates import binned_rates
+from reports.rates import bin_labels, binned_rates
 from reports.tasks import CURVE_SAMPLE, Curve, ReportTask, Solids, contact_columns, fitted_frames, register_report_task
 
 PEG_COLOR = (50, 100, 230)
@@ -109,8 +109,7 @@ class PegHoleReport(ReportTask):
         error = short_side_error_mm(done)
         if error is None or error.isna().all():
             return []
-        labels = [f"{lo:g}-{hi:g}" for lo, hi in zip(SHORT_SIDE_BINS_MM[:-1], SHORT_SIDE_BINS_MM[1:])]
-        column = "short-side error (mm)"
+        labels, column = bin_labels(SHORT_SIDE_BINS_MM), "short-side error (mm)"
         return [("Failure rate by the hole detection's error along a rectangular opening's short side",
                  binned_rates(done, error, SHORT_SIDE_BINS_MM, labels, column, [*GROUP, "perception_error_mm"])
                  .rename(columns={"perception_error_mm": "detection error (mm)"}))]

@@ -14,7 +14,7 @@ from kpam2_data.trial_arrays import TrialArrays
 from kpam2_data.trial_metrics import FORCE_WINDOW_S
 from kpam2_data.wiping import board_box, eraser_boxes, erase, ink_cells
 from reports.columns import GROUP, number, per_group, pose_columns, present, stat
-from reports.rates import binned_rates
+from reports.rates import bin_labels, binned_rates
 from reports.tasks import Curve, ReportTask, Solids, register_report_task
 
 #: board tilt bins (deg) of the failure-by-tilt table: level-ish, moderate, steep within the 10-degree range.
@@ -183,13 +183,12 @@ class WipingReport(ReportTask):
         feedback is expected to fail (the paper: above the board it never touches, below it pushes in)."""
         tables = []
         if "board_tilt_deg" in done and not done["board_tilt_deg"].isna().all():
-            labels = [f"{lo:g}-{hi:g}" for lo, hi in zip(TILT_BINS_DEG[:-1], TILT_BINS_DEG[1:])]
             tables.append(("Failure rate by board tilt",
-                           binned_rates(done, number(done, "board_tilt_deg"), TILT_BINS_DEG, labels, "board tilt (deg)",
-                                        GROUP)))
+                           binned_rates(done, number(done, "board_tilt_deg"), TILT_BINS_DEG, bin_labels(TILT_BINS_DEG),
+                                        "board tilt (deg)", GROUP)))
         gap = vertical_error_mm(done)
         if gap is not None and gap.notna().any():
-            labels = [f"{lo:g} to {hi:g}" for lo, hi in zip(GAP_BINS_MM[:-1], GAP_BINS_MM[1:])]
+            labels = bin_labels(GAP_BINS_MM, " to ")
             tables.append(("Failure rate by the vertical detection error (board height and grasp, mm above the "
                            "true board where a plan on the perceived surface puts the felt)",
                            binned_rates(done, gap, GAP_BINS_MM, labels, "vertical error (mm)", GROUP)))
