@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import os
+import struct
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
 from kpam2_data import cdr, se3
@@ -56,6 +58,7 @@ class TrialWriter:
             self._writer.start(profile=PROFILE, library=LIBRARY)
             self._writer.add_metadata(TRIAL_METADATA, encoded)
             self._register_channels()
+            self._messages = _ChunkedMessages(self._writer, CHUNK_SIZE)
             # The start metadata must reach the OS now so that it survives a killed process.
             self._stream.flush()
         except BaseException:
@@ -108,8 +111,7 @@ class TrialWriter:
         cid = self._channels[topic][0]
         seq = self._seq[topic]
         self._seq[topic] = seq + 1
-        log_ns = ns + self._origin
-        self._writer.add_message(channel_id=cid, log_time=log_ns, data=data, publish_time=log_ns, sequence=seq)
+        self._messages.add(cid, seq, ns + self._origin, data)
 
     def _check_topic(self, topic: str, msgtype: str) -> None:
         if topic not in self.topics or self.topics[topic][0] != msgtype:
@@ -145,15 +147,17 @@ class TrialWriter:
     def tf(self, t: float, frames: Iterable[tuple[str, str, np.ndarray]], topic: str = "/tf") -> None:
         """``/tf`` (or ``/tf_static``): one TFMessage with a transform per ``(parent_frame, child_frame,
         T_parent_child)``; the rotation is stored as the unit quaternion [x, y, z, w] with w >= 0."""
-        self._check_topic(topic, TF_MESSAGE)
-        ns = _ns(t, self.t_start)
         transforms = []
         for parent, child, T in frames:
             if np.shape(T) != (4, 4):
                 raise ValueError(f"transform {parent}->{child} must be 4x4, got shape {np.shape(T)}")
-            m = np.asarray(T, dtype=np.float64).tolist()
-            pose7 = np.array([m[0][3], m[1][3], m[2][3], *se3.rot_to_quat_tuple(m)])
-            transforms.append((parent, child, pose7))
+            transforms.append((parent, child, tf_pose7(T)))
+        self.tf_pose7(t, transforms, topic)
+
+    def tf_pose7(self, t: float, transforms: Iterable[tuple[str, str, np.ndarray]], topic: str = "/tf") -> None:
+        """``tf`` of poses already as stored (``tf_pose7``): ``(parent_frame, child_frame, [x, y, z, qx, qy, qz, qw])``."""
+        self._check_topic(topic, TF_MESSAGE)
+        ns = _ns(t, self.t_start)
         self._write_cdr(topic, ns, cdr.tf_message(ns, transforms))
 
     def keypoint_state(self, t: float, names: Sequence[str], values, topic: str = "/agent/state") -> None:
@@ -247,3 +251,52 @@ class TrialWriter:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def tf_pose7(T: np.ndarray) -> np.ndarray:
+    """A 4x4 pose as /tf stores it: translation, then the unit quaternion [x, y, z, w] with w >= 0."""
+    m = np.asarray(T, dtype=np.float64).tolist()
+    return np.array([m[0][3], m[1][3], m[2][3], *se3.rot_to_quat_tuple(m)])
+
+
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log time, publish time
+_MESSAGE_OPCODE = 0x05
+
+
+class _ChunkedMessages:
+    """``mcap.Writer.add_message`` of a chunked writer (mcap 1.6, as pinned), without a ``Message`` object and
+    its seven writes per message: the same record bytes, the same statistics, chunk times and message index
+    (``tests/test_mcap_format.py`` compares the files byte for byte). A trial writes ten messages a tick."""
+
+    def __init__(self, writer: Writer, chunk_size: int):
+        self._stats = writer._Writer__statistics
+        self._chunk = writer._Writer__chunk_builder
+        self._finalize = writer._Writer__maybe_finalize_chunk
+        self._chunk_size = chunk_size
+
+    def add(self, cid: int, seq: int, log_ns: int, data: bytes) -> None:
+        stats, chunk = self._stats, self._chunk
+        if stats.message_count == 0:
+            stats.message_start_time = log_ns
+        elif log_ns < stats.message_start_time:
+            stats.message_start_time = log_ns
+        if log_ns > stats.message_end_time:
+            stats.message_end_time = log_ns
+        stats.channel_message_counts[cid] += 1
+        stats.message_count += 1
+        if chunk.num_messages == 0:
+            chunk.message_start_time = log_ns
+        elif log_ns < chunk.message_start_time:
+            chunk.message_start_time = log_ns
+        if log_ns > chunk.message_end_time:
+            chunk.message_end_time = log_ns
+        buffer = chunk.record_writer._buffer  # a new one after each chunk
+        index = chunk.message_indices.get(cid)
+        if not index:
+            index = chunk.message_indices[cid] = MessageIndex(channel_id=cid, records=[])
+        index.records.append((log_ns, buffer.tell()))
+        chunk.num_messages += 1
+        buffer.write(_MESSAGE_HEAD.pack(_MESSAGE_OPCODE, 22 + len(data), cid, seq, log_ns, log_ns))
+        buffer.write(data)
+        if buffer.tell() > self._chunk_size:
+            self._finalize()

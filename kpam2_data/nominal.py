@@ -10,6 +10,7 @@ world before the joint-space controller.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -40,7 +41,7 @@ class NominalFrame:
         """``kind`` "target" (aligned with the keypoint) or "upright" (``kpam2_data.tasks.TaskSpec.nominal``)."""
         return cls.upright_at(keypoint) if kind == "upright" else cls.aligned_with(keypoint)
 
-    @property
+    @cached_property  # every observation maps through it: computed once (the frame is fixed)
     def T_nominal_world(self) -> np.ndarray:
         return se3.T_inv(self.T_world_nominal)
 

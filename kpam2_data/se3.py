@@ -15,7 +15,10 @@ import math
 
 import numpy as np
 
+from kpam2_data.small_linalg import norm
+
 _EPS = 1e-12
+_I3, _I4 = np.eye(3), np.eye(4)  # copied, not rebuilt: np.eye costs more than the rest of a small transform
 
 
 def cross(a, b) -> np.ndarray:
@@ -32,18 +35,18 @@ def skew(v: np.ndarray) -> np.ndarray:
 def so3_exp(rotvec: np.ndarray) -> np.ndarray:
     """Rotation matrix of a rotation vector (axis * angle)."""
     rotvec = np.asarray(rotvec, dtype=float)
-    theta = float(np.linalg.norm(rotvec))
+    theta = float(norm(rotvec))
     K = skew(rotvec)
     if theta < 1e-8:
-        return np.eye(3) + K + 0.5 * K @ K
-    return np.eye(3) + np.sin(theta) / theta * K + (1.0 - np.cos(theta)) / theta**2 * K @ K
+        return _I3 + K + 0.5 * K @ K
+    return _I3 + np.sin(theta) / theta * K + (1.0 - np.cos(theta)) / theta**2 * K @ K
 
 
 def so3_log(R: np.ndarray) -> np.ndarray:
     """Rotation vector of a rotation matrix, angle in [0, pi]."""
     w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
     # atan2 keeps full precision near 0 and pi, where arccos of the trace does not.
-    theta = float(np.arctan2(0.5 * np.linalg.norm(w), (np.trace(R) - 1.0) / 2.0))
+    theta = float(np.arctan2(0.5 * norm(w), (np.trace(R) - 1.0) / 2.0))
     if theta < 1e-6:
         return 0.5 * w
     if np.pi - theta < 1e-4:
@@ -59,7 +62,8 @@ def so3_log(R: np.ndarray) -> np.ndarray:
 
 
 def quat_to_rot(q: np.ndarray) -> np.ndarray:
-    x, y, z, w = np.asarray(q, dtype=float) / np.linalg.norm(q)
+    q = np.asarray(q, dtype=float)
+    x, y, z, w = (q / norm(q)).tolist()  # Python floats: the same arithmetic, without numpy's per-scalar cost
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
@@ -118,7 +122,7 @@ def rot_z(angle: float) -> np.ndarray:
 
 
 def make_T(R: np.ndarray | None = None, p: np.ndarray | None = None) -> np.ndarray:
-    T = np.eye(4)
+    T = _I4.copy()
     if R is not None:
         T[:3, :3] = R
     if p is not None:
@@ -147,7 +151,7 @@ def pose_from_dict(pose: dict) -> np.ndarray:
 
 def T_inv(T: np.ndarray) -> np.ndarray:
     R, p = T[:3, :3], T[:3, 3]
-    Ti = np.eye(4)
+    Ti = _I4.copy()
     Ti[:3, :3] = R.T
     Ti[:3, 3] = -R.T @ p
     return Ti

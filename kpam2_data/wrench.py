@@ -8,9 +8,12 @@ external joint torques.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from kpam2_data import se3
+from kpam2_data.small_linalg import solve
 
 
 def wrench_at_keypoint(T_sensor_keypoint: np.ndarray, wrench_sensor: np.ndarray) -> np.ndarray:
@@ -28,8 +31,16 @@ def estimate_wrench_from_joint_torques(J_keypoint: np.ndarray, tau_external: np.
     damping keeps the solve defined near singular configurations.
     """
     J = np.asarray(J_keypoint, dtype=float)
-    A = J @ J.T + damping * np.eye(J.shape[0])
-    return np.linalg.solve(A, J @ np.asarray(tau_external, dtype=float))
+    A = J @ J.T + _damping_eye(damping, J.shape[0])
+    return solve(A, J @ np.asarray(tau_external, dtype=float))
+
+
+@lru_cache(maxsize=8)
+def _damping_eye(damping: float, n: int) -> np.ndarray:
+    """damping * I (n x n), made once: eq. (1) is solved every agent tick."""
+    A = damping * np.eye(n)
+    A.flags.writeable = False
+    return A
 
 
 def estimate_wrenches_from_joint_torques(J_keypoint: np.ndarray, tau_external: np.ndarray,

@@ -15,6 +15,7 @@ import numpy as np
 import pinocchio as pin
 
 from kpam2_data import se3
+from kpam2_data.small_linalg import solve
 from kpam2_data.robot import ARM_JOINTS, FINGER_JOINTS, FINGER_OPENING, HAND_FRAME, example_robot_data_share, panda_urdf_path
 
 KEYPOINT_FRAME = "p_peg_end"
@@ -80,6 +81,7 @@ class JointSpaceController:
         self.data = self.model.createData()
         self.q_lower = self.model.lowerPositionLimit.copy()
         self.q_upper = self.model.upperPositionLimit.copy()
+        self._damping_6 = self.config.dls_damping**2 * np.eye(6)  # lambda^2 I of eq. (2)
 
     # --- kinematics -------------------------------------------------------------------------------
     def update(self, q: np.ndarray) -> None:
@@ -108,11 +110,10 @@ class JointSpaceController:
     def twist_to_joint_velocity(self, J: np.ndarray, twist_world: np.ndarray, q: np.ndarray | None = None) -> np.ndarray:
         """Eq. (2): argmin |J qd - v|^2 + lambda^2 |qd|_W^2, solved in closed form (damped least squares).
         W is the identity unless ``q`` is given and a joint is within ``limit_zone`` of a limit."""
-        lam2 = self.config.dls_damping**2
         w_inv = None if q is None else self.limit_weights_inv(q)
         JW = J if w_inv is None else J * w_inv  # J W^-1
-        qd = JW.T @ np.linalg.solve(JW @ J.T + lam2 * np.eye(6), twist_world)
-        peak = np.max(np.abs(qd))
+        qd = JW.T @ solve(JW @ J.T + self._damping_6, twist_world)
+        peak = np.abs(qd).max()
         if peak > self.config.max_joint_velocity:
             qd *= self.config.max_joint_velocity / peak
         return qd

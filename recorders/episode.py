@@ -17,6 +17,7 @@ Timeline of a trial (sim clock, seconds):
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, replace
+from functools import cached_property
 
 import numpy as np
 
@@ -24,9 +25,10 @@ from kpam2_data import se3
 from kpam2_data.keypoints import OrientedKeypoint
 from kpam2_data.nominal import NominalFrame
 from kpam2_data.robot import ARM_JOINTS, Q_HOME
+from kpam2_data.small_linalg import norm
 from kpam2_data.state import KeypointObservation
 from kpam2_data.tasks import task_names
-from kpam2_data.wrench import estimate_wrench_from_joint_torques, wrench_at_keypoint
+from kpam2_data.wrench import estimate_wrench_from_joint_torques
 from policies.agents import make_agent
 from policies.controller import JointSpaceController
 from recorders.actuation import make_actuation
@@ -144,8 +146,14 @@ class Episode:
         if self.sensor == "joint_torque":
             w_world = estimate_wrench_from_joint_torques(self.controller.keypoint_jacobian(), reading.tau_ext - tare.tau_ext)
             return self.nominal.vector6_to_nominal(w_world)
-        w_kp = wrench_at_keypoint(self.setup.tool_perceived[self.task.spec.agent_keypoint], reading.wrench_wrist - tare.wrist)
+        # wrench_at_keypoint, its fixed transform taken once (T_keypoint_sensor)
+        w_kp = se3.transform_wrench(self.T_keypoint_sensor, reading.wrench_wrist - tare.wrist)
         return self.nominal.vector6_to_nominal(se3.rotate_6(T_world_kp[:3, :3], w_kp))
+
+    @cached_property
+    def T_keypoint_sensor(self) -> np.ndarray:
+        """The wrist F/T (hand) frame in the agent keypoint's, as perceived: what moves the wrench there."""
+        return se3.T_inv(self.setup.tool_perceived[self.task.spec.agent_keypoint])
 
     def fitted_in_world(self, fitted: dict[str, np.ndarray]) -> list[tuple[str, str, np.ndarray]]:
         """An agent's own estimates of the keypoints (nominal frame) as ``<keypoint>_fitted`` static frames:
@@ -230,7 +238,7 @@ def guard(config: TrialConfig, reading, force: float, q_lo: np.ndarray, q_hi: np
     # peaks of 100-170 N through.
     if force > config.force_limit:
         return "safety_stop", f"contact force {force:.0f} N over the {config.force_limit:.0f} N guard"
-    if np.any(reading.q < q_lo) or np.any(reading.q > q_hi):
+    if (reading.q < q_lo).any() or (reading.q > q_hi).any():
         j = int(np.argmax(np.maximum(q_lo - reading.q, reading.q - q_hi)))
         return "joint_limit", f"{ARM_JOINTS[j]} at its limit"
     return None
@@ -327,14 +335,14 @@ def _agent_tick(ep: Episode, actor, config: TrialConfig, t: float, tare, q_limit
     (``outcome`` then says which), ``outcome`` is None while the trial goes on."""
     scene, controller = ep.scene, ep.controller
     reading = ep.sensors.read(ep.actuation.tau_cmd)
-    if not (np.all(np.isfinite(reading.q)) and np.all(np.isfinite(reading.wrench_wrist))):
+    if not (np.isfinite(reading.q).all() and np.isfinite(reading.wrench_wrist).all()):
         return None, None, None, ("sim_fault", "NaN in the simulated state")
     controller.update(reading.q)
     obs = ep.observe(t, reading, tare)
     if first:
         obs = start_agent(ep, obs, recorder, rng)
     out = actor.act(obs)
-    if not np.all(np.isfinite(out.action_vector())):
+    if not np.isfinite(out.action_vector()).all():
         return obs, None, None, ("sim_fault", "agent returned a non-finite action")
     driving = actor is ep.agent  # not the runner's own release and retreat
     shadow = ep.shadow.act(obs) if ep.shadow is not None and driving else None
@@ -348,8 +356,8 @@ def _agent_tick(ep: Episode, actor, config: TrialConfig, t: float, tare, q_limit
         "T_world_hand": scene.hand_in_world(), "truth": evaluation.truth,
         "fingers": scene.gripper.positions() if scene.gripper is not None else None,
     })
-    force = (float(np.linalg.norm(obs.wrench[:3])) if ep.sensor == "joint_torque"
-             else float(np.linalg.norm(reading.wrench_wrist[:3] - tare.wrist[:3])))
+    force = (float(norm(obs.wrench[:3])) if ep.sensor == "joint_torque"
+             else float(norm(reading.wrench_wrist[:3] - tare.wrist[:3])))
     return obs, out, evaluation, evaluation.outcome or guard(config, reading, force, *q_limits)
 
 

@@ -20,6 +20,7 @@ import numpy as np
 
 from kpam2_data import se3
 from kpam2_data.mcap_format import TrialInfo, TrialWriter
+from kpam2_data.mcap_writer import tf_pose7
 from kpam2_data.robot import ARM_JOINTS, FINGER_JOINTS
 from kpam2_data.tasks import task_spec
 from kpam2_data.trial_arrays import TrialArrays
@@ -29,8 +30,12 @@ from recorders.recorder import Recorder
 
 def as_logged(T: np.ndarray) -> np.ndarray:
     """A pose as a reader gets it back from /tf (translation and the [x, y, z, w] quaternion)."""
-    q = np.array(se3.rot_to_quat_tuple(np.asarray(T, dtype=float).tolist()))
-    return se3.T_from_pos_quat(np.asarray(T, dtype=float)[:3, 3].copy(), q)
+    return from_pose7(tf_pose7(T))
+
+
+def from_pose7(pose7: np.ndarray) -> np.ndarray:
+    """The pose a reader gets back from a /tf entry (``tf_pose7``)."""
+    return se3.T_from_pos_quat(pose7[:3].copy(), pose7[3:])
 
 
 class _Ticks:
@@ -40,11 +45,11 @@ class _Ticks:
         self.static = {(parent, child): as_logged(T) for parent, child, T in static_frames}
         self.t, self.wrench, self.hand, self.truth, self.phases = [], [], [], [], []
 
-    def add(self, tick: dict, truth_names) -> None:
+    def add(self, tick: dict, truth_names, hand7: np.ndarray) -> None:
         t = int(round(float(tick["t"]) * 1e9)) / 1e9  # the clock as logged, in whole nanoseconds
         self.t.append(t)
         self.wrench.append(np.asarray(tick["wrench_keypoint"], dtype=float))
-        self.hand.append(as_logged(tick["T_world_hand"]))
+        self.hand.append(from_pose7(hand7))
         self.truth.append([float(tick["truth"][n]) for n in truth_names])
         phase = str(tick["action"].phase)
         if not self.phases or self.phases[-1][1] != phase:
@@ -110,13 +115,14 @@ class McapRecorder(Recorder):
                 w.wrench("/shadow/keypoint_wrench", t, "nominal", np.zeros(6) if shadow.wrench is None else shadow.wrench)
             w.phase(t, shadow.phase, topic="/shadow/phase")
         w.keypoint_state(t, self.spec.state_names, tick["obs"].state_vector())
-        w.tf(t, [("world", "panda_hand", tick["T_world_hand"])])
+        hand7 = tf_pose7(tick["T_world_hand"])
+        w.tf_pose7(t, [("world", "panda_hand", hand7)])
         w.phase(t, tick["action"].phase)
         if tick.get("fingers") is not None:
             w.joint_state(t, FINGER_JOINTS, tick["fingers"], [], [], topic="/gripper/joint_states")
         if self.spec.truth_names:
             w.keypoint_state(t, self.spec.truth_names, [tick["truth"][n] for n in self.spec.truth_names], topic="/task/truth")
-        self.ticks.add(tick, self.spec.truth_names)
+        self.ticks.add(tick, self.spec.truth_names, hand7)
 
     def point_cloud(self, t: float, points_world: np.ndarray) -> None:
         self.writer.point_cloud(t, points_world)

@@ -48,6 +48,7 @@ class JointVelocityDriver:
             joint.setSpringStiffness(0, float(k))
             joint.setDampingCoefficient(0, float(d))
             joint.setRestPosition(0, float(q))
+        self._set_rest = [joint.setRestPosition for joint in self.joints]  # bound once: called 7 times a step
 
     def apply(self) -> None:
         """Compute and set the joint torques for the next physics step."""
@@ -58,8 +59,8 @@ class JointVelocityDriver:
         robot.setForces(self.forces)  # DART clears joint forces after every step
         self._steps += 1
         self.q_ref += self.qd_cmd * self.dt
-        for joint, q_ref in zip(self.joints, self.q_ref.tolist()):
-            joint.setRestPosition(0, q_ref)
+        for set_rest, q_ref in zip(self._set_rest, self.q_ref.tolist()):
+            set_rest(0, q_ref)
 
     def command(self, qd: np.ndarray) -> None:
         """A new joint-velocity command (rad/s), held until the next one."""

@@ -81,12 +81,15 @@ class Sensors:
         return self.sim.robot.getVelocities()[dofs] + self.rng.normal(0.0, self.noise.joint_velocity_std, len(dofs))
 
     def read(self, tau_cmd: np.ndarray) -> Reading:
-        n, rng, k = self.noise, self.rng, len(self.sim.arm_dofs)
-        q = self.joint_positions()
-        qd = self.joint_velocities()
+        n, k, robot, dofs = self.noise, len(self.sim.arm_dofs), self.sim.robot, self.sim.arm_dofs
+        # One draw for every noise of the reading, in the order of its fields: the same numbers as a draw per
+        # field (rng.normal(0, s, k) is s times the next k standard normals), a fifth of the calls.
+        z = self.rng.standard_normal(4 * k + 6)
+        q = robot.getPositions()[dofs] + (0.0 + n.joint_position_std * z[:k])
+        qd = robot.getVelocities()[dofs] + (0.0 + n.joint_velocity_std * z[k:2 * k])
         tau_ext_true = self.true_external_torque()
-        tau = tau_cmd + tau_ext_true + self.tau_bias + rng.normal(0.0, n.joint_torque_std, k)
-        tau_ext = tau_ext_true + self.tau_ext_bias + rng.normal(0.0, n.joint_torque_std, k)
-        wrench = self.true_wrist_wrench() + self.wrench_bias + rng.normal(0.0, 1.0, 6) * self.wrench_std
+        tau = tau_cmd + tau_ext_true + self.tau_bias + (0.0 + n.joint_torque_std * z[2 * k:3 * k])
+        tau_ext = tau_ext_true + self.tau_ext_bias + (0.0 + n.joint_torque_std * z[3 * k:4 * k])
+        wrench = self.true_wrist_wrench() + self.wrench_bias + z[4 * k:] * self.wrench_std
         return Reading(q, qd, tau, tau_ext, wrench)
 

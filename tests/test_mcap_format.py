@@ -229,6 +229,34 @@ def test_deterministic_bytes(tmp_path):
     assert a.read_bytes() == b.read_bytes()
 
 
+def test_the_writers_message_path_gives_the_mcap_librarys_bytes(tmp_path, monkeypatch):
+    """``TrialWriter`` writes its messages past ``mcap.Writer.add_message`` (``_ChunkedMessages``): over several
+    chunks and a message logged before the one written ahead of it, the file is the library's byte for byte."""
+    from kpam2_data import mcap_writer
+
+    def trial(path):
+        w = write_trial(path, n=400, finish=False)
+        w.wrench("/wrist_wrench", 0.0002, "ft_sensor", [9, 9, 9, 0, 0, 0])  # earlier than the last ones
+        w.finish(dict(OUTCOME))
+
+    trial(tmp_path / "fast.mcap")
+
+    class LibraryMessages:
+        def __init__(self, writer, chunk_size):
+            self.writer = writer
+
+        def add(self, cid, seq, log_ns, data):
+            self.writer.add_message(channel_id=cid, log_time=log_ns, data=data, publish_time=log_ns, sequence=seq)
+
+    monkeypatch.setattr(mcap_writer, "_ChunkedMessages", LibraryMessages)
+    trial(tmp_path / "library.mcap")
+    fast, library = (tmp_path / "fast.mcap").read_bytes(), (tmp_path / "library.mcap").read_bytes()
+    assert len(fast) > 2 * mcap_writer.CHUNK_SIZE // 8  # several chunks (compressed)
+    assert fast == library
+    with open(tmp_path / "fast.mcap", "rb") as f:
+        assert make_reader(f).get_summary().statistics.chunk_count >= 2
+
+
 def test_bad_arguments(tmp_path):
     w = mf.TrialWriter(tmp_path / "x.mcap", {})
     with pytest.raises(ValueError):

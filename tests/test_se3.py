@@ -265,3 +265,20 @@ def test_eq1_recovers_the_wrench(seed, f):
     # Least squares: a torque J cannot produce (in J's null space) changes nothing.
     null = np.linalg.svd(J)[2][-1]
     np.testing.assert_allclose(estimate_wrench_from_joint_torques(J, J.T @ f + 3.0 * null), est, atol=1e-9)
+
+
+def test_small_linalg_gives_numpys_bits():
+    """``kpam2_data.small_linalg``'s norm and solve, the hot path's, are numpy's own to the bit (contiguous and
+    strided vectors; a damped 6x6 system); a singular system raises LinAlgError as numpy's does."""
+    from kpam2_data.small_linalg import norm, solve
+
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        v = rng.normal(size=9) * 10.0 ** rng.integers(-6, 3)
+        for x in (v, v[:3], v[3:], v[::2], v[1::3]):
+            assert norm(x).tobytes() == np.float64(np.linalg.norm(x)).tobytes()
+        J = rng.normal(size=(6, 7))
+        A, b = J @ J.T + 4e-4 * np.eye(6), rng.normal(size=6)
+        assert solve(A, b).tobytes() == np.linalg.solve(A, b).tobytes()
+    with pytest.warns(RuntimeWarning), pytest.raises(np.linalg.LinAlgError):
+        solve(np.zeros((6, 6)), np.ones(6))

@@ -61,13 +61,14 @@ from __future__ import annotations
 import numpy as np
 
 from kpam2_data import se3
+from kpam2_data.small_linalg import norm
 from kpam2_data.state import AgentOutput, KeypointObservation
 from policies.agents.base import AgentBase, register_agent
 from policies.agents.kpam2_peg_hole_config import Kpam2Config
 
 
 def _clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
-    n = float(np.linalg.norm(v))
+    n = float(norm(v))
     return v if n <= limit else v * (limit / n)
 
 
@@ -233,7 +234,7 @@ class Kpam2Agent(AgentBase):
             twist[3:] = 0.0
         # Close (0.3 mm: the servo then moves at about 2 mm/s), or the touch starts with the approach's
         # speed and lands at 10 mm/s whatever it commands.
-        if np.linalg.norm(target - obs["p_peg_end"].position) < c.approach_tolerance and np.linalg.norm(twist[3:]) < c.approach_rotation_gain * 0.01:
+        if norm(target - obs["p_peg_end"].position) < c.approach_tolerance and norm(twist[3:]) < c.approach_rotation_gain * 0.01:
             self._goto("touch", obs)
         return twist
 
@@ -351,7 +352,7 @@ class Kpam2Agent(AgentBase):
 
     def _hop(self, obs):
         twist = self._servo(obs, self.hop_target, self.R_tilt)
-        if np.linalg.norm(self.hop_target - obs["p_peg_end"].position) < 2e-4:
+        if norm(self.hop_target - obs["p_peg_end"].position) < 2e-4:
             self._goto("touch", obs)
         return twist
 
@@ -411,7 +412,7 @@ class Kpam2Agent(AgentBase):
         z = float(obs["p_peg_end"].position[2])
         if z < self.dip_surface_z - c.lock_min_descent:  # caught deep in the opening
             self._end_center(obs)
-        elif ((np.linalg.norm(target - obs["p_peg_end"].position[:2]) < c.center_reach and self._elapsed(obs) > c.center_dwell)
+        elif ((norm(target - obs["p_peg_end"].position[:2]) < c.center_reach and self._elapsed(obs) > c.center_dwell)
               or self._elapsed(obs) > c.center_step_time):
             if self.center_done:
                 self._end_center(obs)
@@ -443,7 +444,7 @@ class Kpam2Agent(AgentBase):
         c = self.config
         moved = obs["p_peg_end"].position[:2] - self.lock_start
         descended = obs["p_peg_end"].position[2] < self.z_contact - c.lock_min_descent
-        if np.linalg.norm(moved) <= c.lock_max_travel or descended:
+        if norm(moved) <= c.lock_max_travel or descended:
             return False
         self.lock_anchor = None
         self.tilt = np.deg2rad(self.config.tilt_deg)
@@ -480,8 +481,8 @@ class Kpam2Agent(AgentBase):
         # Settled once the keypoint has stopped with the walls pushing back as asked: the lowest point
         # sits in the hole's corner (stopped short of that force, friction holds it: push on).
         p = obs["p_peg_end"].position[:2]
-        pushed_back = np.linalg.norm(self.f_filtered[:2] - self._corner_force()[:2]) < c.lock_force_tolerance
-        if self.lock_anchor is None or np.linalg.norm(p - self.lock_anchor) > c.lock_still_distance or not pushed_back:
+        pushed_back = norm(self.f_filtered[:2] - self._corner_force()[:2]) < c.lock_force_tolerance
+        if self.lock_anchor is None or norm(p - self.lock_anchor) > c.lock_still_distance or not pushed_back:
             self.lock_anchor, self.lock_still_since = p.copy(), obs.t
         if obs.t - self.lock_still_since > c.lock_time or self._elapsed(obs) > c.lock_max_time:
             self.lock_anchor = None
@@ -501,7 +502,7 @@ class Kpam2Agent(AgentBase):
         twist[:3] = -se3.cross(twist[3:], self.r_contact) + push
         if self._slid_off(obs):
             return twist
-        upright = np.linalg.norm(se3.so3_log(obs["p_peg_end"].rotation @ self.R_up.T)[:2]) < np.deg2rad(0.3)
+        upright = norm(se3.so3_log(obs["p_peg_end"].rotation @ self.R_up.T)[:2]) < np.deg2rad(0.3)
         # A peg the rim keeps from turning fully upright goes on to insert, which searches again if it is stuck.
         settled_time = c.tilt_deg / c.straighten_rate_deg + c.straighten_extra_time
         if self.tilt <= 0.0 and (upright or self._elapsed(obs) > settled_time):
@@ -529,7 +530,7 @@ class Kpam2Agent(AgentBase):
     def _insert(self, obs):
         c = self.config
         t = self._elapsed(obs) % c.switch_period
-        if self.insert_speed_now is not None and np.linalg.norm(obs.wrench[:3]) > c.insert_fast_max_force:
+        if self.insert_speed_now is not None and norm(obs.wrench[:3]) > c.insert_fast_max_force:
             self.insert_speed_now = c.insert_speed
         speed = self.insert_speed_now or c.insert_speed
         if self.insert_play is not None:
@@ -588,7 +589,7 @@ class Kpam2Agent(AgentBase):
         twist[:2] = _clip_norm(c.probe_admittance * f_error, c.probe_speed)
         twist[3:] = self._held_rotation(obs)
         along = float(obs["p_peg_end"].position[:2] @ self.d[:2])
-        if np.linalg.norm(f_error) < c.probe_force_tolerance:
+        if norm(f_error) < c.probe_force_tolerance:
             self.probe_hit_t = obs.t if self.probe_hit_t is None else self.probe_hit_t
             self.samples.append(along)
         else:

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
+from functools import cached_property
 
 import dartpy as dart
 import numpy as np
@@ -116,6 +117,11 @@ class PegHoleSetup(Setup):
     @property
     def picks(self) -> bool:
         return self.T_world_peg_table is not None
+
+    @cached_property
+    def T_hole_world(self) -> np.ndarray:
+        """The true hole frame's inverse, for the judge's every tick."""
+        return se3.T_inv(self.T_world_hole)
 
     def grasp_keypoint(self) -> OrientedKeypoint:
         return self.peg_top_perceived
@@ -338,7 +344,7 @@ class PegHoleTask(SimTask):
 
     def evaluate(self, scene, setup: PegHoleSetup) -> Evaluation:
         g = setup.instance.geometry
-        tip_in_hole = se3.T_inv(setup.T_world_hole) @ scene.tool_in_world()[:, 3]
+        tip_in_hole = setup.T_hole_world @ scene.tool_in_world()[:, 3]
         depth = float(-tip_in_hole[2])
         self._note_depth(scene.time, depth)
         in_opening = inside_opening(g, tip_in_hole)
