@@ -17,6 +17,9 @@ HAND_FRAME = "panda_hand"
 Q_HOME = (0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.785398)
 FINGER_OPENING = 0.02  # m per finger, holding the peg
 TCP_OFFSET = 0.1034  # m, panda_hand -> fingertip centre (panda_hand_tcp)
+# The wrist camera (two-step perception's second look): on the hand's flange beside the fingers, past the
+# hand's 63 mm width, looking along the hand's approach axis (z), as a RealSense on a Panda's wrist.
+T_HAND_WRIST_CAMERA = ((1.0, 0.0, 0.0, 0.07), (0.0, 1.0, 0.0, 0.0), (0.0, 0.0, 1.0, 0.03), (0.0, 0.0, 0.0, 1.0))
 # The collision fingers of panda_collision.urdf end in spheres of radius 15 mm centred at the TCP's
 # height, 15 mm outside each finger's joint: they reach this far past the TCP along the hand axis,
 # and stand this far off it sideways (centres), at FINGER_OPENING.

@@ -57,8 +57,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--perception-error", default="5", metavar="MM[,MM...]",
                    help="keypoint detection error in millimetres (default 5); a list such as 0,2,4,6,8 is a "
                         "sweep: trial i gets the (i mod length)-th value")
-    p.add_argument("--two-step", action="store_true", help="second, closer look: detection error --two-step-error")
-    p.add_argument("--two-step-error", type=float, default=2.0, metavar="MM", help="error of the second look (default 2)")
+    p.add_argument("--two-step", action="store_true",
+                   help="peg_hole: the arm moves the wrist camera over the first detection of the hole and looks again "
+                        "from --look-distance (the error in proportion: 2 mm at 0.32 m for 5 mm at 0.8 m)")
+    p.add_argument("--look-distance", type=float, default=0.32, metavar="M",
+                   help="the wrist camera's height above the first detection at the second look (default 0.32)")
     p.add_argument("--perturb", default=None, metavar="on|KEY=VALUE,...",
                    help="corrective data: execute the agent's twist plus a piecewise-constant perturbation, log the "
                         "clean command as the label (recorders.corrective.PerturbConfig: linear_xy, linear_z, "
@@ -158,18 +161,16 @@ def build_config(args):
     if args.address is not None and args.backend != "ray":
         raise UsageError("--address needs --backend ray")
     errors_mm = parse_error_list(args.perception_error)
-    for name, value in (("--two-step-error", args.two_step_error), ("--time-limit", args.time_limit)):
-        if not math.isfinite(value) or value < 0:
-            raise UsageError(f"{name} must be a non-negative number")
-    if args.time_limit <= 0:
-        raise UsageError("--time-limit must be positive")
+    for name, value in (("--look-distance", args.look_distance), ("--time-limit", args.time_limit)):
+        if not (math.isfinite(value) and value > 0):
+            raise UsageError(f"{name} must be a positive number")
     instances = categories[args.category]
     if args.split and not any(i.split == args.split for i in instances):
         raise UsageError(f"category '{args.category}' has no '{args.split}' instances")
     config = TrialConfig(
         task=args.task, category=args.category, agent=args.agent, agent_options=options,
         perception=PerceptionConfig(error=errors_mm[0] / 1000.0, two_step=args.two_step,
-                                    two_step_error=args.two_step_error / 1000.0),
+                                    look_distance=args.look_distance),
         sensor_noise=SensorNoise.off() if args.no_sensor_noise else SensorNoise(),
         split=args.split, time_limit=args.time_limit, task_config=task_config(args),
         perturb=perturb, shadow=args.shadow, shadow_options=shadow_options, sensor=args.sensor)

@@ -317,6 +317,8 @@ def _trial_metadata(config: TrialConfig, ep: Episode, seed: int, index: int) -> 
     meta = {"task": config.task, "category": config.category, "seed": int(seed), "index": int(index),
             "agent": config.agent, "agent_config": ep.agent.config_dict(), "config": config.as_metadata(),
             **ep.setup.metadata(), "q_start": None if ep.setup.q_start is None else ep.setup.q_start.tolist()}
+    if ep.setup.look is not None:
+        meta["look"] = ep.setup.look
     if ep.shadow is not None:
         meta["shadow"] = {"agent": config.shadow, "config": ep.shadow.config_dict()}
     if config.perturb is not None:

@@ -4,10 +4,12 @@ task's setup (``start_for``), each owning its motion, its log and its reachabili
 
 - ``InHand``: the tool is in the hand from the start (peg-hole, wiping): kPAM's kinematic pick-and-place
   (paper Sec. IV) brings the perceived agent keypoint to the task's start pose, then the task's world is built
-  around the arm there.
+  around the arm there. With two-step perception the world is built around the arm at home instead, and the
+  arm moves for the second look (``recorders.look``), then to the start pose, sampled into a ``PickLog``.
 - ``FromTable``: the object lies on the table (pick-then-insert, place): an agent that fits poses first
   gets the depth camera's cloud; the fingers pick the object (``recorders.pick``), and the arm carries it
-  to the start pose; the pick and the carry are sampled into a ``PickLog``.
+  to the start pose (after the second look, with two-step perception); the pick and the carry are sampled into
+  a ``PickLog``.
 
 A start that fails (no fit, the pick or the carry blocked) returns a ``StartFailure``: the trial then ends
 before t = 0 with its file holding the setup and the outcome.
@@ -22,6 +24,7 @@ import numpy as np
 from kpam2_data.robot import Q_HOME
 from policies.controller import JointSpaceController
 from policies.planning import lies, lying_grasps, plan_grasp
+from recorders.look import look_pose, second_look
 from recorders.pick import PickConfig, PickLog, carry, run_pick
 
 
@@ -76,16 +79,36 @@ def reach_start(task, setup, name: str) -> None:
     reach(JointSpaceController(setup.tool_perceived[task.spec.agent_keypoint]), setup.T_world_start, name, "start")
 
 
+def reach_look(task, setup, name: str) -> None:
+    """Two-step perception's look pose is reached too (nothing to check without it)."""
+    if task.perception.two_step:
+        T_hand_kp = setup.tool_perceived[task.spec.agent_keypoint]
+        target = setup.targets_perceived[task.looks_at].position
+        reach(JointSpaceController(T_hand_kp), look_pose(setup.T_world_start, T_hand_kp, target,
+                                                        task.perception.look_distance), name, "second look's")
+
+
 class InHand:
     """The tool welded in the hand from the start."""
 
     def check_reachable(self, task, setup, name: str, home: np.ndarray) -> None:
         reach_start(task, setup, name)
+        reach_look(task, setup, name)
 
-    def run(self, task, setup, agent, config, rng) -> Started:
+    def run(self, task, setup, agent, config, rng) -> Started | StartFailure:
         controller = _controller(task, setup)
-        setup.q_start = pick_and_place(controller, setup.T_world_start)
-        return Started(controller, task.build(setup, setup.q_start))
+        if not task.perception.two_step:
+            setup.q_start = pick_and_place(controller, setup.T_world_start)
+            return Started(controller, task.build(setup, setup.q_start))
+        scene = task.build(setup, np.array(Q_HOME))
+        log = PickLog(scene.world.getTimeStep())
+        failure = (second_look(task, setup, scene, controller, config.relinearize_every, rng, log)
+                   or carry(scene, controller, setup.T_world_start, config.relinearize_every, log=log))
+        setup.q_start = scene.arm_positions()
+        if failure is not None:
+            log.sample(scene)
+            return StartFailure(*failure, phase="look", scene=scene, pick_log=log)
+        return Started(controller, scene, pick_log=log)
 
 
 class FromTable:
@@ -100,6 +123,7 @@ class FromTable:
         reach(JointSpaceController(np.eye(4)), T_grasp, name, "grasp")
         setup.grasped(np.eye(4), T_grasp, np.zeros(2))
         reach_start(task, setup, name)
+        reach_look(task, setup, name)
 
     @staticmethod
     def _reach_any(task, setup, name: str, grasps: list[np.ndarray]) -> None:
@@ -132,7 +156,9 @@ class FromTable:
         task.grasped(setup, picked.T_hand_object, picked.T_world_hand_grasp, picked.finger_positions)
         controller = _controller(task, setup)
         scene = task.held_scene(picked.scene, setup)
-        failure = carry(scene, controller, setup.T_world_start, config.relinearize_every, log=log)
+        failure = ((second_look(task, setup, scene, controller, config.relinearize_every, rng, log)
+                    if task.perception.two_step else None)
+                   or carry(scene, controller, setup.T_world_start, config.relinearize_every, log=log))
         setup.q_start = scene.arm_positions()
         if failure is not None:
             log.sample(scene)

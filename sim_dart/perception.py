@@ -1,9 +1,13 @@
 """Simulated keypoint perception, the paper's way (Sec. V-B).
 
-Before the trial a camera detects the oriented keypoints once. A detection is the true keypoint moved by
-exactly ``error`` metres in a uniformly random direction and rotated by ``rotation_error_deg`` about a
-random axis; ``two_step`` (a second, closer look) uses ``two_step_error`` instead. After the grasp the
-peg keypoint is tracked through the robot's kinematics (``policies.tracking``), so this one detection
+Before the trial the camera detects the oriented keypoints from the start view. A detection is the true
+keypoint moved by exactly ``error_at(distance)`` metres in a uniformly random direction and rotated by
+``rotation_error_deg`` about a random axis. The error is one function of the camera's distance to what it
+sees, for every detection: proportional to it (a fixed angular error), ``error`` at ``view_distance``, the
+start view's (the paper: about 5 mm at 80 cm). With ``two_step`` the task's target is seen a second time
+(the paper's "second, more accurate perception"): the arm moves the wrist camera to ``look_distance`` above
+the first detection (``recorders.look``) and the error follows from where the camera really is (about 2 mm
+at 32 cm). After the grasp the tool keypoint is tracked through the robot's kinematics, so its detection
 error stays with it for the whole trial, as on the robot.
 """
 
@@ -19,24 +23,37 @@ from kpam2_data.keypoints import OrientedKeypoint
 
 @dataclass(frozen=True)
 class PerceptionConfig:
-    error: float = 0.005  # m
+    error: float = 0.005  # m, at view_distance
     two_step: bool = False
-    two_step_error: float = 0.002  # m
+    view_distance: float = 0.8  # m: the start view's, from which every keypoint is first detected
+    look_distance: float = 0.32  # m: the wrist camera above the first detection, at the second look
     rotation_error_deg: float = 0.3
     # After a pick: the fingers close symmetrically and centre what they hold (as the hand's rack does), so the
     # perceived object axis is moved across, along the closing direction, onto the fingers' midpoint.
     centre_in_fingers: bool = True
 
+    def __post_init__(self):
+        for name in ("view_distance", "look_distance"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"perception {name} must be positive, got {getattr(self, name)!r}")
+
+    def error_at(self, distance: float) -> float:
+        """m: a detection's error from ``distance`` (m) away; ``error`` at ``view_distance``."""
+        return self.error * (distance / self.view_distance)
+
     @property
     def effective_error(self) -> float:
-        return self.two_step_error if self.two_step else self.error
+        """The target's error as planned: the second look's from ``look_distance`` where two-step is on."""
+        return self.error_at(self.look_distance) if self.two_step else self.error
 
     def as_metadata(self) -> dict:
         return {**asdict(self), "effective_error": self.effective_error}
 
 
-def detect(true_kp: OrientedKeypoint, config: PerceptionConfig, rng: np.random.Generator) -> OrientedKeypoint:
-    dp = se3.random_unit_vector(rng) * config.effective_error
+def detect(true_kp: OrientedKeypoint, config: PerceptionConfig, rng: np.random.Generator,
+           distance: float | None = None) -> OrientedKeypoint:
+    """One detection of ``true_kp`` from ``distance`` (m; None: from the start view, ``view_distance``)."""
+    dp = se3.random_unit_vector(rng) * config.error_at(config.view_distance if distance is None else distance)
     dR = se3.random_rotation_of_angle(rng, np.deg2rad(config.rotation_error_deg))
     return OrientedKeypoint(true_kp.name, true_kp.position + dp, dR @ true_kp.rotation, true_kp.frame)
 

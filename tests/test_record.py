@@ -88,6 +88,8 @@ def test_same_seed_same_log_and_resume(tmp_path):
     (["--perception-error", "0,x"], "--perception-error '0,x' is not a number or a comma-separated list"),
     (["--perception-error", "2,-1"], "--perception-error must be a non-negative number (got '-1')"),
     (["--perception-error", "2,"], "is not a number or a comma-separated list"),
+    (["--task", "wiping", "--two-step"], "task 'wiping' has no second look: two-step perception is for peg_hole"),
+    (["--two-step", "--look-distance", "0"], "--look-distance must be a positive number"),
 ])
 def test_bad_input_is_one_line_and_exit_2(tmp_path, args, message):
     proc = subprocess.run([sys.executable, "-m", "recorders.cli", "--out", str(tmp_path / "o"), *args],

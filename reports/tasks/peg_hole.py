@@ -86,6 +86,11 @@ class PegHoleReport(ReportTask):
         meta, outcome = trial.info.trial, trial.info.outcome or {}
         lines = [f"- detection error: hole {1e3 * meta.get('hole_detection_error_m', float('nan')):.1f} mm, "
                  f"peg {1e3 * meta.get('peg_detection_error_m', float('nan')):.1f} mm"]
+        look = meta.get("look")
+        if isinstance(look, dict):
+            lines.append(f"- second look: from {look.get('distance_m', float('nan')):.2f} m after "
+                         f"{look.get('duration_s', float('nan')):.1f} s of arm motion (the first look's error "
+                         f"{1e3 * look.get('first_error_m', float('nan')):.1f} mm)")
         if outcome:
             lines.append(f"- outcome: {outcome.get('detail', '')}, insertion depth "
                          f"{1e3 * float(outcome.get('insertion_depth', float('nan'))):.1f} mm")
@@ -98,10 +103,14 @@ class PegHoleReport(ReportTask):
     def contact_table(self, done: pd.DataFrame) -> pd.DataFrame:
         def row(group: pd.DataFrame) -> dict:
             insert = present(group, "time_to_insert_s")
-            return {**contact_columns(group), "successes": len(insert),
-                    "time to insert s (median)": stat(insert, np.median),
-                    "time to insert s (min-max)": f"{insert.min():.1f}-{insert.max():.1f}" if len(insert) else "-"}
+            out = {**contact_columns(group), "successes": len(insert),
+                   "time to insert s (median)": stat(insert, np.median),
+                   "time to insert s (min-max)": f"{insert.min():.1f}-{insert.max():.1f}" if len(insert) else "-"}
+            if looks:  # two-step perception: the second look's arm motion comes before the insertion's clock
+                out["second look s (median)"] = stat(present(group, "look.duration_s"), np.median)
+            return out
 
+        looks = "look.duration_s" in done
         return per_group(done, row)
 
     def extra_tables(self, done: pd.DataFrame) -> list[tuple[str, pd.DataFrame]]:

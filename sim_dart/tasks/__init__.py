@@ -50,6 +50,7 @@ class Setup:
     T_hand_payload_com: np.ndarray  # the payload's centre of mass in the hand, as the controller is told
     T_world_start: np.ndarray  # where the pick-and-place puts the agent keypoint (as perceived) at t = 0
     q_start: np.ndarray | None = None  # the arm configuration the pick-and-place found (set by the caller)
+    look: dict | None = None  # two-step perception's second look, as ``recorders.look`` measured it
 
     def metadata(self) -> dict:
         return {}
@@ -97,13 +98,28 @@ class SimTask:
 
     def __init__(self, config=None, perception: PerceptionConfig = PerceptionConfig()):
         self.config = config if config is not None else self.config_cls()
-        self.perception = perception  # the one-shot keypoint detection before the grasp
+        self.perception = perception  # the keypoint detections before the grasp
+        if perception.two_step and self.looks_at is None:
+            raise TaskError(f"task '{self.name}' has no second look: two-step perception is for "
+                            f"{', '.join(n for n, cls in sorted(_REGISTRY.items()) if cls.looks_at) or 'no task'}")
         self.spec: TaskSpec = task_spec(self.name)
 
     @property
     def releases(self) -> bool:
         """The object is let go of when the agent is done (``release``), then the judge waits (the spec's)."""
         return self.spec.releases
+
+    # Two-step perception (``PerceptionConfig.two_step``): the target keypoint the wrist camera looks at a
+    # second time from close up (``recorders.look``); None: the task has no second look.
+    looks_at: str | None = None
+
+    def true_target(self, setup: Setup, name: str) -> OrientedKeypoint:
+        """The true pose of target keypoint ``name`` (world), for the second look's detection."""
+        raise TaskError(f"task '{self.name}' has no second look")
+
+    def seen_again(self, setup: Setup, detection: OrientedKeypoint) -> None:
+        """The second look's detection of ``looks_at`` replaces the first; the start pose follows it."""
+        raise TaskError(f"task '{self.name}' has no second look")
 
     def sample(self, rng: np.random.Generator, instances: list, split: str | None,
                T_world_hand_home: np.ndarray, category: str = "") -> Setup:

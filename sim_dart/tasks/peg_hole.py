@@ -314,6 +314,16 @@ class PegHoleTask(SimTask):
             success_depth=c.success_depth_fraction * g["depth"], T_world_peg_table=T_world_peg,
             peg_end_table_perceived=end_perceived, peg_top_perceived=top_perceived)
 
+    looks_at = "p_hole_top"
+
+    def true_target(self, setup: PegHoleSetup, name: str) -> OrientedKeypoint:
+        return OrientedKeypoint.from_T(name, setup.T_world_hole)
+
+    def seen_again(self, setup: PegHoleSetup, detection: OrientedKeypoint) -> None:
+        setup.hole_perceived = detection
+        setup.targets_perceived = {"p_hole_top": detection}
+        setup.T_world_start = start_above(detection.T, self.config.start_height)
+
     def _detector(self, setup: PegHoleSetup) -> str:
         c = self.config
         return c.round_detector if setup.instance.geometry["shape"] == "round" else c.box_detector
