@@ -29,12 +29,13 @@ class LookConfig:
     pick: PickConfig = PickConfig()  # the motion's speeds and tolerances (the carry's)
 
 
-def look_pose(T_world_start: np.ndarray, T_hand_keypoint: np.ndarray, p_target: np.ndarray, distance: float) -> np.ndarray:
-    """The agent keypoint's pose (world) that puts the wrist camera ``distance`` straight above ``p_target``:
-    the start pose's orientation (the hand as it will insert), moved up and across."""
+def look_pose(T_world_keypoint: np.ndarray, T_hand_keypoint: np.ndarray, p_target: np.ndarray, distance: float) -> np.ndarray:
+    """The agent keypoint's pose (world) that puts the wrist camera ``distance`` straight above ``p_target``,
+    the keypoint turned as it is now (``T_world_keypoint``: the hand keeps its orientation, so the move is a
+    translation; the turn to the start pose is the carry's)."""
     T_keypoint_camera = se3.T_inv(T_hand_keypoint) @ np.array(T_HAND_WRIST_CAMERA)
-    p_camera = (T_world_start @ T_keypoint_camera)[:3, 3]
-    T = T_world_start.copy()
+    p_camera = (T_world_keypoint @ T_keypoint_camera)[:3, 3]
+    T = T_world_keypoint.copy()
     T[:3, 3] += np.asarray(p_target) + [0.0, 0.0, distance] - p_camera
     return T
 
@@ -44,10 +45,10 @@ def second_look(task, setup, scene, controller, every: int, rng: np.random.Gener
     """Move, look, detect again (``setup`` updated, ``setup.look`` measured); (reason, detail) if the move failed."""
     name, perception = task.looks_at, task.perception
     first = setup.targets_perceived[name]
-    T_look = look_pose(setup.T_world_start, setup.tool_perceived[task.spec.agent_keypoint], first.position,
-                       perception.look_distance)
     steps0 = log.steps
     motion = HandMotion(scene, controller, every, log)
+    T_look = look_pose(motion.frame(), setup.tool_perceived[task.spec.agent_keypoint], first.position,
+                       perception.look_distance)
     for T, speed in carry_legs(motion.frame(), T_look, config.pick.plan):
         if not motion.move_to(T, speed, config.pick):
             p = motion.frame()[:3, 3]

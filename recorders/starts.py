@@ -79,12 +79,12 @@ def reach_start(task, setup, name: str) -> None:
     reach(JointSpaceController(setup.tool_perceived[task.spec.agent_keypoint]), setup.T_world_start, name, "start")
 
 
-def reach_look(task, setup, name: str) -> None:
-    """Two-step perception's look pose is reached too (nothing to check without it)."""
+def reach_look(task, setup, name: str, home: np.ndarray) -> None:
+    """Two-step perception's look pose, the hand turned as at home, is reached too (nothing to check without it)."""
     if task.perception.two_step:
         T_hand_kp = setup.tool_perceived[task.spec.agent_keypoint]
         target = setup.targets_perceived[task.looks_at].position
-        reach(JointSpaceController(T_hand_kp), look_pose(setup.T_world_start, T_hand_kp, target,
+        reach(JointSpaceController(T_hand_kp), look_pose(home @ T_hand_kp, T_hand_kp, target,
                                                         task.perception.look_distance), name, "second look's")
 
 
@@ -93,7 +93,7 @@ class InHand:
 
     def check_reachable(self, task, setup, name: str, home: np.ndarray) -> None:
         reach_start(task, setup, name)
-        reach_look(task, setup, name)
+        reach_look(task, setup, name, home)
 
     def run(self, task, setup, agent, config, rng) -> Started | StartFailure:
         controller = _controller(task, setup)
@@ -123,7 +123,7 @@ class FromTable:
         reach(JointSpaceController(np.eye(4)), T_grasp, name, "grasp")
         setup.grasped(np.eye(4), T_grasp, np.zeros(2))
         reach_start(task, setup, name)
-        reach_look(task, setup, name)
+        reach_look(task, setup, name, home)
 
     @staticmethod
     def _reach_any(task, setup, name: str, grasps: list[np.ndarray]) -> None:

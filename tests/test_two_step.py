@@ -38,7 +38,7 @@ def test_look_pose_puts_the_camera_above_the_target():
     T = look_pose(T_world_start, T_hand_kp, target, 0.32)
     camera = T @ se3.T_inv(T_hand_kp) @ np.array(T_HAND_WRIST_CAMERA)
     assert np.allclose(camera[:3, 3], target + [0, 0, 0.32], atol=1e-12)
-    assert np.allclose(T[:3, :3], T_world_start[:3, :3])  # the hand already as it will insert
+    assert np.allclose(T[:3, :3], T_world_start[:3, :3])  # turned as it was: the move is a translation
 
 
 @pytest.mark.slow
@@ -50,8 +50,8 @@ def test_a_two_step_trial_moves_looks_again_and_records_it(tmp_path):
     info = read_trial_info(path)
     look, perception = info.trial["look"], info.trial["config"]["perception"]
     assert perception["two_step"] and perception["look_distance"] == 0.32
-    # The camera got there (the servo's tolerance), and the error is the model's at the distance it had.
-    assert look["distance_m"] == pytest.approx(0.32, abs=0.005)
+    # The camera got there, and the error is the model's at the distance it had.
+    assert look["distance_m"] == pytest.approx(0.32, abs=0.006)  # above the first detection (5 mm off)
     assert look["error_m"] == pytest.approx(0.005 * look["distance_m"] / 0.8, rel=1e-9)
     assert look["first_error_m"] == pytest.approx(0.005, rel=1e-9)
     assert info.trial["hole_detection_error_m"] == pytest.approx(look["error_m"], rel=1e-9)
