@@ -48,7 +48,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--task-option", action="append", default=[], metavar="KEY=VALUE",
                    help="set a field of the simulated task's config, e.g. board_tilt_deg=5 or board_x=[0.5,0.6] (repeatable)")
     p.add_argument("--pick", action="store_true",
-                   help="peg_hole: the peg stands on the table and is picked up first (pick-then-insert; --task-option pick=true)")
+                   help="peg_hole, wiping: the peg or the eraser lies on the table and is picked up first "
+                        "(pick-then-insert, the eraser pick; --task-option pick=true)")
     p.add_argument("--trials", type=int, default=10, help="number of trials in the batch")
     p.add_argument("--seed", type=int, default=0, help="batch seed")
     p.add_argument("--out", required=True, help="output folder for the .mcap files")
@@ -214,14 +215,15 @@ def corrective_options(args, driver):
 
 def task_config(args):
     """The simulated task's config with ``--task-option`` fields set; every problem is one line."""
-    from sim_dart.tasks import sim_task_class
+    from sim_dart.tasks import sim_task_class, sim_task_names
 
     cls = sim_task_class(args.task).config_cls
     options = dict(_parse_option(o, "--task-option") for o in args.task_option)
     known = {f.name: f for f in dataclasses.fields(cls)}
     if getattr(args, "pick", False):
         if "pick" not in known:
-            raise UsageError(f"--pick: task '{args.task}' does not pick its object up (peg_hole does)")
+            optional = [n for n in sim_task_names() if "pick" in {f.name for f in dataclasses.fields(sim_task_class(n).config_cls)}]
+            raise UsageError(f"--pick: task '{args.task}' has no pick option (it is for {', '.join(optional)})")
         options["pick"] = True
     unknown = sorted(set(options) - set(known))
     if unknown:

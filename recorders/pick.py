@@ -142,6 +142,12 @@ class HandMotion:
             self.step()
 
 
+def object_plan(plan: GraspPlanConfig, setup) -> GraspPlanConfig:
+    """The grasp plan for the setup's object: its symmetry, and how much of it the pads hold where it says."""
+    held = setup.grasp_held
+    return replace(plan, symmetry=setup.grasp_symmetry, **({"held": held} if held is not None else {}))
+
+
 def run_pick(task, setup, every: int, config: PickConfig = PickConfig(), scene=None,
              log: PickLog | None = None) -> PickResult:
     """The pick from home; ``setup`` holds the object's detections on the table; ``scene``: the task's pick
@@ -149,7 +155,7 @@ def run_pick(task, setup, every: int, config: PickConfig = PickConfig(), scene=N
     scene = scene if scene is not None else task.build_pick(setup, np.array(Q_HOME))
     gripper = scene.gripper = Gripper(scene.robot)
     motion = HandMotion(scene, JointSpaceController(np.eye(4)), every, log)
-    plan = replace(config.plan, symmetry=setup.grasp_symmetry)
+    plan = object_plan(config.plan, setup)
     T_grasp = plan_grasp(setup.grasp_keypoint().T, motion.frame()[:3, :3], plan, setup.carry_poses(), scene.arm_positions())
 
     def result(outcome, T_world_hand_grasp=np.eye(4), T_hand_object=np.eye(4)):

@@ -25,7 +25,7 @@ from kpam2_data.robot import Q_HOME
 from policies.controller import JointSpaceController
 from policies.planning import lies, lying_grasps, plan_grasp
 from recorders.look import look_pose, second_look
-from recorders.pick import PickConfig, PickLog, carry, run_pick
+from recorders.pick import PickConfig, PickLog, carry, object_plan, run_pick
 
 
 @dataclass
@@ -115,7 +115,7 @@ class FromTable:
     """The object picked from the table by the fingers, then carried to the start pose."""
 
     def check_reachable(self, task, setup, name: str, home: np.ndarray) -> None:
-        plan, T_top = PickConfig().plan, setup.grasp_keypoint().T
+        plan, T_top = object_plan(PickConfig().plan, setup), setup.grasp_keypoint().T
         if lies(T_top, plan):  # the trial's planner chooses among these by its rollout: one of them must reach
             self._reach_any(task, setup, name, lying_grasps(T_top, plan))
             return

@@ -95,9 +95,10 @@ def report_sections(df: pd.DataFrame, infos: list[TrialInfo], unreadable: list[U
     picks = summary.pick_then_insert(df)
     if len(picks):
         sections.append(Section(
-            "Pick-then-insert", "Trials that picked the peg up from the table first (--pick): the picks that failed "
-            "(grasp_failed; or the approach or the carry was blocked, kinematic_failure: no closed loop ran), and "
-            "the insertion's failures out of the picks that held.",
+            "Picked from the table first", "Trials that picked their object up from the table first (--pick: the peg "
+            "of pick-then-insert, the eraser before wiping): the picks that failed (grasp_failed; or the approach or "
+            "the carry was blocked, kinematic_failure: no closed loop ran), and the task's failures out of the picks "
+            "that held.",
             tables=[("", picks)]))
     split = summary.per_split(df)
     sections.append(Section(

@@ -59,13 +59,13 @@ def table_two(df: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=[*GROUP, "#safety stop/#trial", "#kinematic failure/#trial", "#failure/#trial"])
 
 
-PICK_COLUMNS = ("#grasp failed/#trial", "#pick or carry blocked/#trial", "#insertion failure/#picked (rate)", "95% interval")
+PICK_COLUMNS = ("#grasp failed/#trial", "#pick or carry blocked/#trial", "#task failure/#picked (rate)", "95% interval")
 
 
 def pick_then_insert(df: pd.DataFrame) -> pd.DataFrame:
-    """Pick-then-insert trials per task, category and agent: the grasp failures and the blocked picks and
-    carries apart (phase ``pick``: no closed loop ran), then the insertion's failures out of the trials whose
-    pick held and reached the start pose."""
+    """Trials that picked their object up first (pick-then-insert, the eraser pick) per task, category and agent:
+    the grasp failures and the blocked picks and carries apart (phase ``pick``: no closed loop ran), then the
+    task's failures out of the trials whose pick held and reached the start pose."""
     done = finished(df)
     if "config.pick" not in done:
         return pd.DataFrame()

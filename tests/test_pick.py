@@ -93,7 +93,7 @@ def test_the_judge_sees_a_peg_left_on_the_table():
 
 
 def test_pick_needs_a_task_that_picks_and_a_peg_that_is_not_prefixed(tmp_path):
-    assert record_main(["--task", "wiping", "--pick", "--out", str(tmp_path / "a"), "--quiet"]) == 2
+    assert record_main(["--task", "place", "--pick", "--out", str(tmp_path / "a"), "--quiet"]) == 2
     assert record_main(["--task", "peg_hole", "--category", "usb", "--pick", "--out", str(tmp_path / "b"), "--quiet"]) == 2
 
 
@@ -183,7 +183,7 @@ def test_the_pick_section_counts_grasp_failures_and_blocked_picks_apart_from_the
     assert len(table) == 1  # the trials without a pick are not in it
     row = table.iloc[0]
     assert row["#grasp failed/#trial"] == "1/6 (17%)" and row["#pick or carry blocked/#trial"] == "1/6 (17%)"
-    assert row["#insertion failure/#picked (rate)"] == "2/4 (50%)"
+    assert row["#task failure/#picked (rate)"] == "2/4 (50%)"
 
 
 def test_the_perceived_axis_is_centred_between_the_fingers_along_their_closing_axis_only():
@@ -199,3 +199,43 @@ def test_the_perceived_axis_is_centred_between_the_fingers_along_their_closing_a
         d = moved[name] @ se3.T_inv(T)
         assert np.allclose(d[:3, :3], np.eye(3)) and np.allclose(d[[0, 2], 3], 0.0)
         assert np.isclose(d[1, 3], moved["p_bottom"][1, 3] - T_axis[1, 3])
+
+
+@pytest.mark.slow
+def test_the_eraser_pick_takes_the_eraser_off_the_table_and_wiping_follows(tmp_path):
+    """The paper's "detect the whiteboard eraser, pick it up and use it": the fingers take a real eraser body off
+    the table by its block or handle, the carry brings it to the wiping start, the closed loop wipes with it; a
+    pick that misses is its own failure, counted apart in the report."""
+    from kpam2_data.trial_arrays import load_trial
+
+    out = tmp_path / "wipe"
+    args = ["--task", "wiping", "--pick", "--quiet", "--no-table"]
+    assert record_main([*args, "--trials", "1", "--seed", "11", "--out", str(out)]) == 0
+    (path,) = out.glob("*.mcap")
+    assert path.name == "wiping_erasers_pick_kpam2_s11_0000.mcap"
+    info = read_trial_info(path)
+    t = info.trial
+    assert t["config"]["pick"] is True and info.outcome["success"] is True  # wiped with the eraser it picked
+    assert {"finger_positions", "eraser_pose_table", "held_m", "p_grasp_table_perceived"} <= set(t["pick"])
+    a = load_trial(path)
+    pick = a.pick
+    assert pick.object_frame == "p_center_pick" and pick.t[0] < -5.0
+    pose = se3.pose_from_dict
+    assert np.allclose(pick.T_world_object[0], pose(t["pick"]["eraser_pose_table"]), atol=1e-6)
+    # It left the table in the fingers, felt down, and is held in the hand as the trial's grasp says.
+    assert pick.T_world_object[-1][2, 3] > 0.05 and pick.T_world_object[-1][2, 2] > 0.99
+    T_hand_eraser = se3.T_inv(pick.T_world_hand[-1]) @ pick.T_world_object[-1]
+    assert np.allclose(T_hand_eraser, pose(t["grasp_pose"]), atol=1e-5)
+    q1, q2 = t["pick"]["finger_positions"]
+    assert 0.0 < q1 < 0.04 and 0.0 < q2 < 0.04 and abs(q1 - q2) < 0.002  # closed on it, centred
+    # 60 mm off, the fingers close on air: grasp_failed before t = 0, a complete file, counted apart.
+    failed = tmp_path / "failed"
+    assert record_main([*args, "--trials", "1", "--seed", "11", "--perception-error", "60", "--out", str(failed)]) == 0
+    (bad,) = failed.glob("*.mcap")
+    info = read_trial_info(bad)
+    assert info.outcome["reason"] == "grasp_failed" and info.outcome["phase"] == "pick"
+    from reports.cli import main as report_main
+    from reports.summary import PICK_COLUMNS
+    assert report_main([str(out), str(failed), "--out", str(tmp_path / "report"), "--quiet"]) == 0
+    text = (tmp_path / "report" / "report.md").read_text()
+    assert "Picked from the table first" in text and "erasers (pick)" in text and PICK_COLUMNS[2] in text

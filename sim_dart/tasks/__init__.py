@@ -70,6 +70,11 @@ class Setup:
         return None
 
     @property
+    def grasp_held(self) -> float | None:
+        """m of the object between the pads, below its perceived top keypoint (None: the grasp plan's own)."""
+        return None
+
+    @property
     def grasp_symmetry(self) -> int:
         """Turns about the object's axis that give the same grasp (``policies.planning.aligned_rotation``)."""
         return 4

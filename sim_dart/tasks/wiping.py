@@ -2,12 +2,15 @@
 
 **Task**: an eraser welded in the hand wipes along the edge of a whiteboard standing in front of the robot,
 an ink grid on it. The pick-and-place puts the perceived ``p_center`` ``start_height`` above the perceived
-board with ``p_front`` on its perceived edge, flat on it.
+board with ``p_front`` on its perceived edge, flat on it. With ``pick`` (the paper's "the robot must detect
+the whiteboard eraser, pick it up and use it") the eraser lies felt down on the table beside the board and
+the fingers pick it up by its handle or block (``recorders.pick``), then the arm carries it to that start.
 
 **Randomized**, from the trial's generator in this order: the eraser instance; the board's edge position,
 heading and tilt (about a random axis in its plane); the grasp (yaw, tilt and lateral offset of the eraser
 in the hand); one noisy detection of ``p_board_edge`` and, with the arm at home, of ``p_center`` and
-``p_front``.
+``p_front``. With ``pick``, after the board: the eraser's place and yaw on the table and one detection there of
+``p_center``, ``p_front`` and ``p_grasp`` (the top of what the hand holds); the grasp is the pick's.
 
 **Success**, judged every agent tick on the true geometry (the felt's normal force on the board from its
 DART contacts, the true ``p_front``'s offset from the true edge, the ink erased under the felt where it
@@ -15,7 +18,9 @@ presses with at least ``erase_force``): the wiping phase, which starts ``wiping_
 contact of at least ``contact_force``, has run ``wipe_time`` without a failure, whatever the agent (a
 learned one never says it is done).
 
-**Failures**: in the wiping phase ``off_edge`` (``p_front`` more than ``edge_tolerance`` from the edge) and
+**Failures**: a pick that did not hold (``grasp_failed``, judged after the lift: both fingers press the eraser
+with ``grasp_min_force``, it is ``grasp_min_lift`` up and moved less than ``grasp_max_slip`` in the hand); in
+the wiping phase ``off_edge`` (``p_front`` more than ``edge_tolerance`` from the edge) and
 ``lost_contact`` (the normal force, averaged over ``force_window``, below ``min_force``); ``lost_contact``
 too if the felt never pressed; ``timeout`` if the trial ended (time limit, or the agent stopped) before;
 and the generic guards.
@@ -33,8 +38,9 @@ from kpam2_data.keypoints import OrientedKeypoint
 from kpam2_data.robot import FINGER_REACH, TCP_OFFSET
 from kpam2_data.wiping import T_center_front, board_box, eraser_boxes, eraser_volume, erase, ink_cells, grasp_point
 from sim_dart.objects import Instance, ObjectsError, instance_entries, positive, register_category_parser
+from sim_dart.gripper import GripperConfig, dress_hand, judge_held
 from sim_dart.perception import detect
-from sim_dart.scene import Scene, add_shape, build_scene, static_skeleton
+from sim_dart.scene import Scene, add_shape, build_free_object_scene, build_scene, static_skeleton
 from sim_dart.tasks import Evaluation, Setup, SimTask, pick, register_sim_task
 
 KINDS = ("block", "handled")
@@ -72,6 +78,20 @@ class WipingConfig:
     min_force: float = 5.0  # N: the normal force below this fails (paper)
     force_window: float = 0.05  # s: the normal force is judged averaged over this window
     wipe_time: float = 4.0  # s of wiping phase without a failure: success
+    # The eraser pick: it lies felt down on the table on the robot's right of the board, its length across the
+    # robot (yawed by up to pick_yaw_deg), so that the hand takes it from above turned as at home, the eraser's
+    # x along the hand's -x as in the welded grasp (_grasp). The pads hold grasp_max_held of the handle or
+    # block, or less, so that the TCP stays grasp_table_clearance above the table (the pads end 9 mm below it).
+    pick: bool = False
+    pick_x: tuple = (0.28, 0.36)  # m
+    pick_y: tuple = (-0.52, -0.44)  # m
+    pick_yaw_deg: tuple = (-30.0, 30.0)
+    grasp_max_held: float = 0.014  # m below the top of the part held (the pads are 20 mm long)
+    grasp_table_clearance: float = 0.017  # m, TCP above the table
+    weld_grasp: bool = True
+    grasp_min_force: float = 2.0  # N
+    grasp_min_lift: float = 0.05  # m
+    grasp_max_slip: float = 0.005  # m
 
 
 @dataclass
@@ -80,24 +100,62 @@ class WipingSetup(Setup):
     edge_perceived: OrientedKeypoint = None
     tilt_deg: float = 0.0
     board: dict = field(default_factory=dict)  # sizes and ink grid (kpam2_data.wiping)
+    # The pick only: where the eraser lies (true p_center), its detections there, how much of it the pads hold.
+    T_world_eraser_table: np.ndarray | None = None
+    table_perceived: dict | None = None  # p_center, p_front, p_grasp -> OrientedKeypoint (world)
+    held: float = 0.0
+    pick: dict | None = None
+
+    @property
+    def picks(self) -> bool:
+        return self.T_world_eraser_table is not None
+
+    @property
+    def grasp_symmetry(self) -> int:
+        return 1  # the hand's x along the eraser's -x, as the welded grasp: the wrist then stays mid-range
+
+    @property
+    def grasp_held(self) -> float | None:
+        return self.held or None
+
+    def grasp_keypoint(self) -> OrientedKeypoint:
+        return self.table_perceived["p_grasp"]
+
+    def grasped(self, T_hand_eraser: np.ndarray, T_world_hand_grasp: np.ndarray, finger_positions: np.ndarray) -> None:
+        """The detections on the table carried into the hand by the kinematics when the fingers closed."""
+        T_hand_world = se3.T_inv(T_world_hand_grasp)
+        self.T_hand_tool = T_hand_eraser
+        self.tool_perceived = {name: T_hand_world @ self.table_perceived[name].T for name in ("p_center", "p_front")}
+        self.T_hand_payload_com = self.tool_perceived["p_center"] @ se3.make_T(None, eraser_mass_com(self.instance)[1])
+        self.pick = {"finger_positions": [float(f) for f in finger_positions]}
 
     def metadata(self) -> dict:
         pose = se3.pose_to_dict
-        center_err = self.tool_perceived["p_center"][:3, 3] - self.T_hand_tool[:3, 3]
-        return {"instance": self.instance.as_metadata(), "board": self.board, "board_tilt_deg": self.tilt_deg,
-                "board_pose": pose(self.T_world_edge), "board_pose_perceived": pose(self.edge_perceived.T),
-                "grasp_pose": pose(self.T_hand_tool), "grasp_pose_perceived": pose(self.tool_perceived["p_center"]),
-                "board_detection_error_m": float(np.linalg.norm(self.edge_perceived.position - self.T_world_edge[:3, 3])),
-                "eraser_detection_error_m": float(np.linalg.norm(center_err))}
+        meta = {"instance": self.instance.as_metadata(), "board": self.board, "board_tilt_deg": self.tilt_deg,
+                "board_pose": pose(self.T_world_edge), "board_pose_perceived": pose(self.edge_perceived.T)}
+        if self.tool_perceived:  # a failed pick holds nothing
+            center_err = self.tool_perceived["p_center"][:3, 3] - self.T_hand_tool[:3, 3]
+            meta.update(grasp_pose=pose(self.T_hand_tool), grasp_pose_perceived=pose(self.tool_perceived["p_center"]))
+        meta["board_detection_error_m"] = float(np.linalg.norm(self.edge_perceived.position - self.T_world_edge[:3, 3]))
+        if self.tool_perceived:
+            meta["eraser_detection_error_m"] = float(np.linalg.norm(center_err))
+        if self.picks:
+            meta["pick"] = {**(self.pick or {}), "eraser_pose_table": pose(self.T_world_eraser_table), "held_m": self.held,
+                            **{f"{name}_table_perceived": pose(kp.T) for name, kp in self.table_perceived.items()}}
+        return meta
 
     def static_frames(self) -> list[tuple[str, str, np.ndarray]]:
-        T_front = self.T_hand_tool @ T_center_front(self.instance.geometry)
-        return [("world", "p_board_edge", self.T_world_edge),
-                ("world", "p_board_edge_perceived", self.edge_perceived.T),
-                ("panda_hand", "p_center", self.T_hand_tool),
-                ("panda_hand", "p_center_perceived", self.tool_perceived["p_center"]),
-                ("panda_hand", "p_front", T_front),
-                ("panda_hand", "p_front_perceived", self.tool_perceived["p_front"])]
+        frames = [("world", "p_board_edge", self.T_world_edge),
+                  ("world", "p_board_edge_perceived", self.edge_perceived.T)]
+        if self.tool_perceived:
+            frames += [("panda_hand", "p_center", self.T_hand_tool),
+                       ("panda_hand", "p_center_perceived", self.tool_perceived["p_center"]),
+                       ("panda_hand", "p_front", self.T_hand_tool @ T_center_front(self.instance.geometry)),
+                       ("panda_hand", "p_front_perceived", self.tool_perceived["p_front"])]
+        if self.picks:
+            frames += [("world", "p_center_table", self.T_world_eraser_table),
+                       ("world", "p_grasp_table_perceived", self.table_perceived["p_grasp"].T)]
+        return frames
 
 
 def _number(where: str, name: str, value, default: float | None = None) -> float:
@@ -208,6 +266,8 @@ class WipingTask(SimTask):
         R_tilt, tilt = _tilt(rng, c.board_tilt_deg)
         R_edge = se3.rot_z(np.deg2rad(rng.uniform(*c.board_heading_deg))) @ R_WORLD_EDGE_0 @ R_tilt
         T_world_edge = se3.make_T(R_edge, p_edge)
+        if c.pick:
+            return self._sample_lying(rng, instance, T_world_edge, tilt)
         T_hand_center = _grasp(c, g, rng)
         T_hand_front = T_hand_center @ T_center_front(g)
 
@@ -224,13 +284,49 @@ class WipingTask(SimTask):
                            tools["p_center"] @ se3.make_T(None, com), T_start,
                            T_world_edge=T_world_edge, edge_perceived=edge_perceived, tilt_deg=tilt, board=self.board())
 
+    def _sample_lying(self, rng, instance: Instance, T_world_edge: np.ndarray, tilt: float) -> WipingSetup:
+        """The pick: the eraser felt down on the table, each of its keypoints detected once there; the start pose
+        from those detections (the grasp is the pick's, ``WipingSetup.grasped``)."""
+        c, g = self.config, instance.geometry
+        yaw = np.pi + np.deg2rad(rng.uniform(*c.pick_yaw_deg))  # its x against the robot's: the hand as at home
+        T_world_center = se3.make_T(se3.rot_z(yaw), [rng.uniform(*c.pick_x), rng.uniform(*c.pick_y), 0.0])
+        # p_grasp: the top of the part held, turned so that a grasp from above (policies.planning.top_grasp)
+        # puts the hand's x along the eraser's -x
+        truth = {"p_center": T_world_center, "p_front": T_world_center @ T_center_front(g),
+                 "p_grasp": T_world_center @ se3.make_T(se3.rot_z(np.pi), grasp_point(g))}
+        edge_perceived = detect(OrientedKeypoint.from_T("p_board_edge", T_world_edge), self.perception, rng)
+        seen = {name: detect(OrientedKeypoint.from_T(name, T), self.perception, rng) for name, T in truth.items()}
+        y_front = (se3.T_inv(seen["p_center"].T) @ seen["p_front"].T)[1, 3]
+        T_start = edge_perceived.T @ se3.make_T(None, [0.0, -y_front, c.start_height])
+        held = min(c.grasp_max_held, grasp_point(g)[2] - c.grasp_table_clearance)
+        return WipingSetup(instance, np.eye(4), {}, {"p_board_edge": edge_perceived}, eraser_mass_com(instance)[0],
+                           np.eye(4), T_start, T_world_edge=T_world_edge, edge_perceived=edge_perceived, tilt_deg=tilt,
+                           board=self.board(), T_world_eraser_table=T_world_center, table_perceived=seen, held=held)
+
     def build(self, setup: WipingSetup, q_arm: np.ndarray) -> Scene:
         instance = setup.instance
+        picked = {} if not setup.picks else {  # after a pick the fingers stay where they closed, with their pads
+            "finger_opening": setup.pick["finger_positions"], "dress_robot": lambda robot: dress_hand(robot, GripperConfig())}
         scene = build_scene(q_arm, setup.T_hand_tool, "eraser", lambda body: make_eraser_body(body, instance),
                             {"board": lambda: build_board(setup.T_world_edge, setup.board, instance.friction)},
-                            world_name="kpam2_wiping", detector="dart")
+                            world_name="kpam2_wiping", detector="dart", **picked)
         self._judge = _Judge(self.config, setup)
         return scene
+
+    def build_pick(self, setup: WipingSetup, q_arm: np.ndarray) -> Scene:
+        """The pick's world: the eraser a free body on the table, the board in its place, the fingers open."""
+        instance = setup.instance
+        return build_free_object_scene(q_arm, "eraser", lambda body: make_eraser_body(body, instance),
+                                       setup.T_world_eraser_table,
+                                       {"board": lambda: build_board(setup.T_world_edge, setup.board, instance.friction)},
+                                       "kpam2_wiping_pick", "dart", lambda robot: dress_hand(robot, GripperConfig()))
+
+    def grasp_weld_force(self) -> float | None:
+        return self.config.grasp_min_force if self.config.weld_grasp else None
+
+    def judge_grasp(self, scene: Scene, T_hand_object_closed: np.ndarray) -> tuple[str, str] | None:
+        c = self.config
+        return judge_held(scene, T_hand_object_closed, "eraser", c.grasp_min_force, c.grasp_min_lift, c.grasp_max_slip)
 
     def evaluate(self, scene: Scene, setup: WipingSetup) -> Evaluation:
         return self._judge.tick(scene)
