@@ -73,7 +73,7 @@ case "$cmd" in
     for task in wiping place; do
       .venv/bin/kpam2-train "$out/dataset_$task" --policy act --steps "$small_steps" --out "$out/act_$task"
     done
-    echo "== 4/5 evaluate on held-out instances, $n_eval trials per category: learned, kpam2, open-loop, pose_icp (peg-hole, place), kpam2 on usb with one look"
+    echo "== 4/5 evaluate on held-out instances, $n_eval trials per category: learned, kpam2, open-loop, pose_icp (peg-hole, place), kpam2 on usb with one look and on printed pegs at 0-15 mm"
     for category in printed lego usb; do
       extra=(); [ "$category" = usb ] && extra=(--two-step)
       for agent in "$(model peg_hole)" kpam2 open_loop pose_icp; do
@@ -82,6 +82,9 @@ case "$cmd" in
     done
     # kpam2 on usb with one look (5 mm) beside its two-step rows: the paper's reason for the second look
     rec --task peg_hole --category usb --agent kpam2 --split heldout --trials "$n_eval" --seed 1000 --out "$out/eval"
+    # kpam2 on printed pegs at 0-12 mm of detection error, the paper's Fig. 5b (the report's sweep section)
+    rec --task peg_hole --category printed --agent kpam2 --split heldout --trials "$((2 * n_eval))" --seed 1001 \
+      --perception-error 0,3,6,9,12,15 --out "$out/eval"
     for agent in "$(model wiping)" kpam2 open_loop; do
       rec --task wiping --category erasers --agent "$agent" --split heldout --trials "$n_eval" --seed 1000 --out "$out/eval"
     done

@@ -80,7 +80,8 @@ def report_sections(df: pd.DataFrame, infos: list[TrialInfo], unreadable: list[U
     sections = [overview(df, unreadable), Section(
         "Table I: #failure/#trial (failure rate)",
         "Finished trials per task, category and agent; the interval is the 95% Wilson score interval of the "
-        "failure rate. Incomplete trials (no outcome) are not counted.",
+        "failure rate. Incomplete trials (no outcome) are not counted. One recorded at several perception errors "
+        "(a sweep) has a row per error, its category labelled with the error.",
         tables=[("", one.drop(columns=["failures", "trials", "failure_rate", "wilson_low", "wilson_high"]))],
         figures=[("failure_rate", plots.failure_rate_bars(one))] if len(one) else [])]
     sections.append(Section("Failure reasons", "Failed trials by the outcome's reason.",

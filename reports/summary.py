@@ -11,8 +11,15 @@ from reports.tasks import report_task_or_generic
 
 
 def table_one(df: pd.DataFrame) -> pd.DataFrame:
-    """Table I of the paper: failures per task x category x agent."""
-    return failure_rates(df, GROUP)
+    """Table I of the paper: failures per task x category x agent. One whose trials ran at several perception
+    errors (a sweep beside a batch) has a row per error, its category labelled with it: ``printed (8 mm)``."""
+    done = finished(df)
+    if len(done) == 0 or "perception_error_mm" not in done:
+        return failure_rates(done, GROUP)
+    error = pd.to_numeric(done["perception_error_mm"], errors="coerce")  # None: an imported trial says none
+    swept = done.assign(error=error).groupby(GROUP, dropna=False)["error"].transform("nunique") > 1
+    labels = done["category"].astype(str) + " (" + error.map(lambda e: "-" if pd.isna(e) else f"{e:g}") + " mm)"
+    return failure_rates(done.assign(category=done["category"].where(~swept, labels)), GROUP)
 
 
 def failure_reasons(df: pd.DataFrame) -> pd.DataFrame:

@@ -93,8 +93,15 @@ def test_report_counts_equal_the_metadata(runs, tmp_path):
     expected = _metadata_table_one(sorted(runs.rglob("*.mcap")))
     assert set(expected) == {("peg_hole", "printed", "kpam2"), ("peg_hole", "lego", "open_loop")}
     md = (out / "report.md").read_text()
+    table_one = md.split("## Table I")[1].split("## ")[0]
     for (task, category, agent), (k, n) in expected.items():
-        assert f"| {task} | {category} | {agent} | {k}/{n} ({k / n:.0%}) |" in md
+        if category != "printed":
+            assert f"| {task} | {category} | {agent} | {k}/{n} ({k / n:.0%}) |" in table_one
+            continue
+        # the 0/4 mm sweep: Table I has a row per error, their trials adding up to the metadata's
+        rows = re.findall(rf"\| {task} \| {category} \((\d+) mm\) \| {agent} \| (\d+)/(\d+) ", table_one)
+        assert [r[0] for r in rows] == ["0", "4"]
+        assert sum(int(r[1]) for r in rows) == k and sum(int(r[2]) for r in rows) == n
     # the sweep's 0 and 4 mm each hold 2 of the printed trials
     sweep = md.split("## Failure rate vs perception error")[1].split("## ")[0]
     assert re.search(r"\| peg_hole \| printed \| kpam2 \| 0 \| \d/2 ", sweep)
@@ -196,6 +203,10 @@ def test_html_renders_in_headless_chromium(runs, tmp_path):
              f"--user-data-dir={tmp_path / 'chromium'}"]
     dom = subprocess.run([*flags, "--dump-dom", url], capture_output=True, text=True, timeout=120).stdout
     for (task, category, agent), (k, n) in _metadata_table_one(sorted(runs.rglob("*.mcap"))).items():
+        if category == "printed":  # the 0/4 mm sweep: a row per error
+            for error in (0, 4):
+                assert f"<td>{task}</td><td>{category} ({error} mm)</td><td>{agent}</td>" in dom
+            continue
         row = "".join(f"<td>{c}</td>" for c in (task, category, agent, f"{k}/{n} ({k / n:.0%})"))
         assert row in dom, row
     shot = tmp_path / "shot.png"
@@ -586,7 +597,7 @@ def test_usb_failures_are_binned_by_the_hole_error_along_the_ports_short_side(tm
         inst = a.info.trial["instance"]
         axis = hole[:3, 1] if inst["hole_y"] <= inst["hole_x"] else hole[:3, 0]
         error = abs(axis @ (seen[:3, 3] - hole[:3, 3])) * 1000
-        assert error <= a.info.trial["config"]["perception"]["effective_error"] * 1000 + 1e-6
+        assert error <= a.info.trial["hole_detection_error_m"] * 1000 + 1e-6  # a part of the detection's error
         key = (f"{a.info.trial['config']['perception']['effective_error'] * 1000:g}", f"{int(error)}-{int(error) + 1}")
         expected[key] = expected.get(key, 0) + 1
     got = {(r[3], r[4]): int(r[5].split("/")[1].split()[0]) for r in rows}
