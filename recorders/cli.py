@@ -285,11 +285,14 @@ def _prepare_out(out: str) -> Path:
 
 def trial_path(out: Path, config, seed: int, index: int) -> Path:
     # The split is part of the name: the same seed on train and held-out instances is a different trial; so
-    # is a pick, or a second look (one folder may hold both, and a resumed batch must not take one for the other).
+    # is a pick, a second look, or the virtual sensor from the joint torques (one folder may hold both, and a
+    # resumed batch must not take one for the other).
     split = f"_{config.split}" if config.split else ""
     pick = "_pick" if getattr(config.task_config, "pick", False) else ""
     two_step = "_two-step" if config.perception.two_step else ""
-    return out / f"{config.task}_{config.category}{pick}{two_step}{split}_{trial_slug(config)}_s{seed}_{index:04d}.mcap"
+    sensor = "_joint-torque" if config.sensor == "joint_torque" else ""
+    return out / (f"{config.task}_{config.category}{pick}{two_step}{sensor}{split}_{trial_slug(config)}"
+                  f"_s{seed}_{index:04d}.mcap")
 
 
 def _exit_with_parent(parent_pid: int, poll_s: float = 0.5) -> None:
