@@ -17,7 +17,7 @@ from kpam2_data.registry import register
 from kpam2_data.tasks import task_of
 
 #: bump when the metrics change: every cache is recomputed and outcome metrics of another version are ignored.
-METRICS_VERSION = 5
+METRICS_VERSION = 6
 #: |force| of the keypoint wrench above which the tool is "in contact" (N). The tared virtual sensor
 #: reads up to ~0.6 N in free motion (sensor noise and dynamics), contacts push 2-10 N.
 CONTACT_FORCE_N = 1.0
@@ -31,6 +31,12 @@ SURFACE_BAND_M = 0.003
 #: window of the moving mean whose least value says how far the normal force sagged while wiping (s):
 #: long enough to ignore a single noisy tick, short enough to catch a lift of the felt.
 FORCE_WINDOW_S = 0.05
+#: |force| of the keypoint wrench (N) over which a tick counts as a press for the wrench's frame measures
+#: (``wrench_frame_metrics``): well above the sensors' noise, so that a torque over a force is a lever arm.
+PRESS_FORCE_N = 3.0
+#: the closed loop's first ticks (s), before any contact (every task starts its tool above its target),
+#: whose mean tares the raw wrist F/T and eq. (1)'s raw estimate as the runner's tare did the agents' sensor.
+TARE_WINDOW_S = 0.2
 
 _TASK_METRICS: dict[str, Callable] = {}
 
@@ -69,7 +75,36 @@ def trial_metrics(arrays) -> dict:
         "last_phase": arrays.phases[-1][1] if arrays.phases else None,
     }
     task = task_of(arrays.info.trial)
-    return generic | (_TASK_METRICS[task](arrays) if task in _TASK_METRICS else {})
+    return generic | wrench_frame_metrics(arrays) | (_TASK_METRICS[task](arrays) if task in _TASK_METRICS else {})
+
+
+def _lever(wrench: np.ndarray) -> float:
+    """m: the median over ticks of |torque| / |force| (the force's moment arm about the wrench's point)."""
+    return float(np.median(np.linalg.norm(wrench[:, 3:], axis=1) / np.linalg.norm(wrench[:, :3], axis=1)))
+
+
+def wrench_frame_metrics(arrays) -> dict:
+    """The paper's Fig. 6 over one trial's presses (ticks whose keypoint force is over ``PRESS_FORCE_N``): the
+    moment arm of the contact force at the raw wrist F/T (tared over the first ``TARE_WINDOW_S``), which
+    depends on the grasp and the tool's size, against the one at the agent keypoint (the virtual sensor), which
+    a contact at the keypoint keeps near zero whatever the grasp; and how far eq. (1) on the external joint
+    torques (tared alike, turned to the nominal axes) lies from the virtual sensor's force. Empty for a trial
+    without the wrist's and eq. (1)'s topics (an import)."""
+    kp, wrist, estimate = arrays.wrench_keypoint, arrays.wrench_wrist, arrays.wrench_estimate
+    n_tare = int(np.searchsorted(arrays.t, TARE_WINDOW_S))
+    if wrist.shape != kp.shape or estimate.shape != kp.shape or n_tare < 1 or ("world", "nominal") not in arrays.static_frames:
+        return {}
+    press = np.linalg.norm(kp[:, :3], axis=1) > PRESS_FORCE_N
+    press[:n_tare] = False
+    if not press.any():
+        return {"press_ticks": 0}
+    wrist = wrist - wrist[:n_tare].mean(axis=0)
+    R_nominal_world = arrays.static_frames[("world", "nominal")][:3, :3].T
+    estimate = estimate - estimate[:n_tare].mean(axis=0)
+    f_estimate = estimate[press, :3] @ R_nominal_world.T
+    return {"press_ticks": int(press.sum()), "wrist_lever_m": _lever(wrist[press]), "keypoint_lever_m": _lever(kp[press]),
+            "estimate_force_error_n": float(np.median(np.linalg.norm(f_estimate - kp[press, :3], axis=1))),
+            "press_force_n": float(np.median(np.linalg.norm(kp[press, :3], axis=1)))}
 
 
 def closest_axis_approach(tip_in_hole: np.ndarray) -> float | None:

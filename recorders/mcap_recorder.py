@@ -43,12 +43,14 @@ class _Ticks:
 
     def __init__(self, static_frames):
         self.static = {(parent, child): as_logged(T) for parent, child, T in static_frames}
-        self.t, self.wrench, self.hand, self.truth, self.phases = [], [], [], [], []
+        self.t, self.wrench, self.wrist, self.estimate, self.hand, self.truth, self.phases = [], [], [], [], [], [], []
 
     def add(self, tick: dict, truth_names, hand7: np.ndarray) -> None:
         t = int(round(float(tick["t"]) * 1e9)) / 1e9  # the clock as logged, in whole nanoseconds
         self.t.append(t)
         self.wrench.append(np.asarray(tick["wrench_keypoint"], dtype=float))
+        self.wrist.append(np.asarray(tick["reading"].wrench_wrist, dtype=float))
+        self.estimate.append(np.asarray(tick["wrench_estimate"], dtype=float))
         self.hand.append(from_pose7(hand7))
         self.truth.append([float(tick["truth"][n]) for n in truth_names])
         phase = str(tick["action"].phase)
@@ -60,8 +62,8 @@ class _Ticks:
         empty = np.zeros((n, 0))
         info = TrialInfo(path=Path(), trial=meta, outcome=None, status="incomplete", message_counts={}, duration=None)
         return TrialArrays(info=info, t=np.array(self.t), joint_names=list(ARM_JOINTS), q=empty, qd=empty, tau=empty,
-                           tau_ext=empty, wrench_wrist=empty, wrench_keypoint=np.array(self.wrench),
-                           wrench_estimate=empty, twist=empty, state_names=[], state=empty,
+                           tau_ext=empty, wrench_wrist=np.array(self.wrist), wrench_keypoint=np.array(self.wrench),
+                           wrench_estimate=np.array(self.estimate), twist=empty, state_names=[], state=empty,
                            T_world_hand=np.array(self.hand), static_frames=self.static, phases=self.phases,
                            truth_names=list(truth_names), truth=np.array(self.truth) if truth_names else None)
 

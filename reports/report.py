@@ -19,7 +19,7 @@ from reports import plots, summary
 from reports.collect import Unreadable, find_trial_files, read_infos
 from reports.learned import learned_vs_expert
 from reports.pose_baseline import template_vs_others
-from reports.sensing import wrist_vs_joint_torque
+from reports.sensing import wrench_frames, wrist_vs_joint_torque
 from reports.metrics import metrics_for
 from reports.render import Section, write_html, write_markdown
 from reports.tasks import ReportTask, report_task_or_generic
@@ -139,6 +139,16 @@ def comparison_sections(df: pd.DataFrame) -> list[Section]:
         sections.append(Section("Wrist F/T vs joint-torque sensing", "The same agent on the virtual sensor from eq. (1) "
                                 "(the external joint torques) and from the wrist F/T, on the same draws.",
                                 tables=[("", sensing)]))
+    frames = wrench_frames(df)
+    if frames is not None:
+        sections.append(Section(
+            "Keypoint wrench vs the raw wrist F/T (Fig. 6)",
+            "Over each trial's presses (keypoint force over 3 N): the contact force's moment arm |torque| / |force| "
+            "at the raw wrist F/T (tared over the closed loop's first 0.2 s) and at the agent keypoint, the virtual "
+            "sensor (median over the presses; then the median and the range across the trials, whose grasps and "
+            "objects differ). A contact at the keypoint reads a short arm there whatever the grasp; the wrist reads the "
+            "grasp and the tool's length. Last, how far eq. (1) on the external joint torques (tared alike) lies from "
+            "the virtual sensor's force.", tables=[("", frames)]))
     pose = template_vs_others(df)
     if pose is not None:
         sections.append(Section(

@@ -341,6 +341,25 @@ def _report_failures(root: Path, tmp_path: Path) -> tuple[pd.DataFrame, dict[str
 
 
 @pytest.mark.slow
+@pytest.mark.slow
+def test_the_wrench_frame_section_reads_the_recorded_presses(landed, tmp_path):
+    """Fig. 6's section over real trials that pressed on the fixture: the recorder's measures are the ones a
+    decode of the file gives, and the raw wrist sees the contact force's arm the keypoint does not."""
+    from kpam2_data.trial_metrics import trial_metrics
+    from kpam2_data.trial_arrays import load_trial
+
+    keys = ("press_ticks", "wrist_lever_m", "keypoint_lever_m", "estimate_force_error_n", "press_force_n")
+    for f in sorted(landed.glob("*.mcap")):
+        recorded = read_trial_info(f).outcome["metrics"]
+        decoded = trial_metrics(load_trial(f))
+        assert recorded["press_ticks"] > 0, f"{f.name}: no press: no test of the values"
+        assert {k: recorded[k] for k in keys} == pytest.approx({k: decoded[k] for k in keys}, rel=1e-12)
+        assert recorded["wrist_lever_m"] > 2 * recorded["keypoint_lever_m"], (recorded["wrist_lever_m"], recorded["keypoint_lever_m"])
+    assert report_main([str(landed), "--out", str(tmp_path / "report"), "--quiet"]) == 0
+    section = _section((tmp_path / "report" / "report.md").read_text(), "Keypoint wrench vs the raw wrist F/T (Fig. 6)")
+    assert "| peg_hole | printed | open_loop | 2 |" in section
+
+
 def test_closest_approach_and_deepest_insertion_match_the_raw_messages(landed, tmp_path):
     df, rows = _report_failures(landed, tmp_path)
     files = sorted(landed.glob("*.mcap"))

@@ -66,3 +66,31 @@ def test_bulk_decoded_vectors_are_the_full_decodings(trial_file, tmp_path):
     assert names == a.state_names and np.array_equal(t, a.t) and info.outcome == a.info.outcome
     for topic, full in zip(topics, (a.state, a.twist, a.wrench_keypoint)):
         assert np.array_equal(values[topic], full), topic
+
+
+def test_wrench_frame_metrics_read_the_moment_arms_and_eq1_against_the_virtual_sensor():
+    """Fig. 6's measures on a known contact: 5-8 N through a point 150 mm and 30 mm off the wrist F/T's axis and
+    2 mm off the keypoint; the raw wrist biased and eq. (1) in world axes, both tared over the first 0.2 s."""
+    from types import SimpleNamespace
+
+    from kpam2_data import se3
+    from kpam2_data.trial_metrics import wrench_frame_metrics
+
+    t = np.arange(100) * 0.01
+    f = np.zeros((100, 3))
+    f[30:, 2] = -np.linspace(5.0, 8.0, 70)  # pressing from 0.3 s on
+    def wrench(r):
+        return np.hstack([f, np.cross(r, f)])
+    kp = wrench(np.array([0.002, 0.0, 0.0]))
+    wrist = wrench(np.array([0.03, 0.0, -0.15])) + [0.4, -0.2, 1.5, 0.01, 0.02, -0.03]  # bias and tool weight
+    R_world_nominal = se3.rot_z(0.7)
+    estimate = np.hstack([kp[:, :3] @ R_world_nominal.T, kp[:, 3:] @ R_world_nominal.T]) + [0.1, 0.2, 0.3, 0.0, 0.0, 0.0]
+    arrays = SimpleNamespace(t=t, wrench_keypoint=kp, wrench_wrist=wrist, wrench_estimate=estimate,
+                             static_frames={("world", "nominal"): se3.make_T(R_world_nominal, [0.5, 0.0, 0.1])})
+    m = wrench_frame_metrics(arrays)
+    assert m["press_ticks"] == 70 and m["press_force_n"] == pytest.approx(6.5, abs=0.05)
+    assert m["wrist_lever_m"] == pytest.approx(0.03, abs=1e-9)  # the force along the axis: its offset alone
+    assert m["keypoint_lever_m"] == pytest.approx(0.002, abs=1e-9)
+    assert m["estimate_force_error_n"] == pytest.approx(0.0, abs=1e-9)
+    arrays.wrench_estimate = np.zeros((0, 6))  # an import without eq. (1): nothing measured
+    assert wrench_frame_metrics(arrays) == {}
