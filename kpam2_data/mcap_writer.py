@@ -276,20 +276,10 @@ class _ChunkedMessages:
 
     def add(self, cid: int, seq: int, log_ns: int, data: bytes) -> None:
         stats, chunk = self._stats, self._chunk
-        if stats.message_count == 0:
-            stats.message_start_time = log_ns
-        elif log_ns < stats.message_start_time:
-            stats.message_start_time = log_ns
-        if log_ns > stats.message_end_time:
-            stats.message_end_time = log_ns
+        _widen(stats, stats.message_count == 0, log_ns)
         stats.channel_message_counts[cid] += 1
         stats.message_count += 1
-        if chunk.num_messages == 0:
-            chunk.message_start_time = log_ns
-        elif log_ns < chunk.message_start_time:
-            chunk.message_start_time = log_ns
-        if log_ns > chunk.message_end_time:
-            chunk.message_end_time = log_ns
+        _widen(chunk, chunk.num_messages == 0, log_ns)
         buffer = chunk.record_writer._buffer  # a new one after each chunk
         index = chunk.message_indices.get(cid)
         if not index:
@@ -300,3 +290,11 @@ class _ChunkedMessages:
         buffer.write(data)
         if buffer.tell() > self._chunk_size:
             self._finalize()
+
+
+def _widen(times, first: bool, log_ns: int) -> None:
+    """The file's or the chunk's message time span, taking in ``log_ns`` (the library's min and max)."""
+    if first or log_ns < times.message_start_time:
+        times.message_start_time = log_ns
+    if log_ns > times.message_end_time:
+        times.message_end_time = log_ns
