@@ -23,7 +23,7 @@ import numpy as np
 
 from kpam2_data import se3
 from kpam2_data.keypoints import OrientedKeypoint
-from kpam2_data.nominal import NominalFrame
+from kpam2_data.nominal import NOMINAL_FRAME, NominalFrame
 from kpam2_data.robot import ARM_JOINTS, Q_HOME
 from kpam2_data.small_linalg import norm
 from kpam2_data.state import KeypointObservation
@@ -134,10 +134,10 @@ class Episode:
         spec, nominal = self.task.spec, self.nominal
         T_world_kp = self.controller.keypoint_in_world()
         T_world_hand = self.controller.hand_in_world()
-        tools = {}
-        for name in spec.tool_keypoints:
+        tools, T_nominal_world = {}, nominal.T_nominal_world
+        for name in spec.tool_keypoints:  # nominal.keypoint_to_nominal of each, without a keypoint in between
             T = T_world_kp if name == spec.agent_keypoint else T_world_hand @ self.setup.tool_perceived[name]
-            tools[name] = nominal.keypoint_to_nominal(OrientedKeypoint.from_T(name, T))
+            tools[name] = OrientedKeypoint.from_T(name, T_nominal_world @ T, NOMINAL_FRAME)
         return KeypointObservation(t, {**tools, **self.targets_nominal}, self.virtual_sensor(reading, tare, T_world_kp))
 
     def virtual_sensor(self, reading, tare: Tare, T_world_kp: np.ndarray) -> np.ndarray:
