@@ -82,8 +82,8 @@ case "$cmd" in
     done
     # kpam2 on usb with one look (5 mm) beside its two-step rows: the paper's reason for the second look
     rec --task peg_hole --category usb --agent kpam2 --split heldout --trials "$n_eval" --seed 1000 --out "$out/eval"
-    # kpam2 on printed pegs at 0-12 mm of detection error, the paper's Fig. 5b (the report's sweep section)
-    rec --task peg_hole --category printed --agent kpam2 --split heldout --trials "$((2 * n_eval))" --seed 1001 \
+    # kpam2 on printed pegs at 0-15 mm of detection error, one trial each: the paper's Fig. 5b (the report's sweep)
+    rec --task peg_hole --category printed --agent kpam2 --split heldout --trials "$n_eval" --seed 1001 \
       --perception-error 0,3,6,9,12,15 --out "$out/eval"
     for agent in "$(model wiping)" kpam2 open_loop; do
       rec --task wiping --category erasers --agent "$agent" --split heldout --trials "$n_eval" --seed 1000 --out "$out/eval"
