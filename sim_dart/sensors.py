@@ -70,23 +70,25 @@ class Sensors:
     def true_external_torque(self) -> np.ndarray:
         return self.sim.robot.getConstraintForces()[self.sim.arm_dofs]
 
-    def joint_positions(self) -> np.ndarray:
-        """The encoder reading alone, for the 1 kHz control loop."""
+    def joint_positions(self, z: np.ndarray | None = None) -> np.ndarray:
+        """The encoder reading alone, for the 1 kHz control loop; ``z``: its standard normals, drawn here if None
+        (``0 + s z`` is ``rng.normal(0, s)``'s own arithmetic, so both give the same numbers)."""
         dofs = self.sim.arm_dofs
-        return self.sim.robot.getPositions()[dofs] + self.rng.normal(0.0, self.noise.joint_position_std, len(dofs))
+        z = self.rng.standard_normal(len(dofs)) if z is None else z
+        return self.sim.robot.getPositions()[dofs] + (0.0 + self.noise.joint_position_std * z)
 
-    def joint_velocities(self) -> np.ndarray:
-        """The joint velocity reading alone, for a 1 kHz torque loop."""
+    def joint_velocities(self, z: np.ndarray | None = None) -> np.ndarray:
+        """The joint velocity reading alone, for a 1 kHz torque loop; ``z`` as for ``joint_positions``."""
         dofs = self.sim.arm_dofs
-        return self.sim.robot.getVelocities()[dofs] + self.rng.normal(0.0, self.noise.joint_velocity_std, len(dofs))
+        z = self.rng.standard_normal(len(dofs)) if z is None else z
+        return self.sim.robot.getVelocities()[dofs] + (0.0 + self.noise.joint_velocity_std * z)
 
     def read(self, tau_cmd: np.ndarray) -> Reading:
-        n, k, robot, dofs = self.noise, len(self.sim.arm_dofs), self.sim.robot, self.sim.arm_dofs
+        n, k = self.noise, len(self.sim.arm_dofs)
         # One draw for every noise of the reading, in the order of its fields: the same numbers as a draw per
         # field (rng.normal(0, s, k) is s times the next k standard normals), a fifth of the calls.
         z = self.rng.standard_normal(4 * k + 6)
-        q = robot.getPositions()[dofs] + (0.0 + n.joint_position_std * z[:k])
-        qd = robot.getVelocities()[dofs] + (0.0 + n.joint_velocity_std * z[k:2 * k])
+        q, qd = self.joint_positions(z[:k]), self.joint_velocities(z[k:2 * k])
         tau_ext_true = self.true_external_torque()
         tau = tau_cmd + tau_ext_true + self.tau_bias + (0.0 + n.joint_torque_std * z[2 * k:3 * k])
         tau_ext = tau_ext_true + self.tau_ext_bias + (0.0 + n.joint_torque_std * z[3 * k:4 * k])
