@@ -94,7 +94,8 @@ def wrench_frame_metrics(arrays) -> dict:
     n_tare = int(np.searchsorted(arrays.t, TARE_WINDOW_S))
     if wrist.shape != kp.shape or estimate.shape != kp.shape or n_tare < 1 or ("world", "nominal") not in arrays.static_frames:
         return {}
-    press = np.linalg.norm(kp[:, :3], axis=1) > PRESS_FORCE_N
+    force = np.linalg.norm(kp[:, :3], axis=1)
+    press = force > PRESS_FORCE_N
     press[:n_tare] = False
     if not press.any():
         return {"press_ticks": 0}
@@ -104,7 +105,7 @@ def wrench_frame_metrics(arrays) -> dict:
     f_estimate = estimate[press, :3] @ R_nominal_world.T
     return {"press_ticks": int(press.sum()), "wrist_lever_m": _lever(wrist[press]), "keypoint_lever_m": _lever(kp[press]),
             "estimate_force_error_n": float(np.median(np.linalg.norm(f_estimate - kp[press, :3], axis=1))),
-            "press_force_n": float(np.median(np.linalg.norm(kp[press, :3], axis=1)))}
+            "press_force_n": float(np.median(force[press]))}
 
 
 def closest_axis_approach(tip_in_hole: np.ndarray) -> float | None:

@@ -47,9 +47,9 @@ def second_look(task, setup, scene, controller, every: int, rng: np.random.Gener
     first = setup.targets_perceived[name]
     steps0 = log.steps
     motion = HandMotion(scene, controller, every, log)
-    T_look = look_pose(motion.frame(), setup.tool_perceived[task.spec.agent_keypoint], first.position,
-                       perception.look_distance)
-    for T, speed in carry_legs(motion.frame(), T_look, config.pick.plan):
+    here = motion.frame()
+    T_look = look_pose(here, setup.tool_perceived[task.spec.agent_keypoint], first.position, perception.look_distance)
+    for T, speed in carry_legs(here, T_look, config.pick.plan):
         if not motion.move_to(T, speed, config.pick):
             p = motion.frame()[:3, 3]
             return "kinematic_failure", f"the move to the second look stopped at ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m"

@@ -101,6 +101,8 @@ class PegHoleReport(ReportTask):
                 f"shows a sample of at most {CURVE_SAMPLE} trials (depth of the true peg tip below the true hole top).")
 
     def contact_table(self, done: pd.DataFrame) -> pd.DataFrame:
+        looks = "look.duration_s" in done
+
         def row(group: pd.DataFrame) -> dict:
             insert = present(group, "time_to_insert_s")
             out = {**contact_columns(group), "successes": len(insert),
@@ -110,7 +112,6 @@ class PegHoleReport(ReportTask):
                 out["second look s (median)"] = stat(present(group, "look.duration_s"), np.median)
             return out
 
-        looks = "look.duration_s" in done
         return per_group(done, row)
 
     def extra_tables(self, done: pd.DataFrame) -> list[tuple[str, pd.DataFrame]]:
