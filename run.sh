@@ -47,7 +47,7 @@ case "$cmd" in
     n_train=${KPAM2_DEMO_TRAIN_TRIALS:-12}
     n_eval=${KPAM2_DEMO_EVAL_TRIALS:-6}
     steps=${KPAM2_DEMO_STEPS:-1500}
-    small_steps=${KPAM2_DEMO_SMALL_STEPS:-1000}  # wiping and place: a servo and a press, learned faster
+    small_steps=${KPAM2_DEMO_SMALL_STEPS:-500}  # wiping and place: a servo and a press, learned faster
     rec() { .venv/bin/kpam2-record --workers 2 --quiet --no-table "$@"; }
     model() { echo "lerobot:$out/act_$1/checkpoints/last/pretrained_model"; }
     echo "== 1/5 record: kpam2 on training instances, $n_train trials per peg category, wiping and place"
