@@ -4,7 +4,8 @@
 
 1. export: frames/s of ``kpam2-export`` (bulk read, resample, LeRobot's writer) against decoding the
    same trial files alone (``load_trial``), and against LeRobot's writer alone on the same frames held
-   in memory (``add_frame`` + ``save_episode``): that is the floor through LeRobot's API.
+   in memory (``add_frame`` + ``save_episode``): that is the floor through LeRobot's API; and that writer
+   again as LeRobot ships it, which embeds images row by row even in a dataset without any (the export skips it).
 2. training: ACT steps/s of ``kpam2-train``'s loop with the in-memory window sampler, against the
    same model, batch size and optimizer fed by LeRobot's ``LeRobotDataset`` with ``delta_timestamps``
    through a ``DataLoader`` (lerobot-train's data path; num_workers 0 on 2 cores).
@@ -32,9 +33,21 @@ def _steps_per_s(policy, pre, optimizer, batches, steps: int, grad_clip: float) 
     return steps / (time.perf_counter() - start)
 
 
-def writer_floor(episodes: list[dict], root: Path, fps: int) -> tuple[float, float]:
+def writer_floor(episodes: list[dict], root: Path, fps: int, stock: bool = False) -> tuple[float, float]:
     """Seconds LeRobot's writer takes for ``episodes`` held in memory (the floor through its API), and
-    the part of them spent in ``save_episode``."""
+    the part of them spent in ``save_episode``; ``stock``: with LeRobot's own ``embed_images``."""
+    from lerobot.datasets import dataset_writer
+
+    ours = dataset_writer.embed_images
+    if stock:
+        dataset_writer.embed_images = getattr(ours, "stock", ours)
+    try:
+        return _write(episodes, root, fps)
+    finally:
+        dataset_writer.embed_images = ours
+
+
+def _write(episodes: list[dict], root: Path, fps: int) -> tuple[float, float]:
     from kpam2_data.lerobot_export import features
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -86,6 +99,7 @@ def main() -> None:
     episodes = [episode_frames(f, 50)[0] for f in files]
     read_s = time.perf_counter() - start
     floor_s, save_s = writer_floor(episodes, tmp / "floor", 50)
+    stock_s, _ = writer_floor(episodes, tmp / "stock", 50, stock=True)
     frames = summary["frames"]
     print(f"export: {len(files)} trials, {frames} frames in {export_s:.2f} s = {frames / export_s:,.0f} frames/s")
     print(f"  decoding alone (load_trial, every topic): {decode_s:.2f} s = {frames_decoded / decode_s:,.0f} ticks/s; "
@@ -95,6 +109,8 @@ def main() -> None:
           f"of which save_episode {save_s:.2f} s ({save_s / len(episodes):.2f} s per episode)")
     print(f"  export / writer floor time ratio {export_s / floor_s:.2f} (target <= 1.3); "
           f"importing LeRobot once, before both: {import_s:.2f} s")
+    print(f"  LeRobot's writer as shipped (embed_images row by row): {stock_s:.2f} s; "
+          f"export / stock writer time ratio {export_s / stock_s:.2f}")
 
     from lerobot.policies.factory import make_policy, make_pre_post_processors
     from policies.dataset import load_columns

@@ -285,6 +285,7 @@ def export(files: list[Path], out: Path, repo_id: str, fps: int, progress: bool 
     offline_quiet_lerobot()
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    _no_image_embedding_without_images()
     ds = LeRobotDataset.create(repo_id, fps, features(spec, feature_config), root=out, robot_type="franka_panda",
                                use_videos=False)
     rows = []
@@ -305,6 +306,25 @@ def export(files: list[Path], out: Path, repo_id: str, fps: int, progress: bool 
     return {"episodes": len(rows), "frames": sum(r["n_frames"] for r in rows), "skipped": selected.skipped,
             "feature_config": feature_config,
             "damaged": selected.damaged}
+
+
+def _no_image_embedding_without_images() -> None:
+    """LeRobot's writer passes every episode through ``embed_images``, a row-by-row ``datasets.map`` that embeds
+    image files' bytes: about 3 ms a frame, most of an export's time, and it changes nothing in a dataset with
+    no feature to embed (every kpam2 dataset). Skip it for such a dataset, by the ``datasets`` library's own
+    test (``require_storage_embed``, what ``embed_table_storage`` checks per column); others go through it."""
+    from datasets.features.features import require_storage_embed
+    from lerobot.datasets import dataset_writer
+
+    embed = dataset_writer.embed_images
+    if getattr(embed, "kpam2_skips_plain", False):
+        return
+
+    def embed_images(dataset):
+        return embed(dataset) if require_storage_embed(dataset.features) else dataset
+
+    embed_images.kpam2_skips_plain, embed_images.stock = True, embed
+    dataset_writer.embed_images = embed_images
 
 
 def read_provenance(root: str | os.PathLike):

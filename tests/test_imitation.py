@@ -88,6 +88,22 @@ def test_export_state_is_what_the_agent_saw(runs, dataset):
     assert np.allclose(item["action"].numpy(), a.twist[2 * k], atol=1e-6)
 
 
+def test_the_export_skips_image_embedding_only_where_nothing_is_embedded(dataset, tmp_path):
+    import datasets
+    from lerobot.datasets import dataset_writer
+    from PIL import Image
+
+    embed = dataset_writer.embed_images  # the export's wrapper, installed by the dataset fixture's export
+    assert embed.kpam2_skips_plain
+    plain = datasets.Dataset.from_dict({"x": [[1.0, 2.0]] * 3})
+    assert embed(plain) is plain
+    path = tmp_path / "a.png"
+    Image.new("RGB", (2, 2), (255, 0, 0)).save(path)
+    images = datasets.Dataset.from_dict({"im": [str(path)]}, features=datasets.Features({"im": datasets.Image()}))
+    embedded = embed(images).with_format("arrow")[:]
+    assert embedded.column("im")[0]["bytes"].as_py() == path.read_bytes()  # embedded as LeRobot does
+
+
 def test_export_refusals_are_one_line(runs, tmp_path, capsys):
     assert export_main([str(runs), "--out", str(tmp_path / "a"), "--repo-id", REPO, "--fps", "200", "--quiet"]) == 2
     err = capsys.readouterr().err.strip()
