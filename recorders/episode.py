@@ -366,15 +366,15 @@ def _agent_tick(ep: Episode, actor, config: TrialConfig, t: float, tare, q_limit
 def make_shadow(config: TrialConfig, driver):
     """The shadow agent (``config.shadow``), ticking at the driver's rate: it sees the observations the
     driver sees, when the driver sees them. A shadow whose rate is its own (a learned agent's, its dataset's
-    fps) must tick at the driver's: ``shadow_rate_error`` says so before a trial runs."""
+    fps) must tick at the driver's: ``shadow_rate_error`` says so before a trial runs. A shadow that can follow
+    what the robot does instead of what it commanded (kpam2 peg-hole's ``follow``) does, unless told not to."""
     if not config.shadow:
         return None
     options = dict(config.shadow_options)
     probe = make_agent(config.shadow, options, config.task, config.category)
-    if hasattr(probe.config, "rate_hz") and "rate_hz" not in options:
-        options["rate_hz"] = float(driver.rate_hz)
-        return make_agent(config.shadow, options, config.task, config.category)
-    return probe
+    defaults = {"rate_hz": float(driver.rate_hz), "follow": True}
+    missing = {k: v for k, v in defaults.items() if hasattr(probe.config, k) and k not in options}
+    return make_agent(config.shadow, {**options, **missing}, config.task, config.category) if missing else probe
 
 
 def shadow_rate_error(driver, shadow) -> str | None:

@@ -111,7 +111,8 @@ def test_shadow_expert_labels_a_learned_trial_and_the_runtime_observation_is_the
 
     info = read_trial_info(learned)
     assert info.trial["shadow"]["config"]["rate_hz"] == FPS and info.trial["agent_config"]["offline_eval"]["frames"] > 0
-    ours, logged = _relabel(learned, "/shadow/keypoint_twist", {"rate_hz": float(FPS)})
+    assert info.trial["shadow"]["config"]["follow"] is True  # re-entrant: its phases run on what the robot does
+    ours, logged = _relabel(learned, "/shadow/keypoint_twist", {"rate_hz": float(FPS), "follow": True})
     assert np.allclose(ours, logged, atol=1e-9)  # the shadow's label: kpam2 on the learner's observations
 
     root = tmp_path / "aggregated"

@@ -392,3 +392,44 @@ def test_the_lock_keeps_its_yaw_when_the_lowest_corner_alone_explains_the_torque
     for k in range(100):
         agent.act(_obs(k * DT, p, agent.R_tilt, wrench=[*f, *torque]))
     assert abs(agent.wall_yaw) < np.deg2rad(0.05)
+
+
+@pytest.mark.parametrize("follow", [False, True])
+def test_in_shadow_an_approach_ends_where_the_robot_goes_down_by_its_target(follow):
+    """DAgger's labels: another agent drives and kpam2 is only shown what the robot does. A learner going
+    down 3 mm beside kpam2's approach target, or touching there, has ended that approach; a robot still
+    pressing where the last measure was, or pressing far from the target, has not."""
+    agent = make_agent("kpam2", {"follow": follow})
+    c = agent.config
+    target = c.touch_distance * agent.d + np.array([0.0, 0.0, c.approach_height])
+    beside = target + 0.003 * agent.n
+    agent.reset(_obs(0.0, beside + [0.0, 0.0, 0.02], agent.R_search, fz=0.0))
+    t = 0.0
+    for _ in range(30):  # the robot comes down 5 mm/s beside the target, in the air
+        t += DT
+        agent.act(_obs(t, beside + [0.0, 0.0, 0.02 - 0.005 * t], agent.R_search, fz=0.0))
+    assert agent.phase == ("touch" if follow else "approach")
+    if not follow:
+        return
+    p = beside.copy()
+    p[2] = 0.0
+    for _ in range(200):  # touch, then the first measure (0.8 s)
+        t += DT
+        agent.act(_obs(t, p, agent.R_search, fz=5.0))
+        if agent.phase == "approach":
+            break
+    assert agent.phase == "approach" and agent.r_contact is not None
+    for _ in range(50):  # still pressed where it measured: no new touch
+        t += DT
+        agent.act(_obs(t, p, agent.R_search, fz=5.0))
+    assert agent.phase == "approach"
+    for fz in [0.0] * 10 + [5.0] * 10:  # lifted, then pressed again by the target: the second touch
+        t += DT
+        agent.act(_obs(t, p, agent.R_search, fz=fz))
+    assert agent.phase in ("touch", "measure") and agent.r_back is None
+    far = make_agent("kpam2", {"follow": True})
+    far.reset(_obs(0.0, target + 0.02 * agent.n, far.R_search, fz=0.0))
+    for k in range(50):  # pressed 20 mm from the target (a slide carried on past a line's end)
+        far.act(_obs(0.01 * (k + 1), target + 0.02 * agent.n - [0.0, 0.0, c.approach_height], far.R_search,
+                     fz=0.0 if k < 10 else 5.0))
+    assert far.phase == "approach"

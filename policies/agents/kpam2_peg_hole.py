@@ -63,7 +63,7 @@ import numpy as np
 from kpam2_data import se3
 from kpam2_data.small_linalg import norm
 from kpam2_data.state import AgentOutput, KeypointObservation
-from policies.agents.base import AgentBase, register_agent
+from policies.agents.base import AgentBase
 from policies.agents.kpam2_peg_hole_config import Kpam2Config
 
 
@@ -217,15 +217,17 @@ class Kpam2Agent(AgentBase):
         return self.fz_raw < c.catch_fraction * force < self.f_filtered[2] or self.vz < -c.overrun_factor * max_descent
 
     # --- phases -----------------------------------------------------------------------------------
-    def _approach(self, obs):
+    def _approach_target(self) -> np.ndarray:
+        """Above the measures' and the flush's spot, then above the start of the next line."""
         c = self.config
-        if not self.flushed:  # the measures' and the flush's spot
-            target = c.touch_distance * self.d
-        else:
-            target = self._line_start() - self.r_contact
+        target = c.touch_distance * self.d if not self.flushed else self._line_start() - self.r_contact
         # Off the surface where the last touch was, before turning (upright from the second measure).
         z_last = self.z_contact_back if self._flush_next() else self.z_contact
-        target = target + np.array([0.0, 0.0, c.approach_height if z_last is None else z_last + c.reapproach_height])
+        return target + np.array([0.0, 0.0, c.approach_height if z_last is None else z_last + c.reapproach_height])
+
+    def _approach(self, obs):
+        c = self.config
+        target = self._approach_target()
         twist = self._servo(obs, target, self.R_search, c.approach_gain, c.approach_rotation_gain)
         if obs["p_peg_end"].position[2] < target[2] - 0.001:
             # Off the surface first: dragged sideways at speed, the lowest point struck edges, and a plug
@@ -611,6 +613,4 @@ class Kpam2Agent(AgentBase):
         self._goto("insert", obs)
 
 
-@register_agent("kpam2", Kpam2Config, tasks=("peg_hole",))
-def _make(config: Kpam2Config, spec: str) -> Kpam2Agent:
-    return Kpam2Agent(config)
+# Registered as "kpam2" for peg_hole in policies.agents.kpam2_peg_hole_follow, with its variant in shadow.

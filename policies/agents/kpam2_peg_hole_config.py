@@ -107,6 +107,11 @@ class Kpam2Config:
     stuck_time_no_chamfer: float = 1.5  # s, the same where the lock felt no chamfer
     stuck_descent: float = 0.001  # m
     lift_out: float = 0.004  # m above the last touch: the insertion has lost the hole, search the next line
+    # in shadow of another driver (DAgger's labels): an approach ends where the robot goes down or touches
+    # near its target, not only once it stands within approach_tolerance of it (a learner rarely does), so
+    # the phases after it run on what the robot does
+    follow: bool = False
+    follow_reach: float = 0.005  # m from the approach's target, across the surface, where a descent counts as its end
     # the compliance and the servo of every phase
     admittance: float = 0.004  # m/s per N of force error
     position_gain: float = 4.0  # 1/s
