@@ -24,6 +24,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
+from kpam2_data.state import CHECKPOINT_AGENTS
 from recorders.trial_file import run_one
 
 EXIT_USAGE = 2
@@ -104,12 +105,14 @@ def _slug(text: str) -> str:
 
 def agent_slug(agent: str) -> str:
     """The agent's part of a trial file name. A checkpoint ``lerobot:RUN/checkpoints/STEP/pretrained_model``
-    is ``lerobot-RUN-STEP-<hash of its resolved path>``: short, and two checkpoints never share a name."""
-    if not agent.startswith("lerobot:"):
+    is ``lerobot-RUN-STEP-<hash of its resolved path>``: short, and two checkpoints never share a name; so is
+    any agent that takes a checkpoint (``handover:...``: ``handover-RUN-STEP-<hash>``)."""
+    kind, sep, where = agent.partition(":")
+    if not sep or kind not in CHECKPOINT_AGENTS:
         return _slug(agent)
     import hashlib
 
-    path = Path(agent.split(":", 1)[1]).expanduser()
+    path = Path(where).expanduser()
     parts = path.parts
     if len(parts) >= 3 and parts[-1] == "pretrained_model" and "checkpoints" in parts[:-2]:
         k = len(parts) - 1 - parts[::-1].index("checkpoints")
@@ -117,7 +120,7 @@ def agent_slug(agent: str) -> str:
     else:
         name = path.name or "checkpoint"
     digest = hashlib.sha1(str(path.resolve()).encode()).hexdigest()[:6]
-    return f"lerobot-{_slug(name)}-{digest}"
+    return f"{kind}-{_slug(name)}-{digest}"
 
 
 def trial_slug(config) -> str:

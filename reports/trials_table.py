@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 
 from kpam2_data.mcap_format import TrialInfo
+from kpam2_data.state import CHECKPOINT_AGENTS
 from kpam2_data.tasks import task_of
 from reports.tasks import report_task, report_task_names
 
@@ -46,11 +47,12 @@ def agent_label(trial: dict) -> str:
     (``lerobot:RUN/STEP`` for ``lerobot:.../RUN/checkpoints/STEP/pretrained_model``), and any
     non-default options, since one agent with other options is another agent."""
     spec = str(trial.get("agent", "?"))
-    if spec.startswith("lerobot:"):
-        parts = Path(spec.split(":", 1)[1]).parts
+    kind, sep, where = spec.partition(":")
+    if sep and kind in CHECKPOINT_AGENTS:
+        parts = Path(where).parts
         k = parts.index("checkpoints") if "checkpoints" in parts else -1
         if 0 < k < len(parts) - 1:  # two checkpoints of one run are two agents
-            spec = f"lerobot:{parts[k - 1]}/{parts[k + 1]}"
+            spec = f"{kind}:{parts[k - 1]}/{parts[k + 1]}"
     options = (trial.get("config") or {}).get("agent_options") or {}
     if options:
         spec += " (" + ", ".join(f"{k}={v}" for k, v in sorted(options.items())) + ")"

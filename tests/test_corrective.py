@@ -160,6 +160,44 @@ def test_mixed_rollouts_execute_the_learner_in_some_holds_and_log_the_experts_la
     assert np.allclose(ours, logged, atol=1e-9)  # the label is kpam2's own command on what it saw
 
 
+def test_handed_over_at_a_phase_the_learner_drives_on_with_the_history_it_would_have_had(policy, tmp_path):
+    from kpam2_data.trial_arrays import load_trial
+    from policies.agents import make_agent
+
+    args = ["--seed", "4", "--time-limit", "2.5"]
+    handed = _record(tmp_path / "h", "--agent", f"handover:{policy}", "--agent-option", "from_phase=touch", *args)
+    assert handed.name.startswith("peg_hole_printed_handover-act-last-")
+    expert = _record(tmp_path / "k", "--agent", "kpam2", "--agent-option", f"rate_hz={FPS}", *args)
+    topics = ("/agent/state", "/action/keypoint_twist")
+    _, t, v, _ = load_vectors(handed, topics)
+    _, _, v_expert, _ = load_vectors(expert, topics)
+    phases, expert_phases = load_trial(handed).phases, load_trial(expert).phases
+    t_hand = next(tp for tp, p, _ in phases if p.startswith("learned:"))
+    k_hand = int(np.searchsorted(t, t_hand - 1e-9))
+    assert 10 < k_hand < len(t) - 10 and all(p.startswith("learned:") for tp, p, _ in phases if tp >= t_hand)
+    # until the handover the trial is kpam2's at the checkpoint's rate, bit for bit
+    assert np.array_equal(v["/action/keypoint_twist"][:k_hand], v_expert["/action/keypoint_twist"][:k_hand])
+    assert [p for tp, p, _ in phases if tp < t_hand] == [p for tp, p, _ in expert_phases if tp < t_hand]
+    assert next(p for tp, p, _ in expert_phases if tp >= t_hand - 1e-9) == "touch"
+    # from it on, the learned agent's commands, given every observation from the first tick and the
+    # expert's phase as its mode's memory until the handover
+    learner = make_agent(f"lerobot:{policy}")
+    ours = []
+    for k, (tk, row) in enumerate(zip(t, v["/agent/state"])):
+        obs = observation_from_state(tk, KEYPOINT_NAMES, row)
+        if k == 0:
+            learner.reset(obs)
+        frame = learner.observation_frame(obs)
+        if k < k_hand:
+            learner.phase = next(p for tp, p, _ in reversed(expert_phases) if tp <= tk + 1e-9)
+            continue
+        if k == k_hand:
+            learner.policy.reset()
+        ours.append(learner.act_on(frame).twist)
+    assert np.allclose(ours, v["/action/keypoint_twist"][k_hand:], atol=1e-6)
+    assert not np.allclose(ours, v_expert["/action/keypoint_twist"][k_hand:len(t)], atol=1e-4)
+
+
 @pytest.mark.parametrize("args, message", [
     (["--perturb", "linear_xy=fast"], "--perturb linear_xy: 'fast' is not a number"),
     (["--perturb", "speed=1"], "expected KEY=VALUE with KEY one of"),
@@ -169,6 +207,9 @@ def test_mixed_rollouts_execute_the_learner_in_some_holds_and_log_the_experts_la
     (["--shadow", "kpam2"], "the shadow agent is the driving agent itself"),
     (["--perturb", "source=learner"], "--perturb source: 'learner' is not one of noise, shadow"),
     (["--perturb", "source=shadow"], "--perturb source=shadow needs --shadow"),
+    (["--agent", "handover"], "agent 'handover' needs a checkpoint"),
+    (["--agent", "handover:/no/such/run"], "lerobot checkpoint /no/such/run: no such folder"),
+    (["--agent", "handover:/no/such/run", "--task", "wiping"], "agent 'handover' does not serve task 'wiping'"),
 ])
 def test_bad_corrective_options_are_one_line(args, message, tmp_path, capsys):
     assert record_main(["--agent", "kpam2", "--out", str(tmp_path / "x"), *args]) == 2

@@ -257,6 +257,8 @@ def test_agent_label_names_checkpoints_and_options():
     assert agent_label({"agent": "lerobot:runs/act/checkpoints/last/pretrained_model", "config": {}}) == "lerobot:act/last"
     assert agent_label({"agent": "lerobot:runs/act/checkpoints/002000/pretrained_model", "config": {}}) == "lerobot:act/002000"
     assert agent_label({"agent": "lerobot:/some/model", "config": {}}) == "lerobot:/some/model"
+    assert agent_label({"agent": "handover:runs/act/checkpoints/last/pretrained_model",
+                        "config": {"agent_options": {"from_phase": "lock"}}}) == "handover:act/last (from_phase=lock)"
     # the virtual sensor from eq. (1) instead of the wrist F/T: another agent, simulated or imported
     assert agent_label({"agent": "kpam2", "config": {"sensor": "joint_torque"}}) == "kpam2 [joint_torque]"
     assert agent_label({"agent": "teleop", "imported": {"wrench_source": "joint_torque"}}) == "teleop [joint_torque]"

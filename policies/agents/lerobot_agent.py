@@ -149,9 +149,12 @@ class LeRobotAgent(AgentBase):
         return {"observation.state": state, "observation.environment_state": env}
 
     def act(self, obs: KeypointObservation) -> AgentOutput:
+        return self.act_on(self.observation_frame(obs))
+
+    def act_on(self, frame: dict[str, np.ndarray]) -> AgentOutput:
+        """The policy's output for this tick's frame (``observation_frame``)."""
         from lerobot.policies.utils import prepare_observation_for_inference
 
-        frame = self.observation_frame(obs)
         with self._torch.inference_mode():
             batch = prepare_observation_for_inference(frame, self._torch.device(self.config.device))
             action = self.post(self.policy.select_action(self.pre(batch)))
