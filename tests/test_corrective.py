@@ -198,6 +198,24 @@ def test_handed_over_at_a_phase_the_learner_drives_on_with_the_history_it_would_
     assert not np.allclose(ours, v_expert["/action/keypoint_twist"][k_hand:len(t)], atol=1e-4)
 
 
+def test_with_expert_mode_the_learned_modes_memory_is_the_experts_phase(policy, expert):
+    from policies.agents import make_agent
+
+    _, t, v, _ = load_vectors(next(expert.glob("*.mcap")), ("/agent/state",))
+    agent = make_agent(f"handover:{policy}", {"from_phase": "touch", "expert_mode": True})
+    assert agent.expert.config.follow and agent.rate_hz == FPS
+    differs = 0
+    for k, (tk, row) in enumerate(zip(t[::2], v["/agent/state"][::2])):  # a kpam2 trial at the checkpoint's 50 Hz
+        obs = observation_from_state(tk, KEYPOINT_NAMES, row)
+        if k == 0:
+            agent.reset(obs)
+        out = agent.act(obs)
+        if agent.learning:
+            assert agent.learner.phase == agent.expert.phase  # not the learner's own prediction
+            differs += out.phase != f"learned:act:{agent.expert.phase}"
+    assert agent.learning and differs > 0
+
+
 @pytest.mark.parametrize("args, message", [
     (["--perturb", "linear_xy=fast"], "--perturb linear_xy: 'fast' is not a number"),
     (["--perturb", "speed=1"], "expected KEY=VALUE with KEY one of"),
