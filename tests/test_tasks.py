@@ -44,8 +44,11 @@ def test_every_agent_declares_its_abilities_through_the_base(task):
     their defaults, from AgentBase."""
     from policies.agents.base import AgentBase, make_agent
 
+    from kpam2_data.state import CHECKPOINT_AGENTS
+
     category = {"peg_hole": "printed", "wiping": "erasers", "place": "mugs"}[task]
-    for name in (n for n in agent_names(task) if task in agent_tasks(n)):
+    # an agent made from a checkpoint (lerobot:, handover:) is checked where one is trained (test_corrective)
+    for name in (n for n in agent_names(task) if task in agent_tasks(n) and n not in CHECKPOINT_AGENTS):
         agent = make_agent(name, {}, task, category)
         assert isinstance(agent, AgentBase), f"{name} for {task} is not an AgentBase"
         assert agent.rate_hz > 0 and agent.config_dict()
