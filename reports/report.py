@@ -129,7 +129,8 @@ def comparison_sections(df: pd.DataFrame) -> list[Section]:
     if learned is not None:
         sections.append(Section(
             "Learned agents vs the expert",
-            "Each learned agent (lerobot:RUN/STEP) beside kpam2 on the trials of the same seed, index and split: the "
+            "Each learned agent (lerobot:RUN/STEP; handover:RUN/STEP, kpam2 until its from_phase and the checkpoint "
+            "after) beside kpam2 on the trials of the same seed, index and split: the "
             "same instance, grasp, target and detection errors. The offline action error is the checkpoint's, "
             "teacher-forced on held-out expert episodes (kpam2-train --eval): small there and large failures "
             "here means a policy that fits and drifts.",
