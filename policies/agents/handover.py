@@ -21,7 +21,7 @@ from dataclasses import asdict, dataclass, fields
 
 from kpam2_data.state import AgentOutput, KeypointObservation
 from policies.agents.base import AgentBase, AgentError, make_agent, register_agent
-from policies.agents.lerobot_agent import LeRobotAgentConfig, _make as make_lerobot
+from policies.agents.lerobot_agent import LeRobotAgentConfig
 
 LEARNED = "learned:"  # the recorded phase's prefix once the learned agent drives
 
@@ -39,17 +39,13 @@ class HandoverAgent(AgentBase):
     def __init__(self, config: HandoverConfig, checkpoint: str, task: str):
         self.config = config
         mine = {f.name for f in fields(LeRobotAgentConfig)}
-        self.learner = make_lerobot(LeRobotAgentConfig(**{k: v for k, v in asdict(config).items() if k in mine}),
-                                    f"lerobot:{checkpoint}")
+        self.learner = make_agent(f"lerobot:{checkpoint}", {k: v for k, v in asdict(config).items() if k in mine}, task)
         self.rate_hz = self.learner.rate_hz
         follow = {"follow": True} if config.expert_mode else {}
         self.expert = make_agent(config.expert, {"rate_hz": self.rate_hz, **follow}, task)
         self.name = f"handover:{checkpoint}"
         self.fit_error = ""
         self.learning = False
-
-    def check_task(self, task: str) -> None:
-        self.learner.check_task(task)
 
     def reset(self, obs: KeypointObservation) -> None:
         self.expert.reset(obs)
