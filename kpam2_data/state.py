@@ -23,9 +23,6 @@ from kpam2_data import se3
 from kpam2_data.keypoints import OrientedKeypoint
 
 KEYPOINT_NAMES = ("p_peg_end", "p_hole_top")
-#: agents whose spec names a checkpoint (``NAME:PATH``, ``policies.agents``): learned, wholly or in part;
-#: file names and tables name them by their run and checkpoint, not by every folder of the path
-CHECKPOINT_AGENTS = ("lerobot", "handover")
 
 
 def _keypoint_names(kp: str) -> list[str]:

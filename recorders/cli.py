@@ -24,7 +24,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
-from kpam2_data.state import CHECKPOINT_AGENTS
+from kpam2_data.agent_spec import checkpoint_spec
 from recorders.trial_file import run_one
 
 EXIT_USAGE = 2
@@ -107,11 +107,12 @@ def agent_slug(agent: str) -> str:
     """The agent's part of a trial file name. A checkpoint ``lerobot:RUN/checkpoints/STEP/pretrained_model``
     is ``lerobot-RUN-STEP-<hash of its resolved path>``: short, and two checkpoints never share a name; so is
     any agent that takes a checkpoint (``handover:...``: ``handover-RUN-STEP-<hash>``)."""
-    kind, sep, where = agent.partition(":")
-    if not sep or kind not in CHECKPOINT_AGENTS:
+    named = checkpoint_spec(agent)
+    if named is None:
         return _slug(agent)
     import hashlib
 
+    kind, where = named
     path = Path(where).expanduser()
     parts = path.parts
     if len(parts) >= 3 and parts[-1] == "pretrained_model" and "checkpoints" in parts[:-2]:

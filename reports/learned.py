@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from kpam2_data.state import CHECKPOINT_AGENTS
+from kpam2_data.agent_spec import checkpoint_spec
 from reports.columns import number
 from reports.rates import finished, ratio_text
 
@@ -52,8 +52,7 @@ def _pairs(done: pd.DataFrame):
     """(task, category, learned agent, its trials, the expert's trials) on the draws both ran."""
     if "agent_spec" not in done:
         return
-    spec = done["agent_spec"].astype(str)
-    learned = done[spec.str.contains(":") & spec.str.split(":").str[0].isin(CHECKPOINT_AGENTS)]
+    learned = done[done["agent_spec"].astype(str).map(checkpoint_spec).notna()]
     yield from paired_draws(done, learned, lambda agent: EXPERT)
 
 

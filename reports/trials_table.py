@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 
 from kpam2_data.mcap_format import TrialInfo
-from kpam2_data.state import CHECKPOINT_AGENTS
+from kpam2_data.agent_spec import checkpoint_spec
 from kpam2_data.tasks import task_of
 from reports.tasks import report_task, report_task_names
 
@@ -47,8 +47,9 @@ def agent_label(trial: dict) -> str:
     (``lerobot:RUN/STEP`` for ``lerobot:.../RUN/checkpoints/STEP/pretrained_model``), and any
     non-default options, since one agent with other options is another agent."""
     spec = str(trial.get("agent", "?"))
-    kind, sep, where = spec.partition(":")
-    if sep and kind in CHECKPOINT_AGENTS:
+    named = checkpoint_spec(spec)
+    if named is not None:
+        kind, where = named
         parts = Path(where).parts
         k = parts.index("checkpoints") if "checkpoints" in parts else -1
         if 0 < k < len(parts) - 1:  # two checkpoints of one run are two agents

@@ -44,7 +44,7 @@ def test_every_agent_declares_its_abilities_through_the_base(task):
     their defaults, from AgentBase."""
     from policies.agents.base import AgentBase, make_agent
 
-    from kpam2_data.state import CHECKPOINT_AGENTS
+    from kpam2_data.agent_spec import CHECKPOINT_AGENTS
 
     category = {"peg_hole": "printed", "wiping": "erasers", "place": "mugs"}[task]
     # an agent made from a checkpoint (lerobot:, handover:) is checked where one is trained (test_corrective)
