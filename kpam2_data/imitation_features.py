@@ -49,6 +49,8 @@ FEATURES_FILE = "meta/kpam2_features.json"
 CONTACT_ON, CONTACT_OFF = 1.5, 0.6  # N of the virtual sensor's force: a contact begins above, ends below (hysteresis)
 CONTACT_OFF_TIME = 0.1  # s under CONTACT_OFF that ends a contact: a touch bouncing off is one contact
 CONTACTS_KEPT = 3  # the first contacts whose lever arms stay in the memory
+FORCE_FILTER_TIME = 0.03  # s, the low-pass on the force of a force-target action's law (the kpam2 agent's own)
+FORCE_TARGET_NAMES = ("force_target.fx", "force_target.fy", "force_target.fz")
 
 
 @dataclass(frozen=True)
@@ -58,12 +60,15 @@ class FeatureConfig:
     phases: tuple[str, ...] = ()  # the phase vocabulary of a learned mode (empty: none)
     contacts: bool = False  # the memory of touches (contact.on, .count, .time, .dp.*, the lever arms .r.*)
     fine: float = 0.0  # m: the lags' displacements also as tanh(dp / fine) (0: not)
+    admittance: float = 0.0  # m/s per N: the translational action a force target on this law (0: the twist)
 
     def __post_init__(self):
         if any(not np.isfinite(h) or h <= 0 for h in self.history):
             raise ValueError("history lags must be positive seconds")
         if not np.isfinite(self.fine) or self.fine < 0 or (self.fine > 0 and not self.history):
             raise ValueError("the fine scale must be a non-negative length, with history lags to apply it to")
+        if not np.isfinite(self.admittance) or self.admittance < 0:
+            raise ValueError("the admittance must be a non-negative number of m/s per N")
 
     def as_dict(self) -> dict:
         return {**asdict(self), "history": list(self.history), "phases": list(self.phases)}
@@ -73,7 +78,7 @@ class FeatureConfig:
         d = d or {}
         return cls(history=tuple(float(h) for h in d.get("history", ())), elapsed=bool(d.get("elapsed", False)),
                    phases=tuple(str(p) for p in d.get("phases", ())), contacts=bool(d.get("contacts", False)),
-                   fine=float(d.get("fine", 0.0)))
+                   fine=float(d.get("fine", 0.0)), admittance=float(d.get("admittance", 0.0)))
 
 
 def env_names(config: FeatureConfig) -> tuple[str, ...]:
@@ -92,6 +97,43 @@ def env_names(config: FeatureConfig) -> tuple[str, ...]:
         names += [f"phase_now.{p}" for p in config.phases] + [f"phase_count.{p}" for p in config.phases]
         names.append("phase_time")
     return tuple(names)
+
+
+def learned_action_names(task_action_names, config: FeatureConfig) -> tuple[str, ...]:
+    """A dataset's action: the task's, its linear twist a force target under ``admittance``, then the phases."""
+    names = tuple(task_action_names)
+    if config.admittance:
+        names = FORCE_TARGET_NAMES + names[3:]
+    return names + phase_action_names(config)
+
+
+class ForceFilter:
+    """First-order low-pass of the virtual sensor's force at ``fps``, from zero (as the kpam2 agent's)."""
+
+    def __init__(self, fps: float, time_constant: float = FORCE_FILTER_TIME):
+        dt = 1.0 / float(fps)
+        self.alpha = dt / (time_constant + dt)
+        self.force = np.zeros(3)
+
+    def step(self, force) -> np.ndarray:
+        self.force = self.force + self.alpha * (np.asarray(force, dtype=float)[:3] - self.force)
+        return self.force
+
+
+def filtered_forces(wrench: np.ndarray, fps: float) -> np.ndarray:
+    """(N, 3) the filtered force at each frame of one episode, as the learned agent filters it."""
+    f = ForceFilter(fps)
+    return np.stack([f.step(w).copy() for w in wrench])
+
+
+def force_targets(v: np.ndarray, force: np.ndarray, admittance: float) -> np.ndarray:
+    """The force target whose admittance law ``v = admittance (force - f_target)`` commands the linear twist ``v``."""
+    return force - v / admittance
+
+
+def twist_of_force_targets(f_target: np.ndarray, force: np.ndarray, admittance: float) -> np.ndarray:
+    """The linear twist the admittance law commands for a force target (m/s)."""
+    return admittance * (force - f_target)
 
 
 def phase_action_names(config: FeatureConfig) -> tuple[str, ...]:
@@ -123,7 +165,13 @@ class FeatureBuilder:
         self.lags = [max(1, int(round(h * fps))) for h in config.history]
         self.reset()
 
+    @property
+    def force(self) -> np.ndarray:
+        """The filtered force up to the last frame stepped (a force-target action's law)."""
+        return self.force_filter.force
+
     def reset(self) -> None:
+        self.force_filter = ForceFilter(self.fps)
         self.positions: list[np.ndarray] = []
         self.wrenches: list[np.ndarray] = []
         self.phase, self.phase_start, self.last_t = None, 0.0, 0.0
@@ -170,6 +218,7 @@ class FeatureBuilder:
         t = round(t * self.fps) / self.fps  # the frame's grid time: a tick's clock is off it by float noise
         pose = np.asarray(pose, dtype=np.float32)
         wrench = np.asarray(wrench, dtype=np.float32)
+        self.force_filter.step(wrench)
         p = pose[:3]  # the agent keypoint comes first
         self.positions.append(p)
         self.wrenches.append(wrench)

@@ -18,7 +18,9 @@ named from the task's spec (``kpam2_data.tasks``):
 - ``action``: ``spec.learned_action_names``: the commanded twist of the agent keypoint (m/s, rad/s), then
   for wrench-action tasks (wiping) the commanded keypoint wrench (N, N m), nominal axes, and for tasks
   that let their object go (place) ``release``: 0 while the agent acts, 1 from the tick it said it was
-  done (the frames of the runner's release and retreat follow, so a policy learns when to let go).
+  done (the frames of the runner's release and retreat follow, so a policy learns when to let go). With
+  ``--admittance K`` the linear twist is given as the force target of an admittance law (N; ``force_target.fx``
+  ...), which the learned agent runs (``kpam2_data.imitation_features``).
 
 The label is the agent's own command, or where a trial ran another agent in shadow (``kpam2-record
 --shadow``, dataset aggregation) the shadow's (``/shadow/keypoint_twist``). ``--labeler NAME`` selects the
@@ -43,8 +45,9 @@ from pathlib import Path
 
 import numpy as np
 
-from kpam2_data.imitation_features import (FeatureConfig, env_names, episode_features, phase_action_names,
-                                           phase_one_hot, read_feature_config, write_feature_config)
+from kpam2_data.imitation_features import (FeatureConfig, env_names, episode_features, filtered_forces,
+                                           force_targets, learned_action_names, phase_one_hot, read_feature_config,
+                                           write_feature_config)
 from kpam2_data.lerobot_env import offline_quiet_lerobot
 from kpam2_data.mcap_format import TrialFileError, TrialInfo, find_trial_files, read_messages, read_trial_info
 from kpam2_data.tasks import LEGACY_TASK, RELEASE_PHASES, TaskError, TaskSpec, task_of, task_spec
@@ -71,7 +74,7 @@ def features(spec: TaskSpec | None = None, config: FeatureConfig = FeatureConfig
         return {"dtype": "float32", "shape": (len(names),), "names": list(names)}
 
     return {STATE_KEY: vector(spec.pose_names), ENV_KEY: vector(env_names(config)),
-            ACTION_KEY: vector(spec.learned_action_names + phase_action_names(config))}
+            ACTION_KEY: vector(learned_action_names(spec.learned_action_names, config))}
 
 
 def labeler_of(trial: dict) -> str | None:
@@ -204,6 +207,8 @@ def episode_frames(path: Path, fps: float, spec: TaskSpec | None = None,
     memory = driven if config.phases else None
     state, env = episode_features(grid, both[:, :n_pose], both[:, n_pose:n_state], config, fps, memory)
     action = both[:, n_state:].astype(np.float32)
+    if config.admittance:  # the linear twist as the force target of the learned agent's admittance law
+        action[:, :3] = force_targets(action[:, :3], filtered_forces(env[:, :3], fps), config.admittance)
     if spec.releases:  # 1 from the tick the agent said it was done: the runner's phases follow
         done = np.isin(driven, RELEASE_PHASES)
         action = np.hstack([action, done.astype(np.float32)[:, None]])
@@ -357,6 +362,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--phases", action="store_true",
                    help="a learned mode: the labelling agent's phase as extra action dimensions and the policy's "
                         "memory of its own phases in the observation (kpam2_data.imitation_features)")
+    p.add_argument("--admittance", type=float, default=0.0, metavar="K",
+                   help="the action's linear twist as a force target f* of the admittance law v = K (f - f*) that the "
+                        "learned agent runs on the filtered force, K in m/s per N (e.g. 0.004); default: the twist")
     p.add_argument("--features-like", metavar="DATASET",
                    help="the features of this kpam2 dataset (its history, clock and phase vocabulary), e.g. to export "
                         "held-out episodes for kpam2-train --eval; instead of --history, --elapsed and --phases")
@@ -366,11 +374,11 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def parse_features(history: str, elapsed: bool, phases: bool = False, like: str | None = None,
-                   contacts: bool = False, fine: float = 0.0) -> FeatureConfig:
+                   contacts: bool = False, fine: float = 0.0, admittance: float = 0.0) -> FeatureConfig:
     if like is not None:
-        if history or elapsed or phases or contacts or fine:
+        if history or elapsed or phases or contacts or fine or admittance:
             raise ExportError("--features-like takes the features from that dataset: drop --history, --elapsed, "
-                              "--phases, --contacts, --fine")
+                              "--phases, --contacts, --fine, --admittance")
         if not (Path(like) / "meta" / "info.json").is_file():
             raise ExportError(f"--features-like {like}: not a LeRobot dataset (no meta/info.json)")
         return read_feature_config(Path(like))
@@ -380,9 +388,10 @@ def parse_features(history: str, elapsed: bool, phases: bool = False, like: str 
         raise ExportError(f"--history '{history}': expected positive seconds, e.g. 0.1,0.3") from None
     try:
         return FeatureConfig(history=lags, elapsed=elapsed, phases=("*",) if phases else (), contacts=contacts,
-                             fine=fine)
+                             fine=fine, admittance=admittance)
     except ValueError as err:
-        flags = f"--history '{history}'" + (f" --fine {fine:g}" if fine else "")
+        given = ((f"--history '{history}'", history), (f"--fine {fine:g}", fine), (f"--admittance {admittance:g}", admittance))
+        flags = " ".join(flag for flag, on in given if on)
         raise ExportError(f"{flags}: {err}") from None
 
 
@@ -396,7 +405,7 @@ def main(argv: list[str] | None = None) -> int:
         if out.exists():
             raise ExportError(f"{out} already exists: choose a new --out (LeRobot never writes into an existing dataset)")
         feature_config = parse_features(args.history, args.elapsed, args.phases, args.features_like, args.contacts,
-                                        args.fine)
+                                        args.fine, args.admittance)
         files = trial_files(args.runs)
         summary = export(files, out, args.repo_id, args.fps, progress=not args.quiet, feature_config=feature_config,
                          task=args.task, category=args.category, agent=args.agent, split=args.split,

@@ -60,7 +60,7 @@ class TrainError(Exception):
 # barely moves in the data (the perceived hole top, a rotation column near 1) would otherwise be divided by
 # ~1e-8 and its float noise blown up to order one.
 STD_FLOORS = (("phase.", 0.1), ("phase_now.", 0.1), ("phase_count.", 0.5), ("phase_time", 0.5), ("dp.", 1e-4),
-              ("wrench_cmd.f", 0.5), ("wrench_cmd.t", 0.02), ("wrench.f", 0.5), ("wrench.t", 0.02),
+              ("wrench_cmd.f", 0.5), ("force_target.", 0.5), ("wrench_cmd.t", 0.02), ("wrench.f", 0.5), ("wrench.t", 0.02),
               ("twist.v", 1e-3), ("twist.w", 0.01), ("elapsed", 1.0), ("contact.on", 0.1), ("contact.count", 0.5),
               ("contact.time", 0.5), ("contact.dp.", 1e-3), ("contact", 1e-3), ("fine.", 0.1))
 ROTATION_FLOOR, POSITION_FLOOR = 0.01, 1e-3

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from kpam2_data.imitation_features import read_feature_config
+from kpam2_data.imitation_features import filtered_forces, read_feature_config, twist_of_force_targets
 from policies.dataset import DatasetError, load_columns
 
 
@@ -34,7 +34,9 @@ def _episodes(dataset_dir: Path):
 
 def offline_action_error(model_dir: Path, dataset_dir: Path, max_episodes: int = 8, max_frames: int = 4000) -> dict:
     """Linear-twist error (mm/s: median and mean of the per-frame norm), its cosine with the label, the
-    angular error (rad/s, mean) and the labels' mean linear speed, over up to ``max_episodes`` episodes."""
+    angular error (rad/s, mean) and the labels' mean linear speed, over up to ``max_episodes`` episodes. A
+    force-target action (``kpam2-export --admittance``) is compared as the twists its law gives, prediction
+    and label on the same filtered force."""
     import torch
     from lerobot.policies.utils import prepare_observation_for_inference
 
@@ -44,18 +46,24 @@ def offline_action_error(model_dir: Path, dataset_dir: Path, max_episodes: int =
     if checkpoint_features(Path(model_dir)) != read_feature_config(dataset_dir):
         raise EvalError(f"{dataset_dir}: exported with other features than the checkpoint was trained on")
     meta, columns, episodes = _episodes(dataset_dir)
+    k_adm = agent.features.config.admittance
     keys = ("observation.state", "observation.environment_state")
     lin_err, ang_err, cos, speed = [], [], [], []
     for start, end in episodes[:max_episodes]:
         agent.policy.reset()
         agent.pre.reset()
         agent.post.reset()
-        for k in range(start, min(end, start + max_frames)):
+        stop = min(end, start + max_frames)
+        force = filtered_forces(columns["observation.environment_state"][start:stop, :3], meta.fps)
+        for k in range(start, stop):
             frame = {key: columns[key][k] for key in keys}
             with torch.inference_mode():
                 batch = prepare_observation_for_inference(frame, torch.device("cpu"))
                 pred = agent.post(agent.policy.select_action(agent.pre(batch))).squeeze(0).cpu().numpy()
-            label = columns["action"][k]
+            label = columns["action"][k].copy()
+            if k_adm:
+                pred[:3] = twist_of_force_targets(pred[:3], force[k - start], k_adm)
+                label[:3] = twist_of_force_targets(label[:3], force[k - start], k_adm)
             lin_err.append(np.linalg.norm(pred[:3] - label[:3]))
             ang_err.append(np.linalg.norm(pred[3:6] - label[3:6]))
             n = np.linalg.norm(pred[:3]) * np.linalg.norm(label[:3])

@@ -5,7 +5,8 @@ datasets, ACT training, and the learned agent in a closed-loop trial.
 - a shadow expert (``--shadow kpam2``) labels a learned agent's trial with what kpam2 commands on the same
   observations, and ``kpam2-export --labeler kpam2`` aggregates those trials with the expert's own;
 - the observation the learned agent builds at run time is the exported frame of that trial, bit for bit,
-  history (fine scale too), clock, contact memory and learned mode included.
+  history (fine scale too), clock, contact memory and learned mode included;
+- a force-target action (``--admittance``) is the expert's twist through the admittance law the learned agent runs.
 """
 
 from __future__ import annotations
@@ -243,10 +244,62 @@ def test_bad_export_features_are_one_line(expert, tmp_path, capsys):
                         "--history", "0.1"]) == 2
     err = capsys.readouterr().err.strip()
     assert "--fine -1: the fine scale must be" in err and "\n" not in err and not (tmp_path / "d").exists()
+    assert export_main([str(expert), "--out", str(tmp_path / "d"), "--repo-id", "local/d", "--admittance", "-0.004"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--admittance -0.004: the admittance must be" in err and "\n" not in err and not (tmp_path / "d").exists()
     assert export_main([str(expert), "--out", str(tmp_path / "d"), "--repo-id", "local/d", "--features-like",
                         str(expert)]) == 2
     err = capsys.readouterr().err.strip()
     assert "not a LeRobot dataset" in err and "\n" not in err and not (tmp_path / "d").exists()
+
+
+def test_force_target_actions_are_the_experts_twist_through_the_law_the_learned_agent_runs(expert, tmp_path):
+    """``--admittance``: the exported linear action is the force target whose law gives the expert's twist on the
+    filtered force; a policy trained on it commands that law's twist on the force it filters itself."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.policies.utils import prepare_observation_for_inference
+    from kpam2_data.imitation_features import FORCE_TARGET_NAMES, filtered_forces, twist_of_force_targets
+    from policies.agents import make_agent
+    from policies.imitation import main as train_main
+
+    k = 0.004
+    roots = {name: tmp_path / name for name in ("twist", "force")}
+    assert export_main([str(expert), "--out", str(roots["twist"]), "--repo-id", "local/t", "--quiet"]) == 0
+    assert export_main([str(expert), "--out", str(roots["force"]), "--repo-id", "local/f", "--quiet",
+                        "--admittance", str(k), "--history", "0.1"]) == 0
+    tables = {n: LeRobotDataset(f"local/{n[0]}", root=r).hf_dataset.with_format("numpy") for n, r in roots.items()}
+    names = LeRobotDataset("local/f", root=roots["force"]).meta.features["action"]["names"]
+    assert names[:3] == list(FORCE_TARGET_NAMES) and names[3:6] == ["twist.wx", "twist.wy", "twist.wz"]
+    twist, target = (np.asarray(tables[n]["action"]) for n in ("twist", "force"))
+    env = np.asarray(tables["force"]["observation.environment_state"])
+    force = filtered_forces(env[:, :3], FPS)
+    assert np.allclose(twist_of_force_targets(target[:, :3], force, k), twist[:, :3], atol=1e-6)
+    assert np.array_equal(target[:, 3:], twist[:, 3:])
+    slide = np.abs(twist[:, 2]) > 1e-4
+    assert np.ptp(target[slide, 2]) > 1.0  # not the twist scaled: the force's own part is in it
+
+    run = tmp_path / "act"
+    assert train_main([str(roots["force"]), "--steps", "20", "--batch-size", "16", "--out", str(run), "--quiet"]) == 0
+    model = run / "checkpoints" / "last" / "pretrained_model"
+    trial = _record(tmp_path / "drive", "--agent", f"lerobot:{model}", "--seed", "3", "--time-limit", "1.5")
+    _, t, v, _ = load_vectors(trial, ("/agent/state", "/action/keypoint_twist"))
+    learner = make_agent(f"lerobot:{model}")
+    raw, frames = [], []
+    for j, (tj, row) in enumerate(zip(t, v["/agent/state"])):
+        obs = observation_from_state(tj, KEYPOINT_NAMES, row)
+        if j == 0:
+            learner.reset(obs)
+        frame = learner.observation_frame(obs)
+        frames.append(frame["observation.environment_state"])
+        with learner._torch.inference_mode():  # the policy's own output, through LeRobot's API
+            batch = prepare_observation_for_inference(frame, learner._torch.device("cpu"))
+            raw.append(learner.post(learner.policy.select_action(learner.pre(batch))).squeeze(0).numpy())
+    raw = np.array(raw, dtype=float)
+    law = twist_of_force_targets(raw[:, :3], filtered_forces(np.array(frames)[:, :3], FPS), k)
+    speed = np.linalg.norm(law, axis=1, keepdims=True)
+    law = law * np.minimum(1.0, learner.config.max_speed / np.maximum(speed, 1e-12))
+    assert np.allclose(v["/action/keypoint_twist"][:, :3], law, atol=1e-6)
+    assert np.abs(raw[:, 2]).max() > 0.1 and np.abs(v["/action/keypoint_twist"][:, :3]).max() <= 0.05 + 1e-9
 
 
 def test_the_contact_memory_counts_touches_and_a_bounce_is_one():

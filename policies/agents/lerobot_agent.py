@@ -10,7 +10,8 @@ wrench and the history and clock features the dataset was exported with, built b
 chunk / observation history and hands out one action per call) and its postprocessor. The agent
 runs at the dataset's fps; for a wrench-action task (wiping) its action is the twist and then the wrench;
 for a task that lets its object go (place) a ``release`` dimension over ``release_threshold`` says the agent
-is done.
+is done. A policy whose dataset gives the linear twist as a force target (``kpam2-export --admittance``)
+has it turned into the twist by that admittance law on the agent's own filtered force each tick.
 Weights load from safetensors only.
 """
 
@@ -24,7 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from kpam2_data.imitation_features import FeatureBuilder, FeatureConfig, predicted_phase, read_feature_config
+from kpam2_data.imitation_features import (FeatureBuilder, FeatureConfig, learned_action_names, predicted_phase,
+                                           read_feature_config, twist_of_force_targets)
 from kpam2_data.lerobot_env import offline_quiet_lerobot
 from kpam2_data.state import AgentOutput, KeypointObservation
 from kpam2_data.tasks import RELEASE_ACTION
@@ -130,7 +132,8 @@ class LeRobotAgent(AgentBase):
             return  # a stock lerobot-train checkpoint: its dataset says nothing here; shapes are checked by torch
         features = self.note.get("features") or {}
         spec = task_spec(task)
-        want = {"observation.state": list(spec.pose_names), "action": list(spec.action_names)}
+        action = learned_action_names(spec.action_names, self.features.config)[:len(spec.action_names)]
+        want = {"observation.state": list(spec.pose_names), "action": list(action)}
         for key, names in want.items():
             if key in features and list(features[key])[:len(names)] != names:
                 raise AgentError(f"{self.path}: trained on another task's layout ({key} has {len(features[key])} "
@@ -163,6 +166,9 @@ class LeRobotAgent(AgentBase):
         if modes:  # the trailing dimensions predict the expert's phase: the policy's own mode from now on
             self.phase = predicted_phase(self.features.config, action[len(action) - len(modes):])
             action = action[:len(action) - len(modes)]
+        k = self.features.config.admittance
+        if k:  # a force target: the twist of its admittance law on the force filtered up to this tick
+            action[:3] = twist_of_force_targets(action[:3], self.features.force, k)
         release = self.release_index is not None and bool(action[self.release_index] > self.config.release_threshold)
         if self.release_index is not None:
             action = np.delete(action, self.release_index)
