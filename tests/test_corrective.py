@@ -279,8 +279,11 @@ def test_force_target_actions_are_the_experts_twist_through_the_law_the_learned_
     assert np.ptp(target[slide, 2]) > 1.0  # not the twist scaled: the force's own part is in it
 
     run = tmp_path / "act"
-    assert train_main([str(roots["force"]), "--steps", "20", "--batch-size", "16", "--out", str(run), "--quiet"]) == 0
+    assert train_main([str(roots["force"]), "--steps", "20", "--batch-size", "16", "--out", str(run), "--quiet",
+                       "--eval", str(roots["force"])]) == 0
     model = run / "checkpoints" / "last" / "pretrained_model"
+    offline = json.loads((model / "kpam2_agent.json").read_text())["offline_eval"]  # read as twists, in mm/s
+    assert offline["label_speed_mm_s_mean"] == pytest.approx(np.linalg.norm(twist[:, :3], axis=1).mean() * 1e3, rel=1e-4)
     trial = _record(tmp_path / "drive", "--agent", f"lerobot:{model}", "--seed", "3", "--time-limit", "1.5")
     _, t, v, _ = load_vectors(trial, ("/agent/state", "/action/keypoint_twist"))
     learner = make_agent(f"lerobot:{model}")
