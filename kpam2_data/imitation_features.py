@@ -123,7 +123,7 @@ class ForceFilter:
 def filtered_forces(wrench: np.ndarray, fps: float) -> np.ndarray:
     """(N, 3) the filtered force at each frame of one episode, as the learned agent filters it."""
     f = ForceFilter(fps)
-    return np.stack([f.step(w).copy() for w in wrench])
+    return np.stack([f.step(w) for w in wrench])  # step makes a new array each frame
 
 
 def force_targets(v: np.ndarray, force: np.ndarray, admittance: float) -> np.ndarray:
@@ -167,7 +167,7 @@ class FeatureBuilder:
 
     @property
     def force(self) -> np.ndarray:
-        """The filtered force up to the last frame stepped (a force-target action's law)."""
+        """The filtered force up to the last frame stepped (kept only for a force-target action's law)."""
         return self.force_filter.force
 
     def reset(self) -> None:
@@ -218,7 +218,8 @@ class FeatureBuilder:
         t = round(t * self.fps) / self.fps  # the frame's grid time: a tick's clock is off it by float noise
         pose = np.asarray(pose, dtype=np.float32)
         wrench = np.asarray(wrench, dtype=np.float32)
-        self.force_filter.step(wrench)
+        if self.config.admittance:
+            self.force_filter.step(wrench)
         p = pose[:3]  # the agent keypoint comes first
         self.positions.append(p)
         self.wrenches.append(wrench)

@@ -54,7 +54,8 @@ def offline_action_error(model_dir: Path, dataset_dir: Path, max_episodes: int =
         agent.pre.reset()
         agent.post.reset()
         stop = min(end, start + max_frames)
-        force = filtered_forces(columns["observation.environment_state"][start:stop, :3], meta.fps)
+        if k_adm:
+            force = filtered_forces(columns["observation.environment_state"][start:stop, :3], meta.fps)
         for k in range(start, stop):
             frame = {key: columns[key][k] for key in keys}
             with torch.inference_mode():
