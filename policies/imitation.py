@@ -64,6 +64,7 @@ STD_FLOORS = (("phase.", 0.1), ("phase_now.", 0.1), ("phase_count.", 0.5), ("pha
               ("twist.v", 1e-3), ("twist.w", 0.01), ("elapsed", 1.0), ("contact.on", 0.1), ("contact.count", 0.5),
               ("contact.time", 0.5), ("contact.dp.", 1e-3), ("contact", 1e-3), ("fine.", 0.1))
 ROTATION_FLOOR, POSITION_FLOOR = 0.01, 1e-3
+KEYFRAME_QUANTILE = 0.95  # --keyframe-weight: the frames whose action changed more than this share of the others
 
 
 def std_floor(name: str) -> float:
@@ -171,12 +172,41 @@ def transition_weights(action: np.ndarray, action_names: list[str], episode_inde
         return None
     label = np.argmax(action[:, cols], axis=1)
     change = np.flatnonzero((np.diff(label) != 0) & (np.diff(episode_index) == 0)) + 1
-    near = np.zeros(len(label), dtype=bool)
-    for k in change:
-        lo, hi = max(0, k - span), min(len(label), k + span)
-        same = episode_index[lo:hi] == episode_index[k]
-        near[lo:hi] |= same
-    return np.where(near, weight, 1.0)
+    return np.where(_near(change, episode_index, span), weight, 1.0)
+
+
+def keyframe_weights(action: np.ndarray, action_names: list[str], episode_index: np.ndarray, std: np.ndarray,
+                     weight: float, quantile: float = KEYFRAME_QUANTILE, span: int = 5) -> np.ndarray | None:
+    """Per-frame sampling weights that focus on the expert's decisions (keyframes, Wen et al. 2021): ``weight``
+    for the ``span`` frames around each frame whose action changed most from the frame before (the top
+    ``1 - quantile`` of the change, each dimension in units of its floored std; phase dimensions left out),
+    1 elsewhere. A policy that sees its own recent motion predicts most frames by carrying that motion on;
+    the frames where the expert stops or turns (a slide halted on a 0.1 mm dip) are the few it cannot, and
+    in uniform batches it hardly sees them. None for ``weight`` 1."""
+    if weight == 1.0:
+        return None
+    cols = [i for i, n in enumerate(action_names) if not n.startswith("phase.")]
+    a = action[:, cols] / std[cols]
+    same = np.diff(episode_index) == 0
+    change = np.zeros(len(a))
+    change[1:][same] = np.linalg.norm(np.diff(a, axis=0), axis=1)[same]
+    threshold = np.quantile(change[1:][same], quantile) if same.any() else np.inf
+    return np.where(_near(np.flatnonzero(change > threshold), episode_index, span), weight, 1.0)
+
+
+def _near(frames: np.ndarray, episode_index: np.ndarray, span: int) -> np.ndarray:
+    """The frames within ``span`` of any of ``frames`` in the same episode."""
+    near = np.zeros(len(episode_index), dtype=bool)
+    for k in frames:
+        lo, hi = max(0, k - span), min(len(episode_index), k + span)
+        near[lo:hi] |= episode_index[lo:hi] == episode_index[k]
+    return near
+
+
+def sampling_weights(*weights: np.ndarray | None) -> np.ndarray | None:
+    """The product of the weights given (None: uniform)."""
+    given = [w for w in weights if w is not None]
+    return np.prod(given, axis=0) if given else None
 
 
 def window_loader(sampler: WindowSampler, batch_size: int, n_batches: int, seed: int,
@@ -242,7 +272,7 @@ def optimizer_step(policy, preprocessor, optimizer, batch: dict, grad_clip: floa
 
 def train(dataset_dir: Path, policy_type: str, steps: int, out: Path, batch_size: int = 64, seed: int = 0,
           device: str = "cpu", options: dict | None = None, save_every: int = 0, progress: bool = True,
-          accelerator=None, transition_weight: float = 1.0) -> Path:
+          accelerator=None, transition_weight: float = 1.0, keyframe_weight: float = 1.0) -> Path:
     offline_quiet_lerobot()
     import torch
     from lerobot.configs.default import DatasetConfig
@@ -270,7 +300,11 @@ def train(dataset_dir: Path, policy_type: str, steps: int, out: Path, batch_size
     sampler = WindowSampler(columns, episode_index, {
         **{k: pcfg.observation_delta_indices for k in columns if k.startswith("observation.")},
         "action": pcfg.action_delta_indices}, seed)
-    weights = transition_weights(columns["action"], meta.features["action"]["names"], episode_index, transition_weight)
+    action_names = meta.features["action"]["names"]
+    action_std = np.asarray(floored_stats(meta.stats, meta.features)["action"]["std"], dtype=float)
+    weights = sampling_weights(
+        transition_weights(columns["action"], action_names, episode_index, transition_weight),
+        keyframe_weights(columns["action"], action_names, episode_index, action_std, keyframe_weight))
     loader = window_loader(sampler, batch_size, steps * accelerator.num_processes, seed, weights)
     policy, optimizer, loader = accelerator.prepare(policy, optimizer, loader)
     if scheduler is not None:
@@ -281,7 +315,8 @@ def train(dataset_dir: Path, policy_type: str, steps: int, out: Path, batch_size
     if accelerator.is_main_process:
         note = {"fps": meta.fps, "dataset": str(dataset_dir.resolve()), "policy": policy_type, "steps": steps,
                 "features": {k: meta.features[k]["names"] for k in columns},
-                "feature_config": read_feature_config(dataset_dir).as_dict(), "transition_weight": transition_weight}
+                "feature_config": read_feature_config(dataset_dir).as_dict(), "transition_weight": transition_weight,
+                "keyframe_weight": keyframe_weight}
         from policies.agents.lerobot_agent import AGENT_INFO
 
         (model_dir / AGENT_INFO).write_text(json.dumps(note, indent=2))
@@ -362,6 +397,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--transition-weight", type=float, default=1.0, metavar="W",
                    help="a learned mode's dataset (kpam2-export --phases): draw the frames around each change of "
                         "phase W times as often (default 1: uniform)")
+    p.add_argument("--keyframe-weight", type=float, default=1.0, metavar="W",
+                   help="draw the frames around the expert's largest action changes (its decisions: a slide "
+                        "stopped on a dip) W times as often (default 1: uniform)")
     p.add_argument("--threads", type=int, default=None, metavar="N",
                    help="torch's CPU threads (default: one per core)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -390,8 +428,9 @@ def main(argv: list[str] | None = None) -> int:
             raise TrainError(f"{out} already exists: choose a new --out")
         if args.steps < 1 or args.batch_size < 1:
             raise TrainError("--steps and --batch-size must be at least 1")
-        if not math.isfinite(args.transition_weight) or args.transition_weight <= 0:
-            raise TrainError("--transition-weight must be a positive number")
+        for flag, value in (("--transition-weight", args.transition_weight), ("--keyframe-weight", args.keyframe_weight)):
+            if not math.isfinite(value) or value <= 0:
+                raise TrainError(f"{flag} must be a positive number")
         if args.threads is not None:
             import torch
 
@@ -404,7 +443,7 @@ def main(argv: list[str] | None = None) -> int:
         accelerator = make_accelerator(args.device)
         model_dir = train(dataset, args.policy, args.steps, out, args.batch_size, args.seed, args.device, options,
                           args.save_every, progress=not args.quiet, accelerator=accelerator,
-                          transition_weight=args.transition_weight)
+                          transition_weight=args.transition_weight, keyframe_weight=args.keyframe_weight)
     except (TrainError, DatasetError) as err:
         if _main_process():
             print(f"kpam2-train: error: {err}", file=sys.stderr)

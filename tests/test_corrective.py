@@ -367,6 +367,24 @@ def test_transition_weights_mark_the_frames_around_each_change_of_the_labelled_p
     assert transition_weights(action[:, :1], names[:1], episode, 8.0) is None
 
 
+def test_keyframe_weights_mark_the_frames_around_the_largest_action_changes_within_an_episode():
+    from policies.imitation import keyframe_weights, sampling_weights
+
+    names = ["twist.vx", "twist.vy", "phase.slide"]
+    # a slide at 10 mm/s stopped at frame 4; a new episode at 8 starts still (its jump from frame 7 is no change)
+    vx = [-0.01, -0.01, -0.01, -0.01, 0.0, 0.0, 0.0, 0.0, -0.01, -0.01]
+    action = np.zeros((10, 3))
+    action[:, 0] = vx
+    action[:, 2] = [1, 0] * 5  # the phase dimension flips every frame: left out of the change
+    episode = np.array([0] * 8 + [1] * 2)
+    std = np.array([0.005, 0.005, 0.1])
+    w = keyframe_weights(action, names, episode, std, 6.0, quantile=0.5, span=2)
+    assert w.tolist() == [1, 1, 6, 6, 6, 6, 1, 1, 1, 1]  # the two frames before the stop and two from it
+    assert keyframe_weights(action, names, episode, std, 1.0) is None
+    assert sampling_weights(None, w).tolist() == w.tolist() and sampling_weights(None, None) is None
+    assert sampling_weights(w, w).tolist() == (w * w).tolist()
+
+
 def test_the_report_sets_a_learned_agent_beside_kpam2_on_the_same_draws(policy, tmp_path):
     from reports.cli import main as report_main
 
