@@ -24,7 +24,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
-from kpam2_data.agent_spec import checkpoint_spec
+from kpam2_data.agent_spec import checkpoint_paths
 from recorders.trial_file import run_one
 
 EXIT_USAGE = 2
@@ -99,6 +99,9 @@ def _parse_option(text: str, flag: str = "--agent-option"):
         raise UsageError(str(err)) from None
 
 
+MAX_AGENT_SLUG = 64  # characters of a trial file name's agent part: file names stay under the system's 255
+
+
 def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9]+", "-", text).strip("-") or "agent"
 
@@ -106,22 +109,26 @@ def _slug(text: str) -> str:
 def agent_slug(agent: str) -> str:
     """The agent's part of a trial file name. A checkpoint ``lerobot:RUN/checkpoints/STEP/pretrained_model``
     is ``lerobot-RUN-STEP-<hash of its resolved path>``: short, and two checkpoints never share a name; so is
-    any agent that takes a checkpoint (``handover:...``: ``handover-RUN-STEP-<hash>``)."""
-    named = checkpoint_spec(agent)
-    if named is None:
-        return _slug(agent)
+    any agent that takes a checkpoint (``handover:...``: ``handover-RUN-STEP-<hash>``), and one that takes
+    several (``ensemble:A,B,C``: ``ensemble-<A's RUN-STEP>-x3-<hash of all>``)."""
     import hashlib
 
-    kind, where = named
-    path = Path(where).expanduser()
+    paths = [Path(p).expanduser() for p in checkpoint_paths(agent)]
+    if not paths:
+        slug = _slug(agent)
+        return slug if len(slug) <= MAX_AGENT_SLUG else f"{slug[:MAX_AGENT_SLUG - 7]}-{hashlib.sha1(agent.encode()).hexdigest()[:6]}"
+    name = _run_step(paths[0]) + (f"-x{len(paths)}" if len(paths) > 1 else "")
+    digest = hashlib.sha1(",".join(str(p.resolve()) for p in paths).encode()).hexdigest()[:6]
+    return f"{agent.partition(':')[0]}-{_slug(name)}-{digest}"
+
+
+def _run_step(path: Path) -> str:
+    """``RUN-STEP`` of ``RUN/checkpoints/STEP/pretrained_model``, else the folder's name."""
     parts = path.parts
     if len(parts) >= 3 and parts[-1] == "pretrained_model" and "checkpoints" in parts[:-2]:
         k = len(parts) - 1 - parts[::-1].index("checkpoints")
-        name = f"{parts[k - 1] if k > 0 else 'run'}-{parts[k + 1]}"
-    else:
-        name = path.name or "checkpoint"
-    digest = hashlib.sha1(str(path.resolve()).encode()).hexdigest()[:6]
-    return f"{kind}-{_slug(name)}-{digest}"
+        return f"{parts[k - 1] if k > 0 else 'run'}-{parts[k + 1]}"
+    return path.name or "checkpoint"
 
 
 def trial_slug(config) -> str:

@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 
 from kpam2_data.mcap_format import TrialInfo
-from kpam2_data.agent_spec import checkpoint_spec
+from kpam2_data.agent_spec import checkpoint_paths
 from kpam2_data.tasks import task_of
 from reports.tasks import report_task, report_task_names
 
@@ -42,18 +42,22 @@ def perception_error_mm(trial: dict) -> float | None:
     return None if error is None else round(float(error) * 1000.0, 6)
 
 
+def _run_step(where: str) -> str:
+    """``RUN/STEP`` of ``.../RUN/checkpoints/STEP/pretrained_model`` (two checkpoints of one run are two agents),
+    else the path as it is."""
+    parts = Path(where).parts
+    k = parts.index("checkpoints") if "checkpoints" in parts else -1
+    return f"{parts[k - 1]}/{parts[k + 1]}" if 0 < k < len(parts) - 1 else where
+
+
 def agent_label(trial: dict) -> str:
     """How a table names the agent: its spec, a LeRobot checkpoint by its run folder and checkpoint
     (``lerobot:RUN/STEP`` for ``lerobot:.../RUN/checkpoints/STEP/pretrained_model``), and any
     non-default options, since one agent with other options is another agent."""
     spec = str(trial.get("agent", "?"))
-    named = checkpoint_spec(spec)
-    if named is not None:
-        kind, where = named
-        parts = Path(where).parts
-        k = parts.index("checkpoints") if "checkpoints" in parts else -1
-        if 0 < k < len(parts) - 1:  # two checkpoints of one run are two agents
-            spec = f"{kind}:{parts[k - 1]}/{parts[k + 1]}"
+    paths = checkpoint_paths(spec)
+    if paths:
+        spec = f"{spec.partition(':')[0]}:{','.join(_run_step(p) for p in paths)}"
     options = (trial.get("config") or {}).get("agent_options") or {}
     if options:
         spec += " (" + ", ".join(f"{k}={v}" for k, v in sorted(options.items())) + ")"

@@ -211,13 +211,16 @@ def test_train_under_accelerate_launch_in_two_cpu_processes(dataset, tmp_path):
     assert twist.shape == (6,) and np.all(np.isfinite(twist)) and agent.rate_hz == FPS
 
 
-def test_bad_training_input_is_one_line(tmp_path, capsys):
+def test_bad_training_input_is_one_line(dataset, tmp_path, capsys):
     from policies.imitation import main as train_main
 
     assert train_main([str(tmp_path), "--out", str(tmp_path / "r")]) == 2
     assert "not a LeRobot dataset" in capsys.readouterr().err
     assert train_main([str(tmp_path), "--out", str(tmp_path / "r"), "--threads", "0"]) == 2
     assert capsys.readouterr().err.strip() == "kpam2-train: error: --threads must be at least 1"
+    assert train_main([str(dataset), "--out", str(tmp_path / "r"), "--keyframe-weight", "nan"]) == 2
+    assert capsys.readouterr().err.strip() == "kpam2-train: error: --keyframe-weight must be a positive number"
+    assert not (tmp_path / "r").exists()
     assert record_main(["--agent", f"lerobot:{tmp_path}", "--out", str(tmp_path / "e"), "--quiet"]) == 2
     assert "not a LeRobot pretrained_model folder" in capsys.readouterr().err
 
@@ -279,3 +282,43 @@ def test_a_policy_learned_from_wiping_drives_a_wiping_trial_with_wrench_actions(
     proc = subprocess.run([sys.executable, "-m", "recorders.cli", "--task", "wiping", "--agent", f"lerobot:{peg_model}",
                            "--out", str(tmp_path / "x")], capture_output=True, text=True)
     assert proc.returncode == 2 and "trained on another task's layout" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_an_ensemble_drives_with_the_mean_of_its_members(dataset, tmp_path, capsys):
+    """Two ACT checkpoints of the same dataset (other seeds; the second's frames drawn by keyframe weights) as
+    ``ensemble:A,B``: its twist is the mean of the two agents' on the same observations, it drives a trial under a
+    short file name, and one checkpoint is refused."""
+    from kpam2_data.keypoints import OrientedKeypoint
+    from kpam2_data.state import KeypointObservation
+    from policies.agents import make_agent
+    from policies.imitation import main as train_main
+
+    models = []
+    for seed in (0, 1):
+        run = tmp_path / f"m{seed}"
+        assert train_main([str(dataset), "--steps", "10", "--batch-size", "8", "--seed", str(seed), "--out", str(run),
+                           "--quiet", "--keyframe-weight", str(1 + 4 * seed)]) == 0
+        models.append(run / "checkpoints" / "last" / "pretrained_model")
+    assert json.loads((models[1] / "kpam2_agent.json").read_text())["keyframe_weight"] == 5
+    spec = "ensemble:" + ",".join(map(str, models))
+    agents = [make_agent(spec), *(make_agent(f"lerobot:{m}") for m in models)]
+    rng = np.random.default_rng(0)
+    for k in range(5):
+        T = np.eye(4)
+        T[:3, 3] = rng.normal(0, 0.01, 3)
+        obs = KeypointObservation(k / FPS, {n: OrientedKeypoint.from_T(n, T) for n in ("p_peg_end", "p_hole_top")},
+                                  rng.normal(0, 2, 6))
+        if k == 0:
+            for a in agents:
+                a.reset(obs)
+        both, one, two = (a.act(obs).twist for a in agents)
+        assert np.allclose(both, (one + two) / 2) and not np.allclose(one, two)
+    out = tmp_path / "eval"
+    assert record_main(["--agent", spec, "--trials", "1", "--time-limit", "0.3", "--quiet", "--no-table",
+                        "--out", str(out)]) == 0
+    trial = next(out.glob("*.mcap"))
+    assert trial.name.startswith("peg_hole_printed_ensemble-m0-last-x2-")
+    assert len(read_trial_info(trial).trial["agent_config"]["members"]) == 2
+    assert record_main(["--agent", f"ensemble:{models[0]}", "--out", str(tmp_path / "x"), "--quiet"]) == 2
+    assert capsys.readouterr().err.strip().endswith("agent 'ensemble' needs two or more checkpoints: "
+                                                    "--agent ensemble:PATH1,PATH2")

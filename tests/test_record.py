@@ -238,3 +238,17 @@ def test_workers_of_a_killed_batch_exit(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+def test_an_agent_of_several_checkpoints_gets_a_short_file_name_of_its_own():
+    from recorders.cli import MAX_AGENT_SLUG, agent_slug
+
+    paths = [f"/runs/m{k}/checkpoints/last/pretrained_model" for k in range(4)]
+    many = "ensemble:" + ",".join(paths)
+    slug = agent_slug(many)
+    assert slug.startswith("ensemble-m0-last-x4-") and len(slug) == len("ensemble-m0-last-x4-") + 6
+    assert agent_slug(many.replace("/m3/", "/m4/")) != slug  # every member is in the name's hash
+    assert agent_slug(f"lerobot:{paths[0]}").startswith("lerobot-m0-last-")
+    long_spec = "x" * 300
+    assert len(agent_slug(long_spec)) == MAX_AGENT_SLUG and agent_slug(long_spec) != agent_slug(long_spec + "y")
+    assert agent_slug("kpam2") == "kpam2" and agent_slug("open_loop") == "open-loop"
