@@ -295,13 +295,14 @@ def train(dataset_dir: Path, policy_type: str, steps: int, out: Path, batch_size
     cfg.scheduler = pcfg.get_scheduler_preset()
 
     policy = make_policy(pcfg, ds_meta=meta)
-    preprocessor, postprocessor = make_pre_post_processors(pcfg, dataset_stats=floored_stats(meta.stats, meta.features))
+    stats = floored_stats(meta.stats, meta.features)
+    preprocessor, postprocessor = make_pre_post_processors(pcfg, dataset_stats=stats)
     optimizer, scheduler = make_optimizer_and_scheduler(cfg, policy)
     sampler = WindowSampler(columns, episode_index, {
         **{k: pcfg.observation_delta_indices for k in columns if k.startswith("observation.")},
         "action": pcfg.action_delta_indices}, seed)
     action_names = meta.features["action"]["names"]
-    action_std = np.asarray(floored_stats(meta.stats, meta.features)["action"]["std"], dtype=float)
+    action_std = np.asarray(stats["action"]["std"], dtype=float)
     weights = sampling_weights(
         transition_weights(columns["action"], action_names, episode_index, transition_weight),
         keyframe_weights(columns["action"], action_names, episode_index, action_std, keyframe_weight))

@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from kpam2_data.agent_spec import checkpoint_paths
 from kpam2_data.state import AgentOutput, KeypointObservation
 from policies.agents.base import AgentBase, AgentError, register_agent
 from policies.agents.lerobot_agent import LeRobotAgentConfig
@@ -57,7 +58,7 @@ class EnsembleAgent(AgentBase):
 
 @register_agent("ensemble", EnsembleConfig)
 def _make(config: EnsembleConfig, spec: str) -> EnsembleAgent:
-    paths = [p for p in (spec.split(":", 1)[1] if ":" in spec else "").split(",") if p]
+    paths = checkpoint_paths(spec)
     if len(paths) < 2:
         raise AgentError("agent 'ensemble' needs two or more checkpoints: --agent ensemble:PATH1,PATH2")
-    return EnsembleAgent(config, [lerobot_factory(LeRobotAgentConfig(**asdict(config)), f"lerobot:{p}") for p in paths])
+    return EnsembleAgent(config, [lerobot_factory(config, f"lerobot:{p}") for p in paths])
