@@ -60,7 +60,7 @@ def offline_action_error(model_dir: Path, dataset_dir: Path, max_episodes: int =
             frame = {key: columns[key][k] for key in keys}
             with torch.inference_mode():
                 batch = prepare_observation_for_inference(frame, torch.device("cpu"))
-                pred = agent.post(agent.policy.select_action(agent.pre(batch))).squeeze(0).cpu().numpy()
+                pred = agent.post(agent.select_action(agent.pre(batch))).squeeze(0).cpu().numpy()
             label = columns["action"][k].copy()
             if k_adm:
                 pred[:3] = twist_of_force_targets(pred[:3], force[k - start], k_adm)

@@ -217,6 +217,27 @@ def test_with_expert_mode_the_learned_modes_memory_is_the_experts_phase(policy, 
     assert agent.learning and differs > 0
 
 
+def test_the_act_model_called_directly_gives_lerobots_select_action_bit_for_bit(policy, expert):
+    """The learned agent calls an ACT model that predicts every tick directly (no per-call eval())."""
+    import torch
+    from lerobot.policies.utils import prepare_observation_for_inference
+    from policies.agents import make_agent
+
+    _, t, v, _ = load_vectors(next(expert.glob("*.mcap")), ("/agent/state",))
+    agent = make_agent(f"lerobot:{policy}")
+    assert agent._act_direct
+    ours, stock = [], []
+    for k, (tk, row) in enumerate(zip(t[:80], v["/agent/state"][:80])):
+        obs = observation_from_state(tk, KEYPOINT_NAMES, row)
+        if k == 0:
+            agent.reset(obs)
+        with torch.inference_mode():
+            batch = agent.pre(prepare_observation_for_inference(dict(agent.observation_frame(obs)), torch.device("cpu")))
+            ours.append(agent.select_action(batch).numpy().copy())
+            stock.append(agent.policy.select_action(batch).numpy().copy())
+    assert np.array_equal(ours, stock) and np.ptp(np.array(ours)[:, 0, 0]) > 0
+
+
 @pytest.mark.parametrize("args, message", [
     (["--perturb", "linear_xy=fast"], "--perturb linear_xy: 'fast' is not a number"),
     (["--perturb", "speed=1"], "expected KEY=VALUE with KEY one of"),

@@ -122,6 +122,11 @@ class LeRobotAgent(AgentBase):
             raise AgentError(f"{path}: cannot load the LeRobot checkpoint: {type(err).__name__}: {err}".splitlines()[0]) from None
         self.policy.eval()
         self.policy_type = pcfg.type
+        # ACT predicting afresh every tick (one action step, no temporal ensembling): its model is called
+        # directly, the numbers of select_action without its two eval() calls a tick (a walk over every
+        # module: a fifth of the tick on the CPU)
+        self._act_direct = (pcfg.type == "act" and pcfg.n_action_steps == 1 and pcfg.temporal_ensemble_coeff is None
+                            and not pcfg.image_features)
         self._torch = torch
 
     def check_task(self, task: str) -> None:
@@ -160,7 +165,7 @@ class LeRobotAgent(AgentBase):
 
         with self._torch.inference_mode():
             batch = prepare_observation_for_inference(frame, self._torch.device(self.config.device))
-            action = self.post(self.policy.select_action(self.pre(batch)))
+            action = self.post(self.select_action(self.pre(batch)))
         action = action.squeeze(0).cpu().numpy().astype(float)
         modes = self.features.config.phases
         if modes:  # the trailing dimensions predict the expert's phase: the policy's own mode from now on
@@ -180,6 +185,12 @@ class LeRobotAgent(AgentBase):
         # A wrench-action task's dataset holds the twist, then the wrench (kpam2_data.tasks action_names).
         phase = f"{self.policy_type}:{self.phase}" if self.phase else self.policy_type
         return AgentOutput(action[:6], phase, done=release, wrench=action[6:12] if len(action) >= 12 else None)
+
+    def select_action(self, batch: dict):
+        """The policy's action for a preprocessed batch (``self.pre``), as LeRobot's ``select_action``."""
+        if self._act_direct:
+            return self.policy.model(batch)[0][:, 0]
+        return self.policy.select_action(batch)
 
     def config_dict(self) -> dict:
         d = {"checkpoint": str(self.path), "policy_type": self.policy_type, "rate_hz": self.rate_hz,
