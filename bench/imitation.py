@@ -114,7 +114,8 @@ def main() -> None:
 
     from lerobot.policies.factory import make_policy, make_pre_post_processors
     from policies.dataset import load_columns
-    from policies.imitation import WindowSampler, policy_config
+    from policies.imitation import policy_config
+    from policies.windows import WindowSampler
 
     meta, columns, episode_index = load_columns(tmp / "ds", "local/bench")
     cfg = policy_config("act", "cpu", {})

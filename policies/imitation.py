@@ -8,10 +8,16 @@ optimizer and scheduler presets and its checkpoint layout (``save_checkpoint``):
 ``RUN_DIR/checkpoints/NNNNNN/pretrained_model/`` with ``checkpoints/last`` pointing at the newest, a
 folder that ``PolicyClass.from_pretrained`` and ``kpam2-record --agent lerobot:PATH`` load.
 
-The one thing done differently from ``lerobot-train`` is the data path: the dataset's frames are read
-once into memory and the windows that the policy's ``delta_indices`` ask for are gathered with numpy,
-with the same clamping and ``*_is_pad`` masks at episode ends as ``LeRobotDataset`` (per item through
-the dataset that cost ~4 ms, which made loading, not the model, the bottleneck on a CPU).
+The one thing done differently from ``lerobot-train`` is the data path (``policies.windows``): the
+dataset's frames are read once into memory and the windows that the policy's ``delta_indices`` ask for
+are gathered with numpy, with the same clamping and ``*_is_pad`` masks at episode ends as
+``LeRobotDataset`` (per item through the dataset that cost ~4 ms, which made loading, not the model, the
+bottleneck on a CPU).
+
+``--resume RUN --steps N`` carries a run on from its last checkpoint to N steps in all, as
+``lerobot-train --resume`` does: LeRobot's checkpoint reader restores the optimizer, scheduler and random
+state, the processors are the checkpoint's, and the frames of each batch come one batch at a time from
+the run's seed, so the resumed run trains on the batches an uninterrupted one would.
 
 It runs unchanged under ``accelerate launch`` (LeRobot's own way to train on several GPUs or
 machines; ``--multi_gpu --num_processes 2`` with ``--device cpu`` on one machine's CPUs, as
@@ -28,7 +34,7 @@ import json
 import math
 import os
 import sys
-from dataclasses import fields
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +43,7 @@ from kpam2_data.imitation_features import read_feature_config
 from kpam2_data.lerobot_env import offline_quiet_lerobot
 from kpam2_data.options import parse_key_value
 from policies.dataset import DatasetError, load_columns
+from policies.windows import WindowSampler, keyframe_weights, sampling_weights, transition_weights, window_loader
 
 EXIT_USAGE = 2
 POLICIES = ("act", "diffusion")
@@ -64,7 +71,6 @@ STD_FLOORS = (("phase.", 0.1), ("phase_now.", 0.1), ("phase_count.", 0.5), ("pha
               ("twist.v", 1e-3), ("twist.w", 0.01), ("elapsed", 1.0), ("contact.on", 0.1), ("contact.count", 0.5),
               ("contact.time", 0.5), ("contact.dp.", 1e-3), ("contact", 1e-3), ("fine.", 0.1))
 ROTATION_FLOOR, POSITION_FLOOR = 0.01, 1e-3
-KEYFRAME_QUANTILE = 0.95  # --keyframe-weight: the frames whose action changed more than this share of the others
 
 
 def std_floor(name: str) -> float:
@@ -105,127 +111,6 @@ def policy_config(policy_type: str, device: str, options: dict):
     # N m next to metre-scale poses, so it gets the same treatment as the state.
     cfg.normalization_mapping = {**cfg.normalization_mapping, "ENV": NormalizationMode.MEAN_STD}
     return cfg
-
-
-class WindowSampler:
-    """Random training windows from a dataset held in memory as numpy arrays."""
-
-    def __init__(self, columns: dict[str, np.ndarray], episode_index: np.ndarray,
-                 delta_indices: dict[str, list[int] | None], seed: int):
-        self.columns = columns
-        self.delta = {k: (np.asarray(v) if v is not None else None) for k, v in delta_indices.items()}
-        starts = np.r_[0, np.flatnonzero(np.diff(episode_index)) + 1]
-        ends = np.r_[starts[1:], len(episode_index)]
-        counts = ends - starts
-        self.ep_start = np.repeat(starts, counts)
-        self.ep_end = np.repeat(ends, counts)  # exclusive
-        self.rng = np.random.default_rng(seed)
-
-    def __len__(self) -> int:
-        return len(self.ep_start)
-
-    def batch(self, size: int) -> dict[str, np.ndarray]:
-        return self.windows(self.rng.integers(0, len(self), size))
-
-    def windows(self, idx: np.ndarray) -> dict[str, np.ndarray]:
-        """The windows around frames ``idx``, one row each."""
-        out = {}
-        for key, values in self.columns.items():
-            d = self.delta.get(key)
-            if d is None:
-                out[key] = values[idx]
-                continue
-            query = idx[:, None] + d[None, :]
-            lo, hi = self.ep_start[idx][:, None], self.ep_end[idx][:, None] - 1
-            out[key] = values[np.clip(query, lo, hi)]
-            out[f"{key}_is_pad"] = (query < lo) | (query > hi)
-        return out
-
-
-class _Windows:
-    """A map-style dataset of windows, fetched a whole batch at a time (``__getitems__``)."""
-
-    def __init__(self, sampler: WindowSampler):
-        self.sampler = sampler
-
-    def __len__(self) -> int:
-        return len(self.sampler)
-
-    def __getitems__(self, idx: list[int]) -> dict[str, np.ndarray]:
-        return self.sampler.windows(np.asarray(idx))
-
-
-def _as_tensors(batch: dict[str, np.ndarray]) -> dict:
-    import torch
-
-    return {k: torch.from_numpy(v) for k, v in batch.items()}
-
-
-def transition_weights(action: np.ndarray, action_names: list[str], episode_index: np.ndarray,
-                       weight: float, span: int = 5) -> np.ndarray | None:
-    """Per-frame sampling weights of a learned mode's dataset: ``weight`` for the ``span`` frames before and
-    after each change of the labelled phase (``phase.*`` action dimensions), 1 elsewhere. A phase ends on a
-    single frame (the touch's force passing its threshold), so in uniform batches the policy hardly ever
-    sees the frames that teach it to switch. None where the dataset has no phase dimensions."""
-    cols = [i for i, n in enumerate(action_names) if n.startswith("phase.")]
-    if not cols or weight == 1.0:
-        return None
-    label = np.argmax(action[:, cols], axis=1)
-    change = np.flatnonzero((np.diff(label) != 0) & (np.diff(episode_index) == 0)) + 1
-    return np.where(_near(change, episode_index, span), weight, 1.0)
-
-
-def keyframe_weights(action: np.ndarray, action_names: list[str], episode_index: np.ndarray, std: np.ndarray,
-                     weight: float, quantile: float = KEYFRAME_QUANTILE, span: int = 5) -> np.ndarray | None:
-    """Per-frame sampling weights that focus on the expert's decisions (keyframes, Wen et al. 2021): ``weight``
-    for the ``span`` frames around each frame whose action changed most from the frame before (the top
-    ``1 - quantile`` of the change, each dimension in units of its floored std; phase dimensions left out),
-    1 elsewhere. A policy that sees its own recent motion predicts most frames by carrying that motion on;
-    the frames where the expert stops or turns (a slide halted on a 0.1 mm dip) are the few it cannot, and
-    in uniform batches it hardly sees them. None for ``weight`` 1."""
-    if weight == 1.0:
-        return None
-    cols = [i for i, n in enumerate(action_names) if not n.startswith("phase.")]
-    a = action[:, cols] / std[cols]
-    same = np.diff(episode_index) == 0
-    change = np.zeros(len(a))
-    change[1:][same] = np.linalg.norm(np.diff(a, axis=0), axis=1)[same]
-    threshold = np.quantile(change[1:][same], quantile) if same.any() else np.inf
-    return np.where(_near(np.flatnonzero(change > threshold), episode_index, span), weight, 1.0)
-
-
-def _near(frames: np.ndarray, episode_index: np.ndarray, span: int) -> np.ndarray:
-    """The frames within ``span`` of any of ``frames`` in the same episode."""
-    near = np.zeros(len(episode_index), dtype=bool)
-    for k in frames:
-        lo, hi = max(0, k - span), min(len(episode_index), k + span)
-        near[lo:hi] |= episode_index[lo:hi] == episode_index[k]
-    return near
-
-
-def sampling_weights(*weights: np.ndarray | None) -> np.ndarray | None:
-    """The product of the weights given (None: uniform)."""
-    given = [w for w in weights if w is not None]
-    return np.prod(given, axis=0) if given else None
-
-
-def window_loader(sampler: WindowSampler, batch_size: int, n_batches: int, seed: int,
-                  weights: np.ndarray | None = None):
-    """A DataLoader of ``n_batches`` batches of windows around frames drawn at random (with replacement,
-    by ``weights`` where given). ``accelerator.prepare`` shards its batches across processes, as
-    ``lerobot-train``'s loader."""
-    import torch
-    from torch.utils.data import BatchSampler, DataLoader, RandomSampler, WeightedRandomSampler
-
-    generator = torch.Generator().manual_seed(seed)
-    if weights is None:
-        frames = RandomSampler(range(len(sampler)), replacement=True, num_samples=n_batches * batch_size,
-                               generator=generator)
-    else:
-        frames = WeightedRandomSampler(torch.as_tensor(weights, dtype=torch.double), n_batches * batch_size,
-                                       replacement=True, generator=generator)
-    return DataLoader(_Windows(sampler), batch_sampler=BatchSampler(frames, batch_size, drop_last=True),
-                      collate_fn=_as_tensors)
 
 
 def make_accelerator(device: str):
@@ -270,34 +155,102 @@ def optimizer_step(policy, preprocessor, optimizer, batch: dict, grad_clip: floa
     return accelerator.reduce(loss.detach(), reduction="mean").item()
 
 
-def train(dataset_dir: Path, policy_type: str, steps: int, out: Path, batch_size: int = 64, seed: int = 0,
-          device: str = "cpu", options: dict | None = None, save_every: int = 0, progress: bool = True,
-          accelerator=None, transition_weight: float = 1.0, keyframe_weight: float = 1.0) -> Path:
-    offline_quiet_lerobot()
-    import torch
+@dataclass(frozen=True)
+class Resume:
+    """What ``--resume RUN`` continues: the run's newest checkpoint and what it was trained with."""
+    checkpoint: Path
+    step: int
+    policy_type: str
+    seed: int
+    batch_size: int
+    transition_weight: float
+    keyframe_weight: float
+    features: dict
+    resumed_at: tuple[int, ...]
+
+
+def read_resume(run: Path) -> Resume:
+    """The last checkpoint of a ``kpam2-train`` run folder, as ``lerobot-train --resume`` reads one."""
+    from policies.agents.lerobot_agent import AGENT_INFO
+
+    last = run / "checkpoints" / "last"
+    model, state = last / "pretrained_model", last / "training_state"
+    if not (model / AGENT_INFO).is_file() or not (state / "training_step.json").is_file():
+        raise TrainError(f"--resume {run}: not a kpam2-train run (needs checkpoints/last with {AGENT_INFO} "
+                         "and its training_state)")
+    try:
+        cfg = json.loads((model / "train_config.json").read_text())
+        note = json.loads((model / AGENT_INFO).read_text())
+        step = int(json.loads((state / "training_step.json").read_text())["step"])
+        return Resume(last.resolve(), step, cfg["policy"]["type"], int(cfg["seed"]), int(cfg["batch_size"]),
+                      float(note["transition_weight"]), float(note["keyframe_weight"]), note["features"],
+                      tuple(note.get("resumed_at", ())))
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise TrainError(f"--resume {run}: cannot read its last checkpoint: {type(err).__name__}: {err}") from None
+
+
+def _policy_parts(pcfg, meta, stats: dict, device: str, resume: Resume | None):
+    """The policy and its processors: new ones, or the resumed checkpoint's weights and processors (their
+    normalization stats are the checkpoint's, as on LeRobot's resume)."""
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+
+    policy = make_policy(pcfg, ds_meta=meta)
+    if resume is None:
+        return (policy, *make_pre_post_processors(pcfg, dataset_stats=stats))
+    from safetensors.torch import load_model
+
+    model = resume.checkpoint / "pretrained_model"
+    load_model(policy, model / "model.safetensors", strict=True, device=device)
+    return (policy, *make_pre_post_processors(pcfg, pretrained_path=str(model),
+                                              preprocessor_overrides={"device_processor": {"device": device}}))
+
+
+def _train_config(dataset_dir: Path, pcfg, out: Path, seed: int, steps: int, batch_size: int, save_every: int):
     from lerobot.configs.default import DatasetConfig
     from lerobot.configs.train import TrainPipelineConfig
-    from lerobot.policies.factory import make_policy, make_pre_post_processors
+
+    cfg = TrainPipelineConfig(dataset=DatasetConfig(repo_id=f"local/{dataset_dir.name}", root=str(dataset_dir)),
+                              policy=pcfg, output_dir=out, job_name=f"kpam2_{pcfg.type}", seed=seed, steps=steps,
+                              batch_size=batch_size, num_workers=0, save_freq=save_every or steps)
+    cfg.wandb.enable = False
+    cfg.optimizer = pcfg.get_optimizer_preset()
+    cfg.scheduler = pcfg.get_scheduler_preset()
+    return cfg
+
+
+def train(dataset_dir: Path, policy_type: str, steps: int, out: Path, batch_size: int = 64, seed: int = 0,
+          device: str = "cpu", options: dict | None = None, save_every: int = 0, progress: bool = True,
+          accelerator=None, transition_weight: float = 1.0, keyframe_weight: float = 1.0,
+          resume: Resume | None = None) -> Path:
+    """Train to ``steps`` optimizer steps; with ``resume`` (its policy, seed, batch size and weights are the
+    run's) carry on from the checkpoint's step: the same optimizer state, random state and batches as
+    an uninterrupted run. Returns the last checkpoint's ``pretrained_model`` folder."""
+    offline_quiet_lerobot()
+    import torch
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.common.train_utils import load_training_state
     from lerobot.optim.factory import make_optimizer_and_scheduler
 
     accelerator = accelerator or make_accelerator(device)
     device = run_device(device, accelerator)
     accelerator.wait_for_everyone()  # every process has checked its arguments before any writes
     torch.manual_seed(seed)
-    repo_id = f"local/{dataset_dir.name}"
-    meta, columns, episode_index = load_columns(dataset_dir, repo_id)
-    pcfg = policy_config(policy_type, device, options or {})
-    cfg = TrainPipelineConfig(dataset=DatasetConfig(repo_id=repo_id, root=str(dataset_dir)), policy=pcfg,
-                              output_dir=out, job_name=f"kpam2_{policy_type}", seed=seed, steps=steps,
-                              batch_size=batch_size, num_workers=0, save_freq=save_every or steps)
-    cfg.wandb.enable = False
-    cfg.optimizer = pcfg.get_optimizer_preset()
-    cfg.scheduler = pcfg.get_scheduler_preset()
-
-    policy = make_policy(pcfg, ds_meta=meta)
+    meta, columns, episode_index = load_columns(dataset_dir, f"local/{dataset_dir.name}")
+    features = {k: meta.features[k]["names"] for k in columns}
+    if resume is None:
+        pcfg = policy_config(policy_type, device, options or {})
+    else:
+        if features != resume.features:
+            raise TrainError(f"{dataset_dir}: not the features the resumed run was trained on")
+        pcfg = PreTrainedConfig.from_pretrained(resume.checkpoint / "pretrained_model")
+        pcfg.device = device
+    cfg = _train_config(dataset_dir, pcfg, out, seed, steps, batch_size, save_every)
     stats = floored_stats(meta.stats, meta.features)
-    preprocessor, postprocessor = make_pre_post_processors(pcfg, dataset_stats=stats)
+    policy, preprocessor, postprocessor = _policy_parts(pcfg, meta, stats, device, resume)
     optimizer, scheduler = make_optimizer_and_scheduler(cfg, policy)
+    start = 0
+    if resume is not None:  # LeRobot's own reader: step, optimizer, scheduler and the random state
+        start, optimizer, scheduler = load_training_state(resume.checkpoint, optimizer, scheduler)
     sampler = WindowSampler(columns, episode_index, {
         **{k: pcfg.observation_delta_indices for k in columns if k.startswith("observation.")},
         "action": pcfg.action_delta_indices}, seed)
@@ -306,43 +259,41 @@ def train(dataset_dir: Path, policy_type: str, steps: int, out: Path, batch_size
     weights = sampling_weights(
         transition_weights(columns["action"], action_names, episode_index, transition_weight),
         keyframe_weights(columns["action"], action_names, episode_index, action_std, keyframe_weight))
-    loader = window_loader(sampler, batch_size, steps * accelerator.num_processes, seed, weights)
+    n = accelerator.num_processes
+    loader = window_loader(sampler, batch_size, steps * n, seed, weights, skip=start * n)
     policy, optimizer, loader = accelerator.prepare(policy, optimizer, loader)
     if scheduler is not None:
         scheduler = accelerator.prepare(scheduler)
-    run = _Run(cfg, accelerator, policy, optimizer, scheduler, preprocessor, postprocessor)
-    last_dir = run.loop(loader, save_every, progress and accelerator.is_main_process)
-    model_dir = last_dir / "pretrained_model"
-    if accelerator.is_main_process:
-        note = {"fps": meta.fps, "dataset": str(dataset_dir.resolve()), "policy": policy_type, "steps": steps,
-                "features": {k: meta.features[k]["names"] for k in columns},
-                "feature_config": read_feature_config(dataset_dir).as_dict(), "transition_weight": transition_weight,
-                "keyframe_weight": keyframe_weight}
-        from policies.agents.lerobot_agent import AGENT_INFO
-
-        (model_dir / AGENT_INFO).write_text(json.dumps(note, indent=2))
+    note = {"fps": meta.fps, "dataset": str(dataset_dir.resolve()), "policy": pcfg.type, "steps": steps,
+            "features": features, "feature_config": read_feature_config(dataset_dir).as_dict(),
+            "transition_weight": transition_weight, "keyframe_weight": keyframe_weight}
+    if resume is not None:
+        note["resumed_at"] = [*resume.resumed_at, start]
+    run = _Run(cfg, accelerator, policy, optimizer, scheduler, preprocessor, postprocessor, note)
+    last_dir = run.loop(loader, start, save_every, progress and accelerator.is_main_process)
     accelerator.wait_for_everyone()
     accelerator.end_training()
-    return model_dir
+    return last_dir / "pretrained_model"
 
 
 class _Run:
-    """The training loop's parts, prepared by the accelerator."""
+    """The training loop's parts, prepared by the accelerator; ``note`` is kpam2-train's note
+    (``kpam2_agent.json``) written into every checkpoint."""
 
-    def __init__(self, cfg, accelerator, policy, optimizer, scheduler, preprocessor, postprocessor):
-        self.cfg, self.accelerator = cfg, accelerator
+    def __init__(self, cfg, accelerator, policy, optimizer, scheduler, preprocessor, postprocessor, note: dict):
+        self.cfg, self.accelerator, self.note = cfg, accelerator, note
         self.policy, self.optimizer, self.scheduler = policy, optimizer, scheduler
         self.preprocessor, self.postprocessor = preprocessor, postprocessor
 
-    def loop(self, loader, save_every: int, progress: bool) -> Path:
-        """Every batch of ``loader`` is one step; returns the last checkpoint's folder."""
+    def loop(self, loader, start: int, save_every: int, progress: bool) -> Path:
+        """Every batch of ``loader`` is one step after ``start``; returns the last checkpoint's folder."""
         from tqdm import tqdm
 
         steps, grad_clip = self.cfg.steps, self.cfg.optimizer.grad_clip_norm
         self.policy.train()
-        bar = tqdm(total=steps, desc=f"train {self.cfg.policy.type}", unit="step", disable=not progress)
+        bar = tqdm(total=steps, initial=start, desc=f"train {self.cfg.policy.type}", unit="step", disable=not progress)
         last_dir = None
-        for step, batch in enumerate(loader, start=1):
+        for step, batch in enumerate(loader, start=start + 1):
             loss = optimizer_step(self.policy, self.preprocessor, self.optimizer, batch, grad_clip, self.accelerator)
             if not math.isfinite(loss):
                 raise TrainError(f"loss became {loss} at step {step}")
@@ -357,8 +308,9 @@ class _Run:
         return last_dir
 
     def save(self, step: int) -> Path:
-        """LeRobot's checkpoint of this step, written by the main process only."""
+        """LeRobot's checkpoint of this step and kpam2-train's note, written by the main process only."""
         from lerobot.common.train_utils import get_step_checkpoint_dir, save_checkpoint, update_last_checkpoint
+        from policies.agents.lerobot_agent import AGENT_INFO
 
         acc = self.accelerator
         folder = get_step_checkpoint_dir(self.cfg.output_dir, self.cfg.steps, step)
@@ -366,6 +318,7 @@ class _Run:
             save_checkpoint(folder, step, self.cfg, acc.unwrap_model(self.policy), self.optimizer, self.scheduler,
                             self.preprocessor, self.postprocessor, num_processes=acc.num_processes,
                             batch_size=self.cfg.batch_size)
+            (folder / "pretrained_model" / AGENT_INFO).write_text(json.dumps(self.note, indent=2))
             update_last_checkpoint(folder)
         acc.wait_for_everyone()
         return folder
@@ -382,11 +335,15 @@ def _parse_option(text: str):
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="kpam2-train", description="Train a LeRobot policy on an exported kpam2 dataset.")
     p.add_argument("dataset", help="dataset folder written by kpam2-export")
-    p.add_argument("--policy", default="act", help="act or diffusion (default act)")
-    p.add_argument("--steps", type=int, default=3000, help="optimizer steps (default 3000)")
-    p.add_argument("--out", required=True, help="run folder to create (must not exist)")
-    p.add_argument("--batch-size", type=int, default=64)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--policy", default=None, help="act or diffusion (default act)")
+    p.add_argument("--steps", type=int, default=3000, help="optimizer steps in all (default 3000)")
+    p.add_argument("--out", default=None, help="run folder to create (must not exist)")
+    p.add_argument("--resume", default=None, metavar="RUN",
+                   help="carry on a run folder of kpam2-train from its last checkpoint to --steps in all, with the "
+                        "run's policy, options, batch size, seed and weights (the same batches and optimizer state "
+                        "as an uninterrupted run)")
+    p.add_argument("--batch-size", type=int, default=None, help="default 64")
+    p.add_argument("--seed", type=int, default=None, help="default 0")
     p.add_argument("--device", default="auto", help="auto (cuda where there is one), cpu or cuda")
     p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                    help="set a field of the policy config, e.g. chunk_size=20 (repeatable)")
@@ -395,10 +352,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="after training, the action error on this dataset's episodes (held-out expert trials, exported "
                         "with the same features), teacher-forced; written beside the checkpoint and into the trial "
                         "metadata of the learned agent")
-    p.add_argument("--transition-weight", type=float, default=1.0, metavar="W",
+    p.add_argument("--transition-weight", type=float, default=None, metavar="W",
                    help="a learned mode's dataset (kpam2-export --phases): draw the frames around each change of "
                         "phase W times as often (default 1: uniform)")
-    p.add_argument("--keyframe-weight", type=float, default=1.0, metavar="W",
+    p.add_argument("--keyframe-weight", type=float, default=None, metavar="W",
                    help="draw the frames around the expert's largest action changes (its decisions: a slide "
                         "stopped on a dip) W times as often (default 1: uniform)")
     p.add_argument("--threads", type=int, default=None, metavar="N",
@@ -412,6 +369,54 @@ def _main_process() -> bool:
     return os.environ.get("RANK", "0") == "0"
 
 
+RUN_SETTINGS = {"policy": "act", "batch_size": 64, "seed": 0, "transition_weight": 1.0, "keyframe_weight": 1.0}
+
+
+def _run_settings(args) -> tuple[Path, Resume | None]:
+    """The run folder and, with --resume, what it continues; fills the settings a run fixes (policy,
+    batch size, seed, weights) with their defaults or the resumed run's."""
+    if args.resume is None:
+        if args.out is None:
+            raise TrainError("--out is required (or --resume RUN)")
+        out = Path(args.out)
+        if out.exists():
+            raise TrainError(f"{out} already exists: choose a new --out, or --resume it")
+        for key, default in RUN_SETTINGS.items():
+            if getattr(args, key) is None:
+                setattr(args, key, default)
+        return out, None
+    run = Path(args.resume)
+    given = [f"--{k.replace('_', '-')}" for k in RUN_SETTINGS if getattr(args, k) is not None]
+    if args.option:
+        given.append("--option")
+    if given:
+        raise TrainError(f"--resume carries on the run with its own settings: drop {', '.join(given)}")
+    if args.out is not None and Path(args.out).resolve() != run.resolve():
+        raise TrainError("--resume writes into the run folder itself: drop --out")
+    resume = read_resume(run)
+    if args.steps <= resume.step:
+        raise TrainError(f"--steps {args.steps}: {run} is already at step {resume.step} (--steps counts them all)")
+    args.policy, args.batch_size, args.seed = resume.policy_type, resume.batch_size, resume.seed
+    args.transition_weight, args.keyframe_weight = resume.transition_weight, resume.keyframe_weight
+    return run, resume
+
+
+def _check_args(args) -> None:
+    if args.threads is not None and args.threads < 1:
+        raise TrainError("--threads must be at least 1")
+    if not (Path(args.dataset) / "meta" / "info.json").is_file():
+        raise TrainError(f"{args.dataset}: not a LeRobot dataset (no meta/info.json)")
+    if args.steps < 1 or (args.batch_size is not None and args.batch_size < 1):
+        raise TrainError("--steps and --batch-size must be at least 1")
+    for flag, value in (("--transition-weight", args.transition_weight), ("--keyframe-weight", args.keyframe_weight)):
+        if value is not None and (not math.isfinite(value) or value <= 0):
+            raise TrainError(f"{flag} must be a positive number")
+    if args.device not in ("auto", "cpu", "cuda"):
+        raise TrainError(f"--device {args.device}: expected auto, cpu or cuda")
+    if args.eval and not (Path(args.eval) / "meta" / "info.json").is_file():
+        raise TrainError(f"--eval {args.eval}: not a LeRobot dataset (no meta/info.json)")
+
+
 def main(argv: list[str] | None = None) -> int:
     offline_quiet_lerobot()
     # torch's OpenMP workers spin while they wait for work: beside another busy process on few cores they
@@ -420,31 +425,18 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     args = _parser().parse_args(argv)
     try:
-        if args.threads is not None and args.threads < 1:
-            raise TrainError("--threads must be at least 1")
-        dataset, out = Path(args.dataset), Path(args.out)
-        if not (dataset / "meta" / "info.json").is_file():
-            raise TrainError(f"{dataset}: not a LeRobot dataset (no meta/info.json)")
-        if out.exists():
-            raise TrainError(f"{out} already exists: choose a new --out")
-        if args.steps < 1 or args.batch_size < 1:
-            raise TrainError("--steps and --batch-size must be at least 1")
-        for flag, value in (("--transition-weight", args.transition_weight), ("--keyframe-weight", args.keyframe_weight)):
-            if not math.isfinite(value) or value <= 0:
-                raise TrainError(f"{flag} must be a positive number")
+        _check_args(args)
+        out, resume = _run_settings(args)
         if args.threads is not None:
             import torch
 
             torch.set_num_threads(args.threads)
-        if args.device not in ("auto", "cpu", "cuda"):
-            raise TrainError(f"--device {args.device}: expected auto, cpu or cuda")
         options = dict(_parse_option(o) for o in args.option)
-        if args.eval and not (Path(args.eval) / "meta" / "info.json").is_file():
-            raise TrainError(f"--eval {args.eval}: not a LeRobot dataset (no meta/info.json)")
         accelerator = make_accelerator(args.device)
-        model_dir = train(dataset, args.policy, args.steps, out, args.batch_size, args.seed, args.device, options,
-                          args.save_every, progress=not args.quiet, accelerator=accelerator,
-                          transition_weight=args.transition_weight, keyframe_weight=args.keyframe_weight)
+        model_dir = train(Path(args.dataset), args.policy, args.steps, out, args.batch_size, args.seed, args.device,
+                          options, args.save_every, progress=not args.quiet, accelerator=accelerator,
+                          transition_weight=args.transition_weight, keyframe_weight=args.keyframe_weight,
+                          resume=resume)
     except (TrainError, DatasetError) as err:
         if _main_process():
             print(f"kpam2-train: error: {err}", file=sys.stderr)
@@ -466,7 +458,8 @@ def main(argv: list[str] | None = None) -> int:
               f"(labels {result['label_speed_mm_s_mean']:.1f} mm/s), cosine {result['linear_cosine_mean']:.2f}")
     if accelerator.is_main_process:
         n = accelerator.num_processes
-        print(f"kpam2-train: {args.policy} trained {args.steps} steps on {accelerator.device.type}"
+        carried = f" (resumed at step {resume.step})" if resume is not None else ""
+        print(f"kpam2-train: {args.policy} trained {args.steps} steps{carried} on {accelerator.device.type}"
               f"{f' in {n} processes (batch {args.batch_size} each)' if n > 1 else ''} -> {model_dir}")
         print(f"  evaluate: kpam2-record --agent lerobot:{model_dir} ...")
     return 0

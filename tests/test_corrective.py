@@ -375,7 +375,7 @@ def test_fine_displacements_are_the_lags_displacements_squashed_at_their_scale()
 
 
 def test_transition_weights_mark_the_frames_around_each_change_of_the_labelled_phase():
-    from policies.imitation import transition_weights
+    from policies.windows import transition_weights
 
     names = ["twist.vx", "phase.approach", "phase.touch"]
     labels = [0, 0, 0, 1, 1, 1, 1, 0, 0, 0]  # approach -> touch at 3; a new episode starts at 7 (no change counted)
@@ -389,7 +389,7 @@ def test_transition_weights_mark_the_frames_around_each_change_of_the_labelled_p
 
 
 def test_keyframe_weights_mark_the_frames_around_the_largest_action_changes_within_an_episode():
-    from policies.imitation import keyframe_weights, sampling_weights
+    from policies.windows import keyframe_weights, sampling_weights
 
     names = ["twist.vx", "twist.vy", "phase.slide"]
     # a slide at 10 mm/s stopped at frame 4; a new episode at 8 starts still (its jump from frame 7 is no change)
@@ -404,6 +404,24 @@ def test_keyframe_weights_mark_the_frames_around_the_largest_action_changes_with
     assert keyframe_weights(action, names, episode, std, 1.0) is None
     assert sampling_weights(None, w).tolist() == w.tolist() and sampling_weights(None, None) is None
     assert sampling_weights(w, w).tolist() == (w * w).tolist()
+
+
+def test_frame_batches_draw_by_weight_and_any_prefix_of_them_is_the_same():
+    from policies.windows import FrameBatches
+
+    weights = np.array([0.0, 1.0, 3.0, 0.0, 4.0])
+    ten = list(FrameBatches(5, 64, 10, seed=3, weights=weights))
+    assert len(ten) == 10 and all(len(b) == 64 for b in ten)
+    frames = np.concatenate(ten)
+    assert set(frames.tolist()) <= {1, 2, 4}  # a frame of weight 0 is never drawn
+    np.testing.assert_allclose(np.bincount(frames, minlength=5) / len(frames), weights / weights.sum(), atol=0.05)
+    # a shorter run draws the longer one's first batches; skipping k batches leaves the rest of them
+    assert list(FrameBatches(5, 64, 4, seed=3, weights=weights)) == ten[:4]
+    assert list(FrameBatches(5, 64, 10, seed=3, weights=weights, skip=6)) == ten[6:]
+    assert len(FrameBatches(5, 64, 10, seed=3, skip=6)) == 4
+    assert list(FrameBatches(5, 64, 10, seed=4, weights=weights)) != ten
+    uniform = np.concatenate(list(FrameBatches(5, 64, 10, seed=3)))
+    assert set(uniform.tolist()) == {0, 1, 2, 3, 4}
 
 
 def test_the_report_sets_a_learned_agent_beside_kpam2_on_the_same_draws(policy, tmp_path):

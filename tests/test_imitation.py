@@ -119,7 +119,7 @@ def test_window_sampler_matches_lerobot_delta_timestamps(dataset):
     import torch
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from policies.dataset import load_columns
-    from policies.imitation import WindowSampler
+    from policies.windows import WindowSampler
 
     obs_d, act_d = [-1, 0], list(range(-1, 15))
     ds = LeRobotDataset(REPO, root=dataset, delta_timestamps={
@@ -223,6 +223,40 @@ def test_bad_training_input_is_one_line(dataset, tmp_path, capsys):
     assert not (tmp_path / "r").exists()
     assert record_main(["--agent", f"lerobot:{tmp_path}", "--out", str(tmp_path / "e"), "--quiet"]) == 2
     assert "not a LeRobot pretrained_model folder" in capsys.readouterr().err
+
+
+def test_a_resumed_run_trains_on_what_an_uninterrupted_one_would(dataset, tmp_path, capsys):
+    """--resume: 3 steps, then on to 6, gives the weights and optimizer state of 6 steps in one run, bit
+    for bit (LeRobot's checkpoint reader, the checkpoint's processors, the same batches); the settings are
+    the run's, and what cannot be resumed is one line."""
+    from policies.imitation import main as train_main
+
+    flags = ["--batch-size", "8", "--keyframe-weight", "3", "--seed", "2", "--threads", "1", "--quiet"]
+    assert train_main([str(dataset), "--steps", "6", "--out", str(tmp_path / "one"), *flags]) == 0
+    assert train_main([str(dataset), "--steps", "3", "--out", str(tmp_path / "two"), *flags]) == 0
+    assert train_main([str(dataset), "--steps", "6", "--resume", str(tmp_path / "two"), "--quiet"]) == 0
+    assert "trained 6 steps (resumed at step 3)" in capsys.readouterr().out
+    one, two = (tmp_path / run / "checkpoints" for run in ("one", "two"))
+    assert sorted(p.name for p in two.iterdir()) == ["000003", "000006", "last"]
+    assert (two / "last").resolve() == (two / "000006").resolve()
+    for part in ("pretrained_model/model.safetensors", "training_state/optimizer_state.safetensors",
+                 "pretrained_model/policy_preprocessor_step_3_normalizer_processor.safetensors"):
+        assert (one / "000006" / part).read_bytes() == (two / "000006" / part).read_bytes(), part
+    note = json.loads((two / "last" / "pretrained_model" / "kpam2_agent.json").read_text())
+    assert note["resumed_at"] == [3] and note["keyframe_weight"] == 3.0 and note["steps"] == 6
+    # every checkpoint carries the note, so a run killed between checkpoints resumes from its newest
+    assert json.loads((two / "000003" / "pretrained_model" / "kpam2_agent.json").read_text())["steps"] == 3
+
+    bad = [(["--resume", str(tmp_path / "two"), "--steps", "6"], f"{tmp_path / 'two'} is already at step 6"),
+           (["--resume", str(tmp_path / "two"), "--steps", "9", "--seed", "1", "--option", "chunk_size=5"],
+            "--resume carries on the run with its own settings: drop --seed, --option"),
+           (["--resume", str(tmp_path), "--steps", "9"], "not a kpam2-train run"),
+           (["--steps", "9"], "--out is required (or --resume RUN)")]
+    for args, message in bad:
+        assert train_main([str(dataset), *args, "--quiet"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("kpam2-train: error: ") and message in err and "\n" not in err, err
+    assert sorted(p.name for p in two.iterdir()) == ["000003", "000006", "last"]
 
 
 def test_stock_lerobot_train_runs_on_the_export(dataset, tmp_path, stock_lerobot_train):
