@@ -225,7 +225,7 @@ def test_bad_training_input_is_one_line(dataset, tmp_path, capsys):
     assert "not a LeRobot pretrained_model folder" in capsys.readouterr().err
 
 
-def test_a_resumed_run_trains_on_what_an_uninterrupted_one_would(dataset, tmp_path, capsys):
+def test_a_resumed_run_trains_on_what_an_uninterrupted_one_would(runs, dataset, tmp_path, capsys):
     """--resume: 3 steps, then on to 6, gives the weights and optimizer state of 6 steps in one run, bit
     for bit (LeRobot's checkpoint reader, the checkpoint's processors, the same batches); the settings are
     the run's, and what cannot be resumed is one line."""
@@ -256,6 +256,12 @@ def test_a_resumed_run_trains_on_what_an_uninterrupted_one_would(dataset, tmp_pa
         assert train_main([str(dataset), *args, "--quiet"]) == 2
         err = capsys.readouterr().err.strip()
         assert err.startswith("kpam2-train: error: ") and message in err and "\n" not in err, err
+    # another dataset may carry the run on only with the features it was trained on
+    other = tmp_path / "elapsed"
+    assert export_main([str(runs), "--out", str(other), "--repo-id", "local/elapsed", "--fps", str(FPS), "--elapsed",
+                        "--quiet"]) == 0
+    assert train_main([str(other), "--resume", str(tmp_path / "two"), "--steps", "9", "--quiet"]) == 2
+    assert "not the features the resumed run was trained on" in capsys.readouterr().err
     assert sorted(p.name for p in two.iterdir()) == ["000003", "000006", "last"]
 
 
