@@ -30,6 +30,7 @@ main process writes the checkpoints and ``kpam2_agent.json``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -189,6 +190,17 @@ def read_resume(run: Path) -> Resume:
         raise TrainError(f"--resume {run}: cannot read its last checkpoint: {type(err).__name__}: {err}") from None
 
 
+@contextlib.contextmanager
+def _reading(resume: Resume | None):
+    """A damaged resumed checkpoint (weights, processors, optimizer or random state) is one line."""
+    try:
+        yield
+    except Exception as err:  # noqa: BLE001 - whatever LeRobot, torch or safetensors raise on a broken file
+        if resume is None or isinstance(err, TrainError):
+            raise
+        raise TrainError(f"--resume: cannot load {resume.checkpoint}: {type(err).__name__}: {err}".splitlines()[0]) from None
+
+
 def _policy_parts(pcfg, meta, stats: dict, device: str, resume: Resume | None):
     """The policy and its processors: new ones, or the resumed checkpoint's weights and processors (their
     normalization stats are the checkpoint's, as on LeRobot's resume)."""
@@ -242,15 +254,17 @@ def train(dataset_dir: Path, policy_type: str, steps: int, out: Path, batch_size
     else:
         if features != resume.features:
             raise TrainError(f"{dataset_dir}: not the features the resumed run was trained on")
-        pcfg = PreTrainedConfig.from_pretrained(resume.checkpoint / "pretrained_model")
+        with _reading(resume):
+            pcfg = PreTrainedConfig.from_pretrained(resume.checkpoint / "pretrained_model")
         pcfg.device = device
     cfg = _train_config(dataset_dir, pcfg, out, seed, steps, batch_size, save_every)
     stats = floored_stats(meta.stats, meta.features)
-    policy, preprocessor, postprocessor = _policy_parts(pcfg, meta, stats, device, resume)
-    optimizer, scheduler = make_optimizer_and_scheduler(cfg, policy)
-    start = 0
-    if resume is not None:  # LeRobot's own reader: step, optimizer, scheduler and the random state
-        start, optimizer, scheduler = load_training_state(resume.checkpoint, optimizer, scheduler)
+    with _reading(resume):
+        policy, preprocessor, postprocessor = _policy_parts(pcfg, meta, stats, device, resume)
+        optimizer, scheduler = make_optimizer_and_scheduler(cfg, policy)
+        start = 0
+        if resume is not None:  # LeRobot's own reader: step, optimizer, scheduler and the random state
+            start, optimizer, scheduler = load_training_state(resume.checkpoint, optimizer, scheduler)
     sampler = WindowSampler(columns, episode_index, {
         **{k: pcfg.observation_delta_indices for k in columns if k.startswith("observation.")},
         "action": pcfg.action_delta_indices}, seed)

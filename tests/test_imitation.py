@@ -262,6 +262,13 @@ def test_a_resumed_run_trains_on_what_an_uninterrupted_one_would(runs, dataset, 
                         "--quiet"]) == 0
     assert train_main([str(other), "--resume", str(tmp_path / "two"), "--steps", "9", "--quiet"]) == 2
     assert "not the features the resumed run was trained on" in capsys.readouterr().err
+    broken = tmp_path / "broken"  # a damaged checkpoint: its optimizer state cut short
+    shutil.copytree(two, broken / "checkpoints", symlinks=True)
+    state = broken / "checkpoints" / "000006" / "training_state" / "optimizer_state.safetensors"
+    state.write_bytes(state.read_bytes()[:100])
+    assert train_main([str(dataset), "--resume", str(broken), "--steps", "9", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("kpam2-train: error: --resume: cannot load ") and "\n" not in err, err
     assert sorted(p.name for p in two.iterdir()) == ["000003", "000006", "last"]
 
 
