@@ -172,7 +172,7 @@ class Resume:
 
 def read_resume(run: Path) -> Resume:
     """The last checkpoint of a ``kpam2-train`` run folder, as ``lerobot-train --resume`` reads one."""
-    from policies.agents.lerobot_agent import AGENT_INFO
+    from policies.agents.lerobot_agent import AGENT_INFO, checkpoint_note
 
     last = run / "checkpoints" / "last"
     model, state = last / "pretrained_model", last / "training_state"
@@ -181,7 +181,7 @@ def read_resume(run: Path) -> Resume:
                          "and its training_state)")
     try:
         cfg = json.loads((model / "train_config.json").read_text())
-        note = json.loads((model / AGENT_INFO).read_text())
+        note = checkpoint_note(model)
         step = int(json.loads((state / "training_step.json").read_text())["step"])
         return Resume(last.resolve(), step, cfg["policy"]["type"], int(cfg["seed"]), int(cfg["batch_size"]),
                       float(note["transition_weight"]), float(note["keyframe_weight"]), note["features"],
