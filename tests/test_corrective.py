@@ -238,6 +238,42 @@ def test_the_act_model_called_directly_gives_lerobots_select_action_bit_for_bit(
     assert np.array_equal(ours, stock) and np.ptp(np.array(ours)[:, 0, 0]) > 0
 
 
+@pytest.mark.parametrize("k", [0.0, 0.5])
+def test_temporal_ensembling_averages_what_every_overlapping_chunk_predicted_for_the_tick(policy, expert, k):
+    """``--agent-option temporal_ensemble=K``: each tick's action is the mean of the chunks still overlapping
+    it, weighted exp(-K i) with i = 0 the oldest (recomputed here from the model's chunks)."""
+    import torch
+    from lerobot.policies.utils import prepare_observation_for_inference
+    from policies.agents import make_agent
+
+    _, t, v, _ = load_vectors(next(expert.glob("*.mcap")), ("/agent/state",))
+    agent = make_agent(f"lerobot:{policy}", {"temporal_ensemble": k})
+    assert not agent._act_direct
+    chunks, ours = [], []
+    for j, (tj, row) in enumerate(zip(t[:30], v["/agent/state"][:30])):
+        obs = observation_from_state(tj, KEYPOINT_NAMES, row)
+        if j == 0:
+            agent.reset(obs)
+        with torch.inference_mode():
+            batch = agent.pre(prepare_observation_for_inference(dict(agent.observation_frame(obs)), torch.device("cpu")))
+            chunks.append(agent.policy.model(batch)[0][0].numpy().copy())
+            ours.append(agent.select_action(batch)[0].numpy().copy())
+    size = len(chunks[0])
+    for j in range(len(chunks)):
+        starts = range(max(0, j - size + 1), j + 1)  # oldest first
+        w = np.exp(-k * np.arange(len(starts)))
+        want = sum(wi * chunks[s][j - s] for wi, s in zip(w, starts)) / w.sum()
+        assert np.allclose(ours[j], want, atol=1e-5), j
+    assert not np.allclose(ours[size:], [c[0] for c in chunks[size:]], atol=1e-5)  # not the newest chunk's first
+
+
+def test_a_bad_temporal_ensemble_option_is_one_line(policy, tmp_path, capsys):
+    assert record_main(["--agent", f"lerobot:{policy}", "--agent-option", "temporal_ensemble=fast",
+                        "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "temporal_ensemble must be a number" in err and "\n" not in err
+
+
 @pytest.mark.parametrize("args, message", [
     (["--perturb", "linear_xy=fast"], "--perturb linear_xy: 'fast' is not a number"),
     (["--perturb", "speed=1"], "expected KEY=VALUE with KEY one of"),

@@ -43,6 +43,10 @@ class LeRobotAgentConfig:
     max_angular_speed: float = 0.5  # rad/s
     max_force: float = 30.0  # N: a commanded wrench's force is clipped to this (wrench-action tasks)
     release_threshold: float = 0.5  # a release task's policy is done once its release output passes this
+    # ACT only: LeRobot's temporal ensembling (ACT paper, Algorithm 2): each tick's action is the weighted
+    # mean of what every chunk still overlapping this tick predicted for it, weights exp(-k i), i = 0 the
+    # oldest (the paper's k: 0.01). None: the newest chunk's first action, as trained.
+    temporal_ensemble: float | None = None
 
 
 def _training_dataset(path: Path) -> Path | None:
@@ -114,10 +118,13 @@ class LeRobotAgent(AgentBase):
         try:
             pcfg = PreTrainedConfig.from_pretrained(path)
             pcfg.device = config.device
+            _set_temporal_ensemble(pcfg, config.temporal_ensemble)
             with contextlib.redirect_stdout(io.StringIO()):  # LeRobot prints "Loading weights from local directory"
                 self.policy = get_policy_class(pcfg.type).from_pretrained(path, config=pcfg)
             self.pre, self.post = make_pre_post_processors(
                 pcfg, pretrained_path=str(path), preprocessor_overrides={"device_processor": {"device": config.device}})
+        except AgentError:
+            raise
         except Exception as err:  # noqa: BLE001 - a broken checkpoint is a one-line error
             raise AgentError(f"{path}: cannot load the LeRobot checkpoint: {type(err).__name__}: {err}".splitlines()[0]) from None
         self.policy.eval()
@@ -199,6 +206,20 @@ class LeRobotAgent(AgentBase):
         if offline:  # the checkpoint's action error on held-out expert episodes (kpam2-train --eval)
             d["offline_eval"] = offline
         return d
+
+
+def _set_temporal_ensemble(pcfg, coeff: float | None) -> None:
+    """The ``temporal_ensemble`` option on the checkpoint's config, before the policy is built from it."""
+    if coeff is None:
+        return
+    if isinstance(coeff, bool) or not isinstance(coeff, (int, float)):
+        raise AgentError(f"temporal_ensemble must be a number (ACT's paper: 0.01), not {coeff!r}")
+    if pcfg.type != "act":
+        raise AgentError(f"temporal_ensemble is ACT's; this checkpoint is {pcfg.type}")
+    if pcfg.n_action_steps != 1:
+        raise AgentError(f"temporal_ensemble needs an ACT that acts one step a chunk (n_action_steps 1, "
+                         f"this one {pcfg.n_action_steps})")
+    pcfg.temporal_ensemble_coeff = float(coeff)
 
 
 @register_agent("lerobot", LeRobotAgentConfig)
