@@ -132,13 +132,23 @@ def _run_step(path: Path) -> str:
 
 
 def trial_slug(config) -> str:
-    """Agent, and the corrective data's marks: ``-perturbed``, ``-shadow-<agent>``."""
-    slug = agent_slug(config.agent)
+    """Agent and its options, and the corrective data's marks: ``-perturbed``, ``-shadow-<agent>``."""
+    slug = agent_slug(config.agent) + options_slug(config.agent_options)
     if config.perturb is not None:
         slug += "-perturbed"
     if config.shadow:
-        slug += f"-shadow-{agent_slug(config.shadow)}"
+        slug += f"-shadow-{agent_slug(config.shadow)}{options_slug(config.shadow_options)}"
     return slug
+
+
+def options_slug(options: dict) -> str:
+    """``-o<hash>`` of an agent's ``--agent-option``s (none: nothing): one agent with other options is another
+    agent, so a batch with them never takes a trial of the same agent without them for one of its own."""
+    if not options:
+        return ""
+    import hashlib
+
+    return "-o" + hashlib.sha1(json.dumps(options, sort_keys=True, default=str).encode()).hexdigest()[:6]
 
 
 def build_config(args):

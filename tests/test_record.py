@@ -252,3 +252,21 @@ def test_an_agent_of_several_checkpoints_gets_a_short_file_name_of_its_own():
     long_spec = "x" * 300
     assert len(agent_slug(long_spec)) == MAX_AGENT_SLUG and agent_slug(long_spec) != agent_slug(long_spec + "y")
     assert agent_slug("kpam2") == "kpam2" and agent_slug("open_loop") == "open-loop"
+
+
+def test_the_same_agent_with_other_options_gets_other_file_names():
+    """A batch with ``--agent-option``s into a folder that holds the same agent's trials without them (or with
+    others) runs its own: a resumed batch skips only files of its own name."""
+    from recorders.cli import trial_path
+    from recorders.episode import TrialConfig
+
+    def path(**kw):
+        return trial_path(Path("out"), TrialConfig(**kw), 0, 3).name
+
+    plain = path()
+    tilted = path(agent_options={"tilt_deg": 5, "rate_hz": 50})
+    assert plain == "peg_hole_printed_kpam2_s0_0003.mcap"
+    assert tilted not in (plain, path(agent_options={"tilt_deg": 6, "rate_hz": 50}))
+    assert tilted == path(agent_options={"rate_hz": 50, "tilt_deg": 5}) and tilted.startswith("peg_hole_printed_kpam2-o")
+    shadowed = path(agent="open_loop", shadow="kpam2")
+    assert shadowed != path(agent="open_loop", shadow="kpam2", shadow_options={"follow": False})
