@@ -1,6 +1,6 @@
 """Imitation data path and training speed, each against a baseline run in the same process.
 
-    .venv/bin/python bench/imitation.py [--runs DIR] [--trials 6] [--steps 100] [--batch-size 64]
+    .venv/bin/python bench/imitation.py [--runs DIR] [--trials 6] [--steps 100] [--batch-size 64] [--ticks 300]
 
 1. export: frames/s of ``kpam2-export`` (bulk read, resample, LeRobot's writer) against decoding the
    same trial files alone (``load_trial``), and against LeRobot's writer alone on the same frames held
@@ -9,6 +9,7 @@
 2. training: ACT steps/s of ``kpam2-train``'s loop with the in-memory window sampler, against the
    same model, batch size and optimizer fed by LeRobot's ``LeRobotDataset`` with ``delta_timestamps``
    through a ``DataLoader`` (lerobot-train's data path; num_workers 0 on 2 cores).
+3. inference: the learned agent's ACT call a tick against LeRobot's ``select_action``, on the same frames.
 Without ``--runs`` it first records ``--trials`` printed kpam2 trials into a temporary folder.
 """
 
@@ -63,12 +64,47 @@ def _write(episodes: list[dict], root: Path, fps: int) -> tuple[float, float]:
     return time.perf_counter() - start, saving
 
 
+def pre_frames(columns: dict, n: int) -> list[dict]:
+    """The first ``n`` frames' observations, each a batch of one as the learned agent builds it."""
+    import torch
+
+    keys = [k for k in ("observation.state", "observation.environment_state") if k in columns]
+    return [{k: torch.from_numpy(np.asarray(columns[k][i], dtype=np.float32)[None]) for k in keys}
+            for i in range(min(n, len(columns[keys[0]])))]
+
+
+def _inference(fresh, frames: list[dict], torch) -> None:
+    """The learned agent's ACT call a tick (a frozen trace of the model, ``LeRobotAgent.select_action``)
+    against LeRobot's ``select_action`` on the same frames, one thread, as a recording worker runs it."""
+    from policies.agents.lerobot_agent import _traced_first_action
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    policy, pre, _ = fresh()
+    policy.eval()
+    batches = [pre(dict(f)) for f in frames]
+    traced = _traced_first_action(policy.model, batches[0])
+    with torch.inference_mode():
+        start = time.perf_counter()
+        stock = [policy.select_action(b) for b in batches]
+        stock_s = time.perf_counter() - start
+        start = time.perf_counter()
+        ours = [traced(b) for b in batches]
+        ours_s = time.perf_counter() - start
+    same = all(torch.equal(a, b) for a, b in zip(stock, ours))
+    print(f"inference (ACT, one thread, {len(batches)} ticks): LeRobot's select_action {1e3 * stock_s / len(batches):.2f} ms "
+          f"a tick, the agent's traced model {1e3 * ours_s / len(batches):.2f} ms; ratio {stock_s / ours_s:.2f}; "
+          f"the same numbers: {same}")
+    torch.set_num_threads(threads)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", help="folder of trial files (default: record --trials new ones)")
     ap.add_argument("--trials", type=int, default=6)
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--batch-size", type=int, default=64)
+    ap.add_argument("--ticks", type=int, default=300, help="frames the inference is timed on")
     args = ap.parse_args()
 
     from kpam2_data.lerobot_env import offline_quiet_lerobot
@@ -146,6 +182,7 @@ def main() -> None:
     slow = _steps_per_s(*fresh(), theirs(), args.steps, grad_clip)
     print(f"train (ACT, batch {args.batch_size}, {args.steps} steps): numpy windows {fast:.1f} steps/s, "
           f"LeRobotDataset + delta_timestamps {slow:.1f} steps/s; ratio {fast / slow:.2f}")
+    _inference(fresh, pre_frames(columns, args.ticks), torch)
     shutil.rmtree(tmp, ignore_errors=True)
 
 

@@ -63,9 +63,10 @@ def printed_runs(printed_successes, tmp_path) -> Path:
 
 
 def test_imitation_bench(printed_runs):
-    out = run_bench("imitation.py", "--runs", str(printed_runs), "--steps", "2", "--batch-size", "4")
+    out = run_bench("imitation.py", "--runs", str(printed_runs), "--steps", "2", "--batch-size", "4", "--ticks", "5")
     figures(out, rf"export: 3 trials, {NUMBER} frames in {NUMBER} s", rf"export / writer floor time ratio {NUMBER}",
-            rf"export / stock writer time ratio {NUMBER}", rf"train \(ACT, batch 4, 2 steps\): numpy windows {NUMBER} steps/s, .* ratio {NUMBER}")
+            rf"export / stock writer time ratio {NUMBER}", rf"train \(ACT, batch 4, 2 steps\): numpy windows {NUMBER} steps/s, .* ratio {NUMBER}",
+            rf"inference \(ACT, one thread, 5 ticks\): .* ratio {NUMBER}; the same numbers: True")
 
 
 def test_train_beside_bench(printed_runs, tmp_path):

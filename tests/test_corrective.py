@@ -218,7 +218,8 @@ def test_with_expert_mode_the_learned_modes_memory_is_the_experts_phase(policy, 
 
 
 def test_the_act_model_called_directly_gives_lerobots_select_action_bit_for_bit(policy, expert):
-    """The learned agent calls an ACT model that predicts every tick directly (no per-call eval())."""
+    """The learned agent calls a frozen trace of an ACT model that predicts every tick (no per-call eval(), no
+    Python per module call): the numbers of LeRobot's select_action."""
     import torch
     from lerobot.policies.utils import prepare_observation_for_inference
     from policies.agents import make_agent
