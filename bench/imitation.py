@@ -76,14 +76,14 @@ def pre_frames(columns: dict, n: int) -> list[dict]:
 def _inference(fresh, frames: list[dict], torch) -> None:
     """The learned agent's ACT call a tick (a frozen trace of the model, ``LeRobotAgent.select_action``)
     against LeRobot's ``select_action`` on the same frames, one thread, as a recording worker runs it."""
-    from policies.agents.lerobot_agent import _traced_first_action
+    from policies.agents.lerobot_agent import traced_first_action
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     policy, pre, _ = fresh()
     policy.eval()
     batches = [pre(dict(f)) for f in frames]
-    traced = _traced_first_action(policy.model, batches[0])
+    traced = traced_first_action(policy.model, batches[0])
     with torch.inference_mode():
         start = time.perf_counter()
         stock = [policy.select_action(b) for b in batches]

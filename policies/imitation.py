@@ -19,6 +19,10 @@ bottleneck on a CPU).
 state, the processors are the checkpoint's, and the frames of each batch come one batch at a time from
 the run's seed, so the resumed run trains on the batches an uninterrupted one would.
 
+``--decay-steps D`` lowers the learning rate along a half cosine to 0 over the run's last D steps (constant
+before them: a warmup-stable-decay schedule without the warmup); it is the one setting a resumed run may
+add, so a run trained at a constant rate can be carried on into its decay.
+
 It runs unchanged under ``accelerate launch`` (LeRobot's own way to train on several GPUs or
 machines; ``--multi_gpu --num_processes 2`` with ``--device cpu`` on one machine's CPUs, as
 ``accelerate launch --cpu`` starts one process without MPI): accelerate's ``Accelerator`` prepares the model,
@@ -233,10 +237,11 @@ def _train_config(dataset_dir: Path, pcfg, out: Path, seed: int, steps: int, bat
 def train(dataset_dir: Path, policy_type: str, steps: int, out: Path, batch_size: int = 64, seed: int = 0,
           device: str = "cpu", options: dict | None = None, save_every: int = 0, progress: bool = True,
           accelerator=None, transition_weight: float = 1.0, keyframe_weight: float = 1.0,
-          resume: Resume | None = None) -> Path:
-    """Train to ``steps`` optimizer steps; with ``resume`` (its policy, seed, batch size and weights are the
-    run's) carry on from the checkpoint's step: the same optimizer state, random state and batches as
-    an uninterrupted run. Returns the last checkpoint's ``pretrained_model`` folder."""
+          resume: Resume | None = None, decay_steps: int = 0) -> Path:
+    """Train to ``steps`` optimizer steps, the last ``decay_steps`` of them at a decayed rate (``lr_factor``);
+    with ``resume`` (its policy, seed, batch size and weights are the run's) carry on from the checkpoint's
+    step: the same optimizer state, random state and batches as an uninterrupted run. Returns the last
+    checkpoint's ``pretrained_model`` folder."""
     offline_quiet_lerobot()
     import torch
     from lerobot.configs.policies import PreTrainedConfig
@@ -258,10 +263,13 @@ def train(dataset_dir: Path, policy_type: str, steps: int, out: Path, batch_size
             pcfg = PreTrainedConfig.from_pretrained(resume.checkpoint / "pretrained_model")
         pcfg.device = device
     cfg = _train_config(dataset_dir, pcfg, out, seed, steps, batch_size, save_every)
+    if decay_steps and cfg.scheduler is not None:
+        raise TrainError(f"--decay-steps: {pcfg.type} trains with LeRobot's own schedule ({cfg.scheduler.type})")
     stats = floored_stats(meta.stats, meta.features)
     with _reading(resume):
         policy, preprocessor, postprocessor = _policy_parts(pcfg, meta, stats, device, resume)
         optimizer, scheduler = make_optimizer_and_scheduler(cfg, policy)
+        base_lrs = [group["lr"] for group in optimizer.param_groups]  # the preset's, whatever a checkpoint holds
         start = 0
         if resume is not None:  # LeRobot's own reader: step, optimizer, scheduler and the random state
             start, optimizer, scheduler = load_training_state(resume.checkpoint, optimizer, scheduler)
@@ -283,7 +291,9 @@ def train(dataset_dir: Path, policy_type: str, steps: int, out: Path, batch_size
             "transition_weight": transition_weight, "keyframe_weight": keyframe_weight}
     if resume is not None:
         note["resumed_at"] = [*resume.resumed_at, start]
-    run = _Run(cfg, accelerator, policy, optimizer, scheduler, preprocessor, postprocessor, note)
+    if decay_steps:
+        note["decay_steps"] = decay_steps
+    run = _Run(cfg, accelerator, policy, optimizer, scheduler, preprocessor, postprocessor, note, base_lrs)
     last_dir = run.loop(loader, start, save_every, progress and accelerator.is_main_process)
     accelerator.wait_for_everyone()
     accelerator.end_training()
@@ -292,10 +302,12 @@ def train(dataset_dir: Path, policy_type: str, steps: int, out: Path, batch_size
 
 class _Run:
     """The training loop's parts, prepared by the accelerator; ``note`` is kpam2-train's note
-    (``kpam2_agent.json``) written into every checkpoint."""
+    (``kpam2_agent.json``) written into every checkpoint; ``base_lrs``: the optimizer preset's rate of each
+    parameter group, which ``--decay-steps`` scales."""
 
-    def __init__(self, cfg, accelerator, policy, optimizer, scheduler, preprocessor, postprocessor, note: dict):
-        self.cfg, self.accelerator, self.note = cfg, accelerator, note
+    def __init__(self, cfg, accelerator, policy, optimizer, scheduler, preprocessor, postprocessor, note: dict,
+                 base_lrs: list[float]):
+        self.cfg, self.accelerator, self.note, self.base_lrs = cfg, accelerator, note, base_lrs
         self.policy, self.optimizer, self.scheduler = policy, optimizer, scheduler
         self.preprocessor, self.postprocessor = preprocessor, postprocessor
 
@@ -307,7 +319,13 @@ class _Run:
         self.policy.train()
         bar = tqdm(total=steps, initial=start, desc=f"train {self.cfg.policy.type}", unit="step", disable=not progress)
         last_dir = None
+        decay = self.note.get("decay_steps", 0)
         for step, batch in enumerate(loader, start=start + 1):
+            # Without a LeRobot schedule each step's rate is set here, from this run's --decay-steps: a run
+            # resumed after a decay trains at the preset's rate again, not at the decayed one its checkpoint holds.
+            if self.scheduler is None:
+                for group, lr in zip(self.optimizer.param_groups, self.base_lrs):
+                    group["lr"] = lr * lr_factor(step, steps, decay)
             loss = optimizer_step(self.policy, self.preprocessor, self.optimizer, batch, grad_clip, self.accelerator)
             if not math.isfinite(loss):
                 raise TrainError(f"loss became {loss} at step {step}")
@@ -336,6 +354,13 @@ class _Run:
             update_last_checkpoint(folder)
         acc.wait_for_everyone()
         return folder
+
+
+def lr_factor(step: int, steps: int, decay: int) -> float:
+    """The learning rate of optimizer step ``step`` (1 to ``steps``) over the policy's: 1, then a half cosine
+    from 1 towards 0 over the last ``decay`` steps."""
+    k = step - 1 - (steps - decay)
+    return 1.0 if k < 0 else 0.5 * (1.0 + math.cos(math.pi * (k / decay)))
 
 
 def _parse_option(text: str):
@@ -372,6 +397,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--keyframe-weight", type=float, default=None, metavar="W",
                    help="draw the frames around the expert's largest action changes (its decisions: a slide "
                         "stopped on a dip) W times as often (default 1: uniform)")
+    p.add_argument("--decay-steps", type=int, default=0, metavar="D",
+                   help="lower the learning rate along a half cosine to 0 over the last D of --steps (default 0: "
+                        "constant, ACT's preset); a resumed run may add it")
     p.add_argument("--threads", type=int, default=None, metavar="N",
                    help="torch's CPU threads (default: one per core)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -422,6 +450,8 @@ def _check_args(args) -> None:
         raise TrainError(f"{args.dataset}: not a LeRobot dataset (no meta/info.json)")
     if args.steps < 1 or (args.batch_size is not None and args.batch_size < 1):
         raise TrainError("--steps and --batch-size must be at least 1")
+    if not 0 <= args.decay_steps <= args.steps:
+        raise TrainError(f"--decay-steps {args.decay_steps}: must be between 0 and --steps ({args.steps})")
     for flag, value in (("--transition-weight", args.transition_weight), ("--keyframe-weight", args.keyframe_weight)):
         if value is not None and (not math.isfinite(value) or value <= 0):
             raise TrainError(f"{flag} must be a positive number")
@@ -450,7 +480,7 @@ def main(argv: list[str] | None = None) -> int:
         model_dir = train(Path(args.dataset), args.policy, args.steps, out, args.batch_size, args.seed, args.device,
                           options, args.save_every, progress=not args.quiet, accelerator=accelerator,
                           transition_weight=args.transition_weight, keyframe_weight=args.keyframe_weight,
-                          resume=resume)
+                          resume=resume, decay_steps=args.decay_steps)
     except (TrainError, DatasetError) as err:
         if _main_process():
             print(f"kpam2-train: error: {err}", file=sys.stderr)

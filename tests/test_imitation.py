@@ -272,6 +272,37 @@ def test_a_resumed_run_trains_on_what_an_uninterrupted_one_would(runs, dataset, 
     assert sorted(p.name for p in two.iterdir()) == ["000003", "000006", "last"]
 
 
+def test_decay_steps_lower_the_rate_along_a_half_cosine_and_a_resumed_run_may_add_them(dataset, tmp_path, capsys):
+    """--decay-steps D: constant, then a half cosine to 0 over the last D steps; 3 constant steps resumed to 6
+    with the decay are the 6 steps of one run with it, bit for bit."""
+    from policies.imitation import lr_factor, main as train_main
+
+    assert [lr_factor(k, 6, 3) for k in (1, 2, 3, 4)] == [1.0, 1.0, 1.0, 1.0]
+    assert np.isclose(lr_factor(5, 6, 3), 0.75) and np.isclose(lr_factor(6, 6, 3), 0.25)
+    flags = ["--batch-size", "8", "--seed", "3", "--threads", "1", "--quiet"]
+    assert train_main([str(dataset), "--steps", "6", "--decay-steps", "3", "--out", str(tmp_path / "one"), *flags]) == 0
+    assert train_main([str(dataset), "--steps", "3", "--out", str(tmp_path / "two"), *flags]) == 0
+    assert train_main([str(dataset), "--steps", "6", "--decay-steps", "3", "--resume", str(tmp_path / "two"), "--quiet"]) == 0
+    one, two = (tmp_path / run / "checkpoints" / "000006" for run in ("one", "two"))
+    for part in ("pretrained_model/model.safetensors", "training_state/optimizer_state.safetensors"):
+        assert (one / part).read_bytes() == (two / part).read_bytes(), part
+    groups = json.loads((two / "training_state" / "optimizer_param_groups.json").read_text())
+    assert np.isclose(groups[0]["lr"], 1e-4 * 0.25)  # ACT's preset 1e-4, at the decay's last step
+    assert json.loads((two / "pretrained_model" / "kpam2_agent.json").read_text())["decay_steps"] == 3
+    # carried on again without a decay: the preset's rate, not the decayed one the checkpoint holds
+    assert train_main([str(dataset), "--steps", "7", "--resume", str(tmp_path / "two"), "--quiet"]) == 0
+    groups = json.loads((tmp_path / "two" / "checkpoints" / "000007" / "training_state" / "optimizer_param_groups.json").read_text())
+    assert groups[0]["lr"] == 1e-4
+    capsys.readouterr()
+    bad = [(["--steps", "6", "--decay-steps", "7", "--out", str(tmp_path / "x")], "--decay-steps 7: must be between 0 and --steps (6)"),
+           (["--steps", "6", "--decay-steps", "3", "--policy", "diffusion", "--out", str(tmp_path / "y")],
+            "--decay-steps: diffusion trains with LeRobot's own schedule")]
+    for args, message in bad:
+        assert train_main([str(dataset), *args, "--quiet"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert message in err and "\n" not in err, err
+
+
 def test_stock_lerobot_train_runs_on_the_export(dataset, tmp_path, stock_lerobot_train):
     stock_lerobot_train(REPO, dataset, tmp_path / "stock")
     shutil.rmtree(tmp_path / "stock")

@@ -132,7 +132,7 @@ class LeRobotAgent(AgentBase):
         self.policy_type = pcfg.type
         # ACT predicting afresh every tick (one action step, no temporal ensembling): its model is called
         # directly, the numbers of select_action without its two eval() calls a tick (a walk over every
-        # module: a fifth of the tick on the CPU), as a frozen TorchScript trace (``_traced_first_action``)
+        # module: a fifth of the tick on the CPU), as a frozen TorchScript trace (``traced_first_action``)
         self._act_direct = (pcfg.type == "act" and pcfg.n_action_steps == 1 and pcfg.temporal_ensemble_coeff is None
                             and not pcfg.image_features)
         self._first_action = None
@@ -199,7 +199,7 @@ class LeRobotAgent(AgentBase):
         """The policy's action for a preprocessed batch (``self.pre``), as LeRobot's ``select_action``."""
         if self._act_direct:
             if self._first_action is None:
-                self._first_action = _traced_first_action(self.policy.model, batch)
+                self._first_action = traced_first_action(self.policy.model, batch)
             return self._first_action(batch)
         return self.policy.select_action(batch)
 
@@ -212,7 +212,7 @@ class LeRobotAgent(AgentBase):
         return d
 
 
-def _traced_first_action(model, batch: dict):
+def traced_first_action(model, batch: dict):
     """``batch -> model(batch)[0][:, 0]`` (the first action of ACT's chunk) through a frozen TorchScript trace
     of the model: the same kernels on the same numbers, without the Python of every module call (1.4-1.7x
     less time a tick on one CPU thread). The trace is of the eval path, observation tensors only (no images:
