@@ -255,6 +255,16 @@ def provenance_row(episode_index: int, info: TrialInfo, n_frames: int) -> dict:
     }
 
 
+def _stats_in_feature_order(root: Path) -> None:
+    """LeRobot aggregates the stats over a set of feature names, so ``meta/stats.json`` lists them in the order
+    of the process's string hashing (another each run): written again in ``info.json``'s order of the features,
+    the same values, so that the same export gives the same bytes."""
+    from lerobot.utils.io_utils import load_json, write_json
+
+    stats, order = load_json(root / "meta" / "stats.json"), load_json(root / "meta" / "info.json")["features"]
+    write_json({k: stats[k] for k in [*order, *sorted(set(stats) - set(order))] if k in stats}, root / "meta" / "stats.json")
+
+
 def export(files: list[Path], out: Path, repo_id: str, fps: int, progress: bool = True,
            feature_config: FeatureConfig = FeatureConfig(), **filters) -> dict:
     """Write the dataset; returns a summary. Every trial is resampled before anything is written, so
@@ -303,6 +313,7 @@ def export(files: list[Path], out: Path, repo_id: str, fps: int, progress: bool 
             ds.save_episode()
             rows.append(provenance_row(ep, info, n))
         ds.finalize()
+        _stats_in_feature_order(out)
         pd.DataFrame(rows).to_parquet(out / PROVENANCE_FILE, index=False)
         write_feature_config(out, feature_config)
     except BaseException:  # no half-written dataset is left to be mistaken for a whole one

@@ -74,6 +74,21 @@ def test_export_loads_as_a_plain_lerobot_dataset(runs, dataset):
     assert set(prov.instance_split) == {"train"} and list(prov.n_frames) == expected
 
 
+def test_the_same_export_gives_the_same_bytes_whatever_the_string_hashing(runs, dataset, tmp_path):
+    """Another process (another PYTHONHASHSEED) exporting the same trials writes every file of the dataset
+    byte for byte the same: LeRobot's stats.json listed its features in the order of a set of names."""
+    again = tmp_path / "again"
+    env = {**os.environ, "PYTHONHASHSEED": "12345", "HF_HUB_OFFLINE": "1", "HF_DATASETS_OFFLINE": "1"}
+    done = subprocess.run([str(Path(sys.executable).parent / "kpam2-export"), str(runs), "--out", str(again),
+                           "--repo-id", REPO, "--fps", str(FPS), "--quiet"], env=env, capture_output=True, text=True,
+                          timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    files = sorted(p.relative_to(dataset) for p in dataset.rglob("*") if p.is_file())
+    assert files == sorted(p.relative_to(again) for p in again.rglob("*") if p.is_file())
+    for f in files:
+        assert (dataset / f).read_bytes() == (again / f).read_bytes(), f
+
+
 def test_export_state_is_what_the_agent_saw(runs, dataset):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from kpam2_data.trial_arrays import load_trial
