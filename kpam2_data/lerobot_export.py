@@ -26,7 +26,10 @@ The label is the agent's own command, or where a trial ran another agent in shad
 --shadow``, dataset aggregation) the shadow's (``/shadow/keypoint_twist``). ``--labeler NAME`` selects the
 trials NAME labelled: those it drove and succeeded in (perturbed ones included: their logged command is
 the clean one) and those it shadowed, whatever their outcome (the shadow's label of a state is good
-whether the driver went on to fail or not); incomplete and damaged files never.
+whether the driver went on to fail or not); incomplete and damaged files never. ``--shadow-horizon S`` ends
+such an episode where the driver has not followed its shadow for S seconds (``shadow_parting``): a shadow
+that follows the robot (kpam2's ``follow``) keeps its own phase, which waits on a motion the driver never
+makes, and from there on its labels stand for that phase, not for the driver's states.
 
 The episode's task text is the spec's ``instruction``. Provenance of every episode (source file,
 instance, split, seed, trial index, category, agent, perception error) is ``meta/kpam2_episodes.parquet``
@@ -181,13 +184,14 @@ def frame_phases(path: Path, topic: str, n_frames: int, fps: float) -> list[str]
 
 
 def episode_frames(path: Path, fps: float, spec: TaskSpec | None = None,
-                   config: FeatureConfig = FeatureConfig()) -> tuple[dict, TrialInfo]:
+                   config: FeatureConfig = FeatureConfig(), shadow_horizon: float = 0.0) -> tuple[dict, TrialInfo]:
     spec = spec or task_spec(LEGACY_TASK)
     # Only the topics the dataset holds, decoded in bulk (``load_vectors``).
     trial = read_trial_info(path).trial
     labels = label_topics(trial, spec)
     topics = ("/agent/state",) + labels
-    info, t, values, state_names = load_vectors(path, topics)
+    cut = shadow_horizon > 0 and bool(trial.get("shadow"))
+    info, t, values, state_names = load_vectors(path, topics + (("/action/keypoint_twist",) if cut else ()))
     if state_names != list(spec.state_names):
         raise ExportError(f"{path}: /agent/state names differ from this version's {spec.name} layout")
     if any(v is None for v in values.values()):
@@ -215,7 +219,29 @@ def episode_frames(path: Path, fps: float, spec: TaskSpec | None = None,
     if labelled is not None:
         action = np.hstack([action, phase_one_hot(config, labelled)])
     frames = {STATE_KEY: state, ENV_KEY: env, ACTION_KEY: action}
+    if cut:
+        driver = resample(t, values["/action/keypoint_twist"], fps, path)
+        n = shadow_parting(driver[:, :3], both[:, n_state:n_state + 3], fps, shadow_horizon)
+        frames = {k: v[:n] for k, v in frames.items()}
     return frames, info
+
+
+#: the driver has parted from its shadow where their linear twists are further apart than this plus
+#: ``SHADOW_RELATIVE`` times the shadow's speed (the learner's approach runs a little slower than kpam2's)
+SHADOW_APART, SHADOW_RELATIVE = 0.010, 0.5  # m/s, 1
+
+
+def shadow_parting(driver_v: np.ndarray, shadow_v: np.ndarray, fps: float, horizon: float) -> int:
+    """How many frames of a shadowed episode to keep: all of them, or those before the first stretch of at least
+    ``horizon`` seconds in which the driver's linear twist (N, 3) stayed apart from its shadow's (N, 3)."""
+    apart = np.linalg.norm(driver_v - shadow_v, axis=1) > SHADOW_APART + SHADOW_RELATIVE * np.linalg.norm(shadow_v, axis=1)
+    need = max(1, int(round(horizon * fps)))
+    run = 0
+    for k, a in enumerate(apart.tolist()):
+        run = run + 1 if a else 0
+        if run >= need:
+            return k + 1 - run
+    return len(apart)
 
 
 def phase_vocabulary(infos: list[TrialInfo]) -> tuple[str, ...]:
@@ -266,9 +292,10 @@ def _stats_in_feature_order(root: Path) -> None:
 
 
 def export(files: list[Path], out: Path, repo_id: str, fps: int, progress: bool = True,
-           feature_config: FeatureConfig = FeatureConfig(), **filters) -> dict:
+           feature_config: FeatureConfig = FeatureConfig(), shadow_horizon: float = 0.0, **filters) -> dict:
     """Write the dataset; returns a summary. Every trial is resampled before anything is written, so
-    a refusal leaves no half dataset behind."""
+    a refusal leaves no half dataset behind. ``shadow_horizon``: see ``shadow_parting``; a shadowed episode
+    cut to under a second is left out."""
     import pandas as pd
     from tqdm import tqdm
 
@@ -287,7 +314,12 @@ def export(files: list[Path], out: Path, repo_id: str, fps: int, progress: bool 
     episodes = []
     for info in tqdm(selected.infos, desc="resample", unit="trial", disable=not progress):
         try:
-            episodes.append(episode_frames(info.path, fps, spec, feature_config))
+            frames, _ = episode = episode_frames(info.path, fps, spec, feature_config, shadow_horizon)
+            if len(frames[ACTION_KEY]) < fps:
+                why = "parted from their shadow at once"
+                selected.skipped[why] = selected.skipped.get(why, 0) + 1
+                continue
+            episodes.append(episode)
         except TrialFileError as err:  # damaged in its messages (a chunk's CRC, a torn record): never exported
             selected.skipped["damaged"] = selected.skipped.get("damaged", 0) + 1
             selected.damaged.append(str(err))
@@ -363,6 +395,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--agent", help="only trials driven by this agent (e.g. kpam2)")
     p.add_argument("--labeler", help="the trials this agent labelled: its own successes and the trials it shadowed "
                                      "(kpam2-record --shadow), whatever their outcome")
+    p.add_argument("--shadow-horizon", type=float, default=0.0, metavar="S",
+                   help="end a shadowed trial's episode where the driver has not followed its shadow for S seconds "
+                        "(their linear twists more than 10 mm/s plus half the shadow's speed apart): from there the "
+                        "shadow's labels are of its own phase, not of the driver's states (default 0: keep all)")
     p.add_argument("--history", default="", metavar="S[,S...]",
                    help="add the wrench and the keypoint's displacement this many seconds back, e.g. 0.1,0.3")
     p.add_argument("--elapsed", action="store_true", help="add the time since the closed loop began")
@@ -413,6 +449,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.fps <= 0:
             raise ExportError("--fps must be positive")
+        if not (args.shadow_horizon >= 0 and np.isfinite(args.shadow_horizon)):
+            raise ExportError("--shadow-horizon must be a number of seconds, 0 or more")
         if out.exists():
             raise ExportError(f"{out} already exists: choose a new --out (LeRobot never writes into an existing dataset)")
         feature_config = parse_features(args.history, args.elapsed, args.phases, args.features_like, args.contacts,
@@ -420,7 +458,7 @@ def main(argv: list[str] | None = None) -> int:
         files = trial_files(args.runs)
         summary = export(files, out, args.repo_id, args.fps, progress=not args.quiet, feature_config=feature_config,
                          task=args.task, category=args.category, agent=args.agent, split=args.split,
-                         labeler=args.labeler)
+                         labeler=args.labeler, shadow_horizon=args.shadow_horizon)
     except ExportError as err:
         print(f"kpam2-export: error: {err}", file=sys.stderr)
         return EXIT_USAGE

@@ -21,7 +21,7 @@ import pytest
 
 from kpam2_data.imitation_features import read_feature_config
 from kpam2_data.lerobot_env import offline_quiet_lerobot
-from kpam2_data.lerobot_export import main as export_main, read_provenance
+from kpam2_data.lerobot_export import main as export_main, read_provenance, resample, shadow_parting
 from kpam2_data.state import KEYPOINT_NAMES, observation_from_state
 from kpam2_data.trial_arrays import load_vectors
 from recorders.cli import main as record_main
@@ -138,6 +138,39 @@ def test_shadow_expert_labels_a_learned_trial_and_the_runtime_observation_is_the
     assert names[:6] == [f"twist.{a}" for a in ("vx", "vy", "vz", "wx", "wy", "wz")] and names[6].startswith("phase.")
 
     stock_lerobot_train("local/agg", root, tmp_path / "stock")  # the aggregated dataset trains with stock LeRobot
+
+    # --shadow-horizon: the shadowed episode ends where the learner stopped following its shadow (this briefly
+    # trained learner never follows kpam2's approach: parted at once, not exported), the rest as before
+    _, t, v, _ = load_vectors(learned, ("/action/keypoint_twist", "/shadow/keypoint_twist"))
+    both = resample(t, np.hstack([v["/action/keypoint_twist"], v["/shadow/keypoint_twist"]]), FPS, learned)
+    assert shadow_parting(both[:, :3], both[:, 6:9], FPS, 0.04) < FPS
+    horizon = ["--labeler", "kpam2", "--quiet", "--shadow-horizon", "0.04", *FEATURES]
+    assert export_main([str(expert), str(learned.parent), "--out", str(tmp_path / "cut0"), "--repo-id", "local/cut0",
+                        "--fps", str(FPS), *horizon]) == 0
+    assert list(read_provenance(tmp_path / "cut0").labels_from) == ["driver"]
+    import kpam2_data.lerobot_export as export_module
+
+    monkeypatch.setattr(export_module, "shadow_parting", lambda *a: 60)  # parted at frame 60: its first 60 frames
+    assert export_main([str(expert), str(learned.parent), "--out", str(tmp_path / "cut"), "--repo-id", "local/cut",
+                        "--fps", str(FPS), *horizon]) == 0
+    prov_cut = read_provenance(tmp_path / "cut")
+    shadowed = prov_cut.labels_from == "shadow"
+    assert int(prov_cut.n_frames[shadowed].iloc[0]) == 60
+    rows_cut = LeRobotDataset("local/cut", root=tmp_path / "cut").hf_dataset.with_format("numpy")
+    sel = np.asarray(rows_cut["episode_index"]) == int(prov_cut.index[shadowed][0])
+    for key in ("observation.state", "action"):
+        assert np.array_equal(np.asarray(rows_cut[key])[sel], np.asarray(table[key])[rows][:60]), key
+
+
+def test_a_shadowed_episode_ends_where_the_driver_has_not_followed_its_shadow_for_the_horizon():
+    fps, lift = 50, np.array([0.0, 0.0, 0.047])
+    shadow = np.tile([0.0, 0.0, -0.003], (100, 1))
+    driver = shadow + 0.004  # a few mm/s off: following
+    shadow[30:] = lift  # the shadow lifts from frame 30, the driver stays pressed on the surface
+    assert shadow_parting(driver, shadow, fps, 1.0) == 30
+    assert shadow_parting(driver[:70], shadow[:70], fps, 1.0) == 70  # parted for under a second: all kept
+    approach = np.tile([-0.041, -0.041, -0.015], (100, 1))  # kpam2's approach, the learner 25% slower: following
+    assert shadow_parting(0.75 * approach, approach, fps, 0.1) == 100
 
 
 def test_mixed_rollouts_execute_the_learner_in_some_holds_and_log_the_experts_label(policy, tmp_path, capsys):
@@ -309,6 +342,9 @@ def test_bad_export_features_are_one_line(expert, tmp_path, capsys):
                         str(expert)]) == 2
     err = capsys.readouterr().err.strip()
     assert "not a LeRobot dataset" in err and "\n" not in err and not (tmp_path / "d").exists()
+    assert export_main([str(expert), "--out", str(tmp_path / "d"), "--repo-id", "local/d", "--shadow-horizon", "-1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--shadow-horizon must be a number of seconds" in err and "\n" not in err and not (tmp_path / "d").exists()
 
 
 def test_force_target_actions_are_the_experts_twist_through_the_law_the_learned_agent_runs(expert, tmp_path):
