@@ -291,6 +291,30 @@ def _stats_in_feature_order(root: Path) -> None:
     write_json({k: stats[k] for k in [*order, *sorted(set(stats) - set(order))] if k in stats}, root / "meta" / "stats.json")
 
 
+def _resampled(selected: Selected, fps: int, spec: TaskSpec, feature_config: FeatureConfig, shadow_horizon: float,
+               progress: bool) -> list[tuple[dict, TrialInfo]]:
+    """Every selected trial's frames (``episode_frames``); the damaged, those with gaps and shadowed ones cut
+    to under a second are counted in ``selected.skipped`` instead."""
+    from tqdm import tqdm
+
+    episodes = []
+    for info in tqdm(selected.infos, desc="resample", unit="trial", disable=not progress):
+        try:
+            frames, _ = episode = episode_frames(info.path, fps, spec, feature_config, shadow_horizon)
+            if len(frames[ACTION_KEY]) < fps:
+                why = "parted from their shadow at once"
+                selected.skipped[why] = selected.skipped.get(why, 0) + 1
+                continue
+            episodes.append(episode)
+        except TrialFileError as err:  # damaged in its messages (a chunk's CRC, a torn record): never exported
+            selected.skipped["damaged"] = selected.skipped.get("damaged", 0) + 1
+            selected.damaged.append(str(err))
+        except GapError as err:  # an imported log with a dropout: its frames would be guesses
+            selected.skipped["with gaps"] = selected.skipped.get("with gaps", 0) + 1
+            selected.damaged.append(str(err))
+    return episodes
+
+
 def export(files: list[Path], out: Path, repo_id: str, fps: int, progress: bool = True,
            feature_config: FeatureConfig = FeatureConfig(), shadow_horizon: float = 0.0, **filters) -> dict:
     """Write the dataset; returns a summary. Every trial is resampled before anything is written, so
@@ -311,21 +335,7 @@ def export(files: list[Path], out: Path, repo_id: str, fps: int, progress: bool 
     spec = dataset_task(selected, filters.get("task"))
     if feature_config.phases == ("*",):  # --phases: the vocabulary of the selected trials
         feature_config = replace(feature_config, phases=phase_vocabulary(selected.infos))
-    episodes = []
-    for info in tqdm(selected.infos, desc="resample", unit="trial", disable=not progress):
-        try:
-            frames, _ = episode = episode_frames(info.path, fps, spec, feature_config, shadow_horizon)
-            if len(frames[ACTION_KEY]) < fps:
-                why = "parted from their shadow at once"
-                selected.skipped[why] = selected.skipped.get(why, 0) + 1
-                continue
-            episodes.append(episode)
-        except TrialFileError as err:  # damaged in its messages (a chunk's CRC, a torn record): never exported
-            selected.skipped["damaged"] = selected.skipped.get("damaged", 0) + 1
-            selected.damaged.append(str(err))
-        except GapError as err:  # an imported log with a dropout: its frames would be guesses
-            selected.skipped["with gaps"] = selected.skipped.get("with gaps", 0) + 1
-            selected.damaged.append(str(err))
+    episodes = _resampled(selected, fps, spec, feature_config, shadow_horizon, progress)
     if not episodes:
         raise ExportError(f"no undamaged successful trial to export ({len(selected.damaged)} damaged or with gaps)")
 

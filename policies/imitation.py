@@ -221,6 +221,21 @@ def _policy_parts(pcfg, meta, stats: dict, device: str, resume: Resume | None):
                                               preprocessor_overrides={"device_processor": {"device": device}}))
 
 
+def _run_policy_config(dataset_dir: Path, policy_type: str, device: str, options: dict | None, features: dict,
+                       resume: Resume | None):
+    """A new run's policy config, or the resumed run's (the dataset must have the features it was trained on)."""
+    if resume is None:
+        return policy_config(policy_type, device, options or {})
+    from lerobot.configs.policies import PreTrainedConfig
+
+    if features != resume.features:
+        raise TrainError(f"{dataset_dir}: not the features the resumed run was trained on")
+    with _reading(resume):
+        pcfg = PreTrainedConfig.from_pretrained(resume.checkpoint / "pretrained_model")
+    pcfg.device = device
+    return pcfg
+
+
 def _train_config(dataset_dir: Path, pcfg, out: Path, seed: int, steps: int, batch_size: int, save_every: int):
     from lerobot.configs.default import DatasetConfig
     from lerobot.configs.train import TrainPipelineConfig
@@ -244,7 +259,6 @@ def train(dataset_dir: Path, policy_type: str, steps: int, out: Path, batch_size
     checkpoint's ``pretrained_model`` folder."""
     offline_quiet_lerobot()
     import torch
-    from lerobot.configs.policies import PreTrainedConfig
     from lerobot.common.train_utils import load_training_state
     from lerobot.optim.factory import make_optimizer_and_scheduler
 
@@ -254,14 +268,7 @@ def train(dataset_dir: Path, policy_type: str, steps: int, out: Path, batch_size
     torch.manual_seed(seed)
     meta, columns, episode_index = load_columns(dataset_dir, f"local/{dataset_dir.name}")
     features = {k: meta.features[k]["names"] for k in columns}
-    if resume is None:
-        pcfg = policy_config(policy_type, device, options or {})
-    else:
-        if features != resume.features:
-            raise TrainError(f"{dataset_dir}: not the features the resumed run was trained on")
-        with _reading(resume):
-            pcfg = PreTrainedConfig.from_pretrained(resume.checkpoint / "pretrained_model")
-        pcfg.device = device
+    pcfg = _run_policy_config(dataset_dir, policy_type, device, options, features, resume)
     cfg = _train_config(dataset_dir, pcfg, out, seed, steps, batch_size, save_every)
     if decay_steps and cfg.scheduler is not None:
         raise TrainError(f"--decay-steps: {pcfg.type} trains with LeRobot's own schedule ({cfg.scheduler.type})")
@@ -288,11 +295,9 @@ def train(dataset_dir: Path, policy_type: str, steps: int, out: Path, batch_size
         scheduler = accelerator.prepare(scheduler)
     note = {"fps": meta.fps, "dataset": str(dataset_dir.resolve()), "policy": pcfg.type, "steps": steps,
             "features": features, "feature_config": read_feature_config(dataset_dir).as_dict(),
-            "transition_weight": transition_weight, "keyframe_weight": keyframe_weight}
-    if resume is not None:
-        note["resumed_at"] = [*resume.resumed_at, start]
-    if decay_steps:
-        note["decay_steps"] = decay_steps
+            "transition_weight": transition_weight, "keyframe_weight": keyframe_weight,
+            **({"resumed_at": [*resume.resumed_at, start]} if resume is not None else {}),
+            **({"decay_steps": decay_steps} if decay_steps else {})}
     run = _Run(cfg, accelerator, policy, optimizer, scheduler, preprocessor, postprocessor, note, base_lrs)
     last_dir = run.loop(loader, start, save_every, progress and accelerator.is_main_process)
     accelerator.wait_for_everyone()
