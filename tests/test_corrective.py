@@ -250,23 +250,35 @@ def test_with_expert_mode_the_learned_modes_memory_is_the_experts_phase(policy, 
     assert agent.learning and differs > 0
 
 
+def _preprocessed_batches(agent, trial: Path, n: int) -> list[dict]:
+    """The learned agent's preprocessed batches of the first ``n`` ticks of a recorded trial, as it builds them
+    (reset at the first tick; its feature history carried from tick to tick)."""
+    import torch
+    from lerobot.policies.utils import prepare_observation_for_inference
+
+    _, t, v, _ = load_vectors(trial, ("/agent/state",))
+    batches = []
+    with torch.inference_mode():
+        for k, (tk, row) in enumerate(zip(t[:n], v["/agent/state"][:n])):
+            obs = observation_from_state(tk, KEYPOINT_NAMES, row)
+            if k == 0:
+                agent.reset(obs)
+            frame = prepare_observation_for_inference(dict(agent.observation_frame(obs)), torch.device("cpu"))
+            batches.append(agent.pre(frame))
+    return batches
+
+
 def test_the_act_model_called_directly_gives_lerobots_select_action_bit_for_bit(policy, expert):
     """The learned agent calls a frozen trace of an ACT model that predicts every tick (no per-call eval(), no
     Python per module call): the numbers of LeRobot's select_action."""
     import torch
-    from lerobot.policies.utils import prepare_observation_for_inference
     from policies.agents import make_agent
 
-    _, t, v, _ = load_vectors(next(expert.glob("*.mcap")), ("/agent/state",))
     agent = make_agent(f"lerobot:{policy}")
     assert agent._act_direct
     ours, stock = [], []
-    for k, (tk, row) in enumerate(zip(t[:80], v["/agent/state"][:80])):
-        obs = observation_from_state(tk, KEYPOINT_NAMES, row)
-        if k == 0:
-            agent.reset(obs)
-        with torch.inference_mode():
-            batch = agent.pre(prepare_observation_for_inference(dict(agent.observation_frame(obs)), torch.device("cpu")))
+    with torch.inference_mode():
+        for batch in _preprocessed_batches(agent, next(expert.glob("*.mcap")), 80):
             ours.append(agent.select_action(batch).numpy().copy())
             stock.append(agent.policy.select_action(batch).numpy().copy())
     assert np.array_equal(ours, stock) and np.ptp(np.array(ours)[:, 0, 0]) > 0
@@ -277,19 +289,13 @@ def test_temporal_ensembling_averages_what_every_overlapping_chunk_predicted_for
     """``--agent-option temporal_ensemble=K``: each tick's action is the mean of the chunks still overlapping
     it, weighted exp(-K i) with i = 0 the oldest (recomputed here from the model's chunks)."""
     import torch
-    from lerobot.policies.utils import prepare_observation_for_inference
     from policies.agents import make_agent
 
-    _, t, v, _ = load_vectors(next(expert.glob("*.mcap")), ("/agent/state",))
     agent = make_agent(f"lerobot:{policy}", {"temporal_ensemble": k})
     assert not agent._act_direct
     chunks, ours = [], []
-    for j, (tj, row) in enumerate(zip(t[:30], v["/agent/state"][:30])):
-        obs = observation_from_state(tj, KEYPOINT_NAMES, row)
-        if j == 0:
-            agent.reset(obs)
-        with torch.inference_mode():
-            batch = agent.pre(prepare_observation_for_inference(dict(agent.observation_frame(obs)), torch.device("cpu")))
+    with torch.inference_mode():
+        for batch in _preprocessed_batches(agent, next(expert.glob("*.mcap")), 30):
             chunks.append(agent.policy.model(batch)[0][0].numpy().copy())
             ours.append(agent.select_action(batch)[0].numpy().copy())
     size = len(chunks[0])
