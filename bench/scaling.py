@@ -46,13 +46,34 @@ def _cpu_s() -> float:
     return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
-def timed_batch(batch: list[str], out: Path, *extra: str) -> tuple[float, float, dict[str, bytes]]:
-    """Wall and CPU seconds of one ``kpam2-record`` run, and the files it wrote."""
-    from recorders.cli import main as record_main
+def timed_batch(batch: list[str], out: Path, *extra: str) -> tuple[float, float, dict[str, bytes], dict]:
+    """Wall and CPU seconds of one ``kpam2-record`` run, the files it wrote, and where its wall time went
+    (``time_shares``)."""
+    from recorders.cli import main as record_main, read_batch_log
 
-    start, cpu = time.perf_counter(), _cpu_s()
+    start, cpu, began = time.perf_counter(), _cpu_s(), time.time()
     assert record_main([*batch, "--out", str(out), *extra]) == 0
-    return time.perf_counter() - start, _cpu_s() - cpu, _files(out)
+    wall = time.perf_counter() - start
+    return wall, _cpu_s() - cpu, _files(out), time_shares(read_batch_log(out), began, began + wall)
+
+
+def time_shares(log: list[dict], began: float, ended: float) -> dict:
+    """Where a run's workers' time went, from its batch log (each trial's worker, start and wall time): the
+    share of workers x run time spent in trials (``trials``), before a worker's first trial (``start``: its
+    process start, imports), after its last (``tail``: waiting for the others' last trials, the imbalance of a
+    small batch), and between its trials; ``trial_cpu_s``, the CPU seconds of all trials. A worker that ran
+    nothing counts as idle from start to end."""
+    by_worker: dict = {}
+    for line in log:
+        by_worker.setdefault((line["host"], line["pid"]), []).append((line["started"], line["wall_s"]))
+    span = max(ended - began, 1e-9) * max(len(by_worker), 1)
+    runs = [sorted(v) for v in by_worker.values()]
+    busy = sum(w for v in runs for _, w in v)
+    start = sum(max(v[0][0] - began, 0.0) for v in runs)
+    tail = sum(max(ended - (v[-1][0] + v[-1][1]), 0.0) for v in runs)
+    return {"trials": busy / span, "start": start / span, "tail": tail / span,
+            "between": max(1.0 - (busy + start + tail) / span, 0.0), "workers": len(runs),
+            "trial_cpu_s": sum(line["cpu_s"] for line in log)}
 
 
 def _spin(go, n: int) -> None:
@@ -103,8 +124,8 @@ def one_round(batch: list[str], tmp: Path, cpus: int, spin_steps: int = SPIN_STE
     import ray
 
     ceiling = machine_ceiling(cpus, spin_steps)
-    one, cpu_one, files_one = timed_batch(batch, tmp / "w1", "--workers", "1")
-    many, cpu_many, files_many = timed_batch(batch, tmp / "w2", "--workers", str(cpus))
+    one, cpu_one, files_one, shares_one = timed_batch(batch, tmp / "w1", "--workers", "1")
+    many, cpu_many, files_many, shares_many = timed_batch(batch, tmp / "w2", "--workers", str(cpus))
     start = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FutureWarning)
@@ -112,15 +133,30 @@ def one_round(batch: list[str], tmp: Path, cpus: int, spin_steps: int = SPIN_STE
                  logging_level=logging.ERROR)
     ray_start = time.perf_counter() - start
     try:
-        on_ray, _, files_ray = timed_batch(batch, tmp / "ray", "--backend", "ray")
+        on_ray, _, files_ray, shares_ray = timed_batch(batch, tmp / "ray", "--backend", "ray")
     finally:
         ray.shutdown()
         time.sleep(3.0)  # Ray's processes take a moment to exit: not beside the next round's ceiling
     differ = {run: [name for name in files_one if files.get(name) != files_one[name]]
               for run, files in (("2 workers", files_many), ("ray", files_ray))}
     return {"ceiling": ceiling, "one": one, "cpu_one": cpu_one, "many": many, "cpu_many": cpu_many, "ray": on_ray,
-            "ray_start": ray_start, "complete": len(files_one) == int(batch[batch.index("--trials") + 1]),
+            "ray_start": ray_start, "shares": {"one": shares_one, "many": shares_many, "ray": shares_ray},
+            "complete": len(files_one) == int(batch[batch.index("--trials") + 1]),
             "differ": {k: v for k, v in differ.items() if v}}
+
+
+def print_shares(rounds: list[dict], cpus: int) -> None:
+    """Where each run's workers x wall time went (``time_shares``): what a parallel run loses against the
+    machine's ceiling is its workers' start-up, the tail of a small batch, and trials run slower side by side
+    (their CPU seconds against the 1-worker run's)."""
+    print(f"| round | run | workers | in trials | start-up | tail | between trials | trials' CPU (s) | / 1 worker's |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for k, r in enumerate(rounds, 1):
+        base = r["shares"]["one"]["trial_cpu_s"]
+        for key, what in (("one", "1 worker"), ("many", f"{cpus} workers"), ("ray", f"ray, {cpus} CPUs")):
+            t = r["shares"][key]
+            print(f"| {k} | {what} | {t['workers']} | {t['trials']:.0%} | {t['start']:.0%} | {t['tail']:.0%} "
+                  f"| {t['between']:.0%} | {t['trial_cpu_s']:.1f} | {t['trial_cpu_s'] / max(base, 1e-9):.2f} |")
 
 
 def main() -> None:
@@ -162,6 +198,7 @@ def main() -> None:
               f"over the machine's ceiling of its round: {statistics.median(efficiency(r, key) for r in rounds):.2f}")
     print(f"median machine ceiling ({args.cpus} processes of a pure-Python loop / 1): "
           f"{statistics.median(r['ceiling'] for r in rounds):.2f}")
+    print_shares(rounds, args.cpus)
     same = all(r["complete"] and not r["differ"] for r in rounds)
     print(f"same files from every run: {same}" + ("" if same else f" ({[r['differ'] for r in rounds]})"))
 

@@ -379,9 +379,10 @@ BATCH_LOG = "kpam2-record.jsonl"
 
 
 class BatchLog:
-    """``<out>/kpam2-record.jsonl``: for every trial file a batch finishes, one line saying where it
-    ran: ``{"file", "index", "backend": "local"|"ray", "host", "node_id" (Ray's node, else null),
-    "pid"}``, appended as the file lands. The trial files themselves never name a machine (the same
+    """``<out>/kpam2-record.jsonl``: for every trial file a batch finishes, one line saying where and
+    when it ran: ``{"file", "index", "backend": "local"|"ray", "host", "node_id" (Ray's node, else null),
+    "pid", "started" (Unix time, s), "wall_s", "cpu_s" (the worker's CPU seconds in the trial)}``, appended
+    as the file lands. The trial files themselves never name a machine (the same
     config and seed give the same bytes wherever they run), so this is their run provenance. A resumed
     batch appends the trials it ran; a trial Ray reran after losing a node has one line, its final run's."""
 

@@ -6,13 +6,24 @@ from __future__ import annotations
 
 import os
 import socket
+import time
 from pathlib import Path
 
 
 def run_one(config, instances, seed: int, index: int, path: str) -> dict:
     """One trial into one file. Never raises: a broken trial is reported and its file marked. The result
-    says where it ran (``ran_on``: host, pid; node_id for the Ray backend to fill), for the batch log."""
-    ran_on = {"host": socket.gethostname(), "node_id": None, "pid": os.getpid()}
+    says where and when it ran (``ran_on``: host, pid, node_id for the Ray backend to fill; ``started``, the
+    Unix time the trial began, and its ``wall_s`` and ``cpu_s``, the worker's CPU seconds in it), for the batch
+    log; none of it goes into the file, whose bytes depend on the config and seed only."""
+    ran_on = {"host": socket.gethostname(), "node_id": None, "pid": os.getpid(), "started": time.time()}
+    wall, cpu = time.perf_counter(), time.process_time()
+    try:
+        return _run_one(config, instances, seed, index, path, ran_on)
+    finally:
+        ran_on.update(wall_s=time.perf_counter() - wall, cpu_s=time.process_time() - cpu)
+
+
+def _run_one(config, instances, seed: int, index: int, path: str, ran_on: dict) -> dict:
     from kpam2_data import __version__
     from kpam2_data.tasks import task_spec
     from recorders.mcap_recorder import McapRecorder

@@ -43,7 +43,24 @@ def test_scaling_bench():
     out = run_bench("scaling.py", "--trials", "2", "--seconds", "1", "--rounds", "1", "--spin-steps", "300000")
     figures(out, rf"\| 1 \| {NUMBER} \|", rf"median speedup 2 workers / 1 worker: {NUMBER}; "
             rf"over the machine's ceiling of its round: {NUMBER}", rf"median speedup ray on 2 CPUs / 1 worker: {NUMBER}",
-            "same files from every run: True")
+            "same files from every run: True", rf"\| 1 \| 2 workers \| [12] \| \d+% \| \d+% \| \d+% \| \d+% \| {NUMBER} \|")
+
+
+def test_scaling_time_shares():
+    """The split of a run's workers x wall time, on a batch log written by hand: two workers over 10 s,
+    one running trials at 1-4 s and 4-9 s, the other at 2-8 s."""
+    sys.path.insert(0, str(BENCH))
+    try:
+        from scaling import time_shares
+    finally:
+        sys.path.remove(str(BENCH))
+    log = [{"host": "a", "pid": 1, "started": 101.0, "wall_s": 3.0, "cpu_s": 2.0},
+           {"host": "a", "pid": 1, "started": 104.0, "wall_s": 5.0, "cpu_s": 4.0},
+           {"host": "a", "pid": 2, "started": 102.0, "wall_s": 6.0, "cpu_s": 5.0}]
+    t = time_shares(log, 100.0, 110.0)
+    assert t["workers"] == 2 and t["trial_cpu_s"] == 11.0
+    assert t["trials"] == pytest.approx(14 / 20) and t["start"] == pytest.approx(3 / 20)
+    assert t["tail"] == pytest.approx(3 / 20) and t["between"] == pytest.approx(0.0, abs=1e-12)
 
 
 def test_report_1000_bench(tmp_path):
