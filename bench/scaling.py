@@ -61,8 +61,8 @@ def time_shares(log: list[dict], began: float, ended: float) -> dict:
     """Where a run's workers' time went, from its batch log (each trial's worker, start and wall time): the
     share of workers x run time spent in trials (``trials``), before a worker's first trial (``start``: its
     process start, imports), after its last (``tail``: waiting for the others' last trials, the imbalance of a
-    small batch), and between its trials; ``trial_cpu_s``, the CPU seconds of all trials. A worker that ran
-    nothing counts as idle from start to end."""
+    small batch), and between its trials; ``trial_cpu_s``, the CPU seconds of all trials. Only the workers that
+    ran a trial are in the log, so only they are counted (``workers``)."""
     by_worker: dict = {}
     for line in log:
         by_worker.setdefault((line["host"], line["pid"]), []).append((line["started"], line["wall_s"]))
