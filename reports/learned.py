@@ -73,3 +73,39 @@ def learned_vs_expert(df: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame] | N
                                                   columns="agent", values="#failure/#trial", aggfunc="first")
     inst = inst.reset_index()[["task", "category", "instance", "learned agent", "learned", EXPERT]]
     return pd.DataFrame(rows), inst.rename(columns={"learned": "learned: #failure/#trial", EXPERT: f"{EXPERT}: #failure/#trial"})
+
+
+def _outcome(trial: pd.Series) -> str:
+    return f"success, {trial['duration_s']:.1f} s" if trial["success"] == True else str(trial["reason"])  # noqa: E712
+
+
+def shared_failures(df: pd.DataFrame) -> tuple[pd.DataFrame, str] | None:
+    """The draws that at least half (and at least two) of the learned agents that ran them failed, with what the
+    expert did on each, and a line saying how much of the learned failures they hold; None with fewer than two
+    learned agents on a common draw. Checkpoints of one recipe that fail the same draws fail on what the data
+    does not teach (a rare recovery the expert needed there), not on the luck of a seed."""
+    done = finished(df)
+    if "agent_spec" not in done or not all(c in done for c in DRAW):
+        return None
+    learned = done[done["agent_spec"].astype(str).map(checkpoint_spec).notna()]
+    key = ["task", "category", *DRAW]
+    expert = done[done["agent"] == EXPERT].drop_duplicates(key).set_index(key)
+    rows = []
+    for draw, group in learned.groupby(key, sort=True):
+        group = group.drop_duplicates("agent")  # an agent's second copy of a draw is the same trial
+        if len(group) < 2:
+            continue
+        failed = group[group["success"] != True]  # noqa: E712 - True/False objects
+        rows.append({**dict(zip(key, draw)), "instance": group["instance.instance_id"].iloc[0],
+                     "failed": len(failed), "ran": len(group),
+                     "their reasons": ", ".join(sorted(set(failed["reason"].dropna().astype(str)))) or "-",
+                     EXPERT: _outcome(expert.loc[draw]) if draw in expert.index else "-"})
+    if not rows:
+        return None
+    table = pd.DataFrame(rows)
+    shared = table[(2 * table["failed"] >= table["ran"]) & (table["failed"] >= 2)]
+    line = (f"{len(shared)} of {len(table)} draws that two or more learned agents ran were failed by at least half "
+            f"of them; they hold {shared['failed'].sum()} of the {table['failed'].sum()} learned failures")
+    shared = shared.sort_values(["failed", "task", "category", "seed", "index"], ascending=[False, True, True, True, True])
+    shared = shared.assign(**{"learned agents failed": [f"{f}/{n}" for f, n in zip(shared["failed"], shared["ran"])]})
+    return shared[["task", "category", "seed", "index", "instance", "learned agents failed", "their reasons", EXPERT]], line

@@ -17,7 +17,7 @@ from kpam2_data.mcap_format import TrialInfo
 from kpam2_data.tasks import LEGACY_TASK
 from reports import plots, summary
 from reports.collect import Unreadable, find_trial_files, read_infos
-from reports.learned import learned_vs_expert
+from reports.learned import learned_vs_expert, shared_failures
 from reports.pose_baseline import template_vs_others
 from reports.sensing import wrench_frames, wrist_vs_joint_torque
 from reports.metrics import metrics_for
@@ -135,6 +135,13 @@ def comparison_sections(df: pd.DataFrame) -> list[Section]:
             "teacher-forced on held-out expert episodes (kpam2-train --eval): small there and large failures "
             "here means a policy that fits and drifts.",
             tables=[("", learned[0]), ("Per instance", learned[1])]))
+    shared = shared_failures(df)
+    if shared is not None:
+        sections.append(Section(
+            "Draws the learned agents fail together",
+            f"Every draw (seed, index, split) that at least half of the learned agents that ran it failed, and what "
+            f"kpam2 did on it: {shared[1]}. Failures that several checkpoints share are what their data does not "
+            f"teach, not a seed's luck.", tables=[("", shared[0])]))
     sensing = wrist_vs_joint_torque(df)
     if sensing is not None:
         sections.append(Section("Wrist F/T vs joint-torque sensing", "The same agent on the virtual sensor from eq. (1) "

@@ -522,3 +522,48 @@ def test_the_report_sets_a_learned_agent_beside_kpam2_on_the_same_draws(policy, 
     assert len(rows) == 2 and any("| kpam2 |" in r for r in rows)  # both on the 2 common draws, not kpam2's third
     offline = json.loads((policy / "kpam2_agent.json").read_text())["offline_eval"]["linear_error_mm_s_median"]
     assert f"{offline:.1f}" in rows[0] + rows[1]
+
+
+def test_the_report_lists_the_draws_learned_agents_fail_together(policy, tmp_path):
+    from reports.cli import main as report_main
+
+    runs = tmp_path / "runs"
+    common = ["--category", "printed", "--split", "heldout", "--seed", "23", "--time-limit", "1", "--quiet",
+              "--no-table", "--out", str(runs)]
+    assert record_main(["--agent", f"lerobot:{policy}", "--trials", "2", *common]) == 0
+    assert record_main(["--agent", f"ensemble:{policy},{policy}", "--trials", "2", *common]) == 0
+    assert record_main(["--agent", "kpam2", "--trials", "1", *common]) == 0  # kpam2 on draw 0 only
+    assert report_main([str(runs), "--out", str(tmp_path / "report"), "--quiet"]) == 0
+    md = (tmp_path / "report" / "report.md").read_text()
+    section = md[md.index("## Draws the learned agents fail together"):]
+    section = section[:section.index("\n## ", 1)]
+    # 1 s is too short for anyone: both learned agents fail both draws, kpam2 times out on its one
+    assert "2 of 2 draws that two or more learned agents ran were failed by at least half of them; they hold 4 of the 4" in section
+    rows = [line for line in section.splitlines() if line.startswith("| peg_hole")]
+    assert len(rows) == 2 and all("| 2/2 |" in r for r in rows)
+    assert rows[0].startswith("| peg_hole | printed | 23 | 0 |") and rows[0].endswith("| timeout |")
+    assert rows[1].startswith("| peg_hole | printed | 23 | 1 |") and rows[1].endswith("| - |")
+
+
+def test_shared_failures_counts_each_draw_over_the_learned_agents_that_ran_it():
+    import pandas as pd
+
+    from reports.learned import shared_failures
+
+    def trial(agent, index, success, reason="success", duration=30.0):
+        return {"status": "ok", "agent": agent, "agent_spec": agent if agent != "kpam2" else "kpam2", "task": "peg_hole",
+                "category": "lego", "seed": 5, "index": index, "instance.split": "heldout", "instance.instance_id": "b",
+                "success": success, "reason": reason, "duration_s": duration}
+    a, b, c = "lerobot:m/1", "lerobot:m/2", "ensemble:m/1,m/2"
+    df = pd.DataFrame([trial(a, 0, False, "timeout"), trial(b, 0, False, "jammed"), trial(c, 0, False, "timeout"),
+                       trial(a, 1, False, "timeout"), trial(b, 1, True), trial(c, 1, True),  # 1 of 3: not shared
+                       trial(a, 2, False, "timeout"), trial(b, 2, False, "timeout"),  # 2 of the 2 that ran it
+                       trial(a, 3, False, "timeout"),  # one learned agent only: not counted
+                       trial("kpam2", 0, True, duration=21.25), trial("kpam2", 1, False, "timeout")])
+    table, line = shared_failures(df)
+    assert line == ("2 of 3 draws that two or more learned agents ran were failed by at least half of them; "
+                    "they hold 5 of the 6 learned failures")
+    assert table["index"].tolist() == [0, 2] and table["learned agents failed"].tolist() == ["3/3", "2/2"]
+    assert table["their reasons"].tolist() == ["jammed, timeout", "timeout"]
+    assert table["kpam2"].tolist() == ["success, 21.2 s", "-"]
+    assert shared_failures(df[df["agent"].isin([a, "kpam2"])]) is None  # one learned agent: nothing to share
