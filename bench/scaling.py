@@ -18,7 +18,10 @@ Each round first measures the machine's own ceiling: the same pure-Python loop i
 once. On this 2-vCPU KVM guest it gave 1.05-1.89x minutes apart: when the host is busy, two processes
 do not get two cores' worth, whatever the batch does. So each round's speedups are also printed divided
 by that round's ceiling (``/ machine``): the share of what the host allowed then that the batch got; the
-target is at least 0.95.
+target is at least 0.95. The ceiling is taken before the batch and the host moves in between (one round read
+1.11 of it), so each run's time is also split from its batch log (``time_shares``); the share of the workers'
+time spent in trials is the batch's own efficiency: a 6-trial batch on 2 workers loses 9-14% to its tail (one
+worker waiting for the other's last trial), a 16-trial one 2-3%.
 """
 
 from __future__ import annotations
@@ -199,6 +202,9 @@ def main() -> None:
     print(f"median machine ceiling ({args.cpus} processes of a pure-Python loop / 1): "
           f"{statistics.median(r['ceiling'] for r in rounds):.2f}")
     print_shares(rounds, args.cpus)
+    for key, what in (("many", f"{args.cpus} workers"), ("ray", f"ray on {args.cpus} CPUs")):
+        print(f"median share of {what}' time in trials: {statistics.median(r['shares'][key]['trials'] for r in rounds):.2f} "
+              f"(the batch's own efficiency, from its log: what start-up and the tail cost, whatever the ceiling read)")
     same = all(r["complete"] and not r["differ"] for r in rounds)
     print(f"same files from every run: {same}" + ("" if same else f" ({[r['differ'] for r in rounds]})"))
 

@@ -43,7 +43,8 @@ def test_scaling_bench():
     out = run_bench("scaling.py", "--trials", "2", "--seconds", "1", "--rounds", "1", "--spin-steps", "300000")
     figures(out, rf"\| 1 \| {NUMBER} \|", rf"median speedup 2 workers / 1 worker: {NUMBER}; "
             rf"over the machine's ceiling of its round: {NUMBER}", rf"median speedup ray on 2 CPUs / 1 worker: {NUMBER}",
-            "same files from every run: True", rf"\| 1 \| 2 workers \| [12] \| \d+% \| \d+% \| \d+% \| \d+% \| {NUMBER} \|")
+            "same files from every run: True", rf"median share of 2 workers' time in trials: {NUMBER}",
+            rf"median share of ray on 2 CPUs' time in trials: {NUMBER}", rf"\| 1 \| 2 workers \| [12] \| \d+% \| \d+% \| \d+% \| \d+% \| {NUMBER} \|")
 
 
 def test_scaling_time_shares():
