@@ -103,22 +103,23 @@ class Selected:
     skipped: dict[str, int]  # why a file was not taken -> count
     damaged: list[str] = field(default_factory=list)  # "path: reason" of each unreadable or damaged file
 
+    def skip(self, why: str, damage: str | None = None) -> None:
+        """Count one file not taken, and say what was wrong with it if it is damaged."""
+        self.skipped[why] = self.skipped.get(why, 0) + 1
+        if damage is not None:
+            self.damaged.append(damage)
+
 
 def select_trials(files: list[Path], task=None, category=None, agent=None, split=None, labeler=None) -> Selected:
     """The trials that pass the filters, from metadata only: successful ones, and with ``labeler`` also the
     finished trials that agent shadowed."""
-    infos, skipped = [], {}
-
-    def skip(why):
-        skipped[why] = skipped.get(why, 0) + 1
-
-    damaged = []
+    selected = Selected([], {})
+    skip = selected.skip
     for f in files:
         try:
             info = read_trial_info(f)
         except TrialFileError as err:
-            skip("unreadable")
-            damaged.append(str(err))
+            skip("unreadable", str(err))
             continue
         t = info.trial
         shadowed = bool(t.get("shadow")) and info.status != "incomplete"
@@ -132,8 +133,8 @@ def select_trials(files: list[Path], task=None, category=None, agent=None, split
         elif split and (t.get("instance") or {}).get("split") != split:
             skip("filtered out")
         else:
-            infos.append(info)
-    return Selected(infos, skipped, damaged)
+            selected.infos.append(info)
+    return selected
 
 
 def resample(t: np.ndarray, values: np.ndarray, fps: float, path) -> np.ndarray:
@@ -191,13 +192,15 @@ def episode_frames(path: Path, fps: float, spec: TaskSpec | None = None,
     labels = label_topics(trial, spec)
     topics = ("/agent/state",) + labels
     cut = shadow_horizon > 0 and bool(trial.get("shadow"))
-    info, t, values, state_names = load_vectors(path, topics + (("/action/keypoint_twist",) if cut else ()))
+    driver = ("/action/keypoint_twist",) if cut else ()  # after the labels: the driver's own twist, to cut by
+    info, t, values, state_names = load_vectors(path, topics + driver)
     if state_names != list(spec.state_names):
         raise ExportError(f"{path}: /agent/state names differ from this version's {spec.name} layout")
     if any(v is None for v in values.values()):
         raise ExportError(f"{path}: a {spec.name} trial without {', '.join(labels)}")
-    both = resample(t, np.hstack([values[k] for k in topics]), fps, path)
+    both = resample(t, np.hstack([values[k] for k in topics + driver]), fps, path)
     n_pose, n_state = len(spec.pose_names), len(spec.state_names)
+    n_label = n_state + sum(values[k].shape[1] for k in labels)
     grid = np.arange(len(both)) / fps
     # A learned mode: the label is the labelling agent's phase; the memory in the observation is what the
     # driver itself had (its own predictions, for a learned agent run with a shadow). The driver's phases
@@ -210,7 +213,7 @@ def episode_frames(path: Path, fps: float, spec: TaskSpec | None = None,
             frame_phases(path, "/agent/phase", len(grid), fps)
     memory = driven if config.phases else None
     state, env = episode_features(grid, both[:, :n_pose], both[:, n_pose:n_state], config, fps, memory)
-    action = both[:, n_state:].astype(np.float32)
+    action = both[:, n_state:n_label].astype(np.float32)
     if config.admittance:  # the linear twist as the force target of the learned agent's admittance law
         action[:, :3] = force_targets(action[:, :3], filtered_forces(env[:, :3], fps), config.admittance)
     if spec.releases:  # 1 from the tick the agent said it was done: the runner's phases follow
@@ -220,8 +223,7 @@ def episode_frames(path: Path, fps: float, spec: TaskSpec | None = None,
         action = np.hstack([action, phase_one_hot(config, labelled)])
     frames = {STATE_KEY: state, ENV_KEY: env, ACTION_KEY: action}
     if cut:
-        driver = resample(t, values["/action/keypoint_twist"], fps, path)
-        n = shadow_parting(driver[:, :3], both[:, n_state:n_state + 3], fps, shadow_horizon)
+        n = shadow_parting(both[:, n_label:n_label + 3], both[:, n_state:n_state + 3], fps, shadow_horizon)
         frames = {k: v[:n] for k, v in frames.items()}
     return frames, info
 
@@ -302,16 +304,13 @@ def _resampled(selected: Selected, fps: int, spec: TaskSpec, feature_config: Fea
         try:
             frames, _ = episode = episode_frames(info.path, fps, spec, feature_config, shadow_horizon)
             if len(frames[ACTION_KEY]) < fps:
-                why = "parted from their shadow at once"
-                selected.skipped[why] = selected.skipped.get(why, 0) + 1
+                selected.skip("parted from their shadow at once")
                 continue
             episodes.append(episode)
         except TrialFileError as err:  # damaged in its messages (a chunk's CRC, a torn record): never exported
-            selected.skipped["damaged"] = selected.skipped.get("damaged", 0) + 1
-            selected.damaged.append(str(err))
+            selected.skip("damaged", str(err))
         except GapError as err:  # an imported log with a dropout: its frames would be guesses
-            selected.skipped["with gaps"] = selected.skipped.get("with gaps", 0) + 1
-            selected.damaged.append(str(err))
+            selected.skip("with gaps", str(err))
     return episodes
 
 
